@@ -1,0 +1,262 @@
+"""Every hyperparameter of a run, as typed dataclasses with one docstring per field.
+
+Defaults follow mtrl (the reference code of CARE, MT-SAC, Soft Modularization and PCGrad, on which TSAC
+builds) unless a field's docstring says otherwise. ``validate`` raises a :class:`ConfigError` that names the
+bad value and the valid ones; nothing is silently corrected.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import inspect
+import math
+from dataclasses import dataclass, field
+from functools import cache
+from typing import Any
+
+import torch
+
+from tsac_lite import envs
+
+
+class ConfigError(ValueError):
+    """A configuration value is invalid; the message names the field, the value and what is allowed."""
+
+
+@dataclass
+class SACConfig:
+    """Soft Actor-Critic with one temperature per task ("disentangled alphas"), shared by every algorithm."""
+
+    hidden_sizes: tuple[int, ...] = (400, 400, 400)
+    """Widths of the hidden layers of actor and critic MLPs (mtrl: 3 x 400, ReLU)."""
+    actor_lr: float = 3e-4
+    """Adam learning rate of the actor(s)."""
+    critic_lr: float = 3e-4
+    """Adam learning rate of the critics."""
+    alpha_lr: float = 3e-4
+    """Adam learning rate of the per-task log-temperatures."""
+    adam_eps: float = 1e-8
+    """Adam epsilon for every optimiser (metaworld-algorithms uses 1e-5)."""
+    gamma: float = 0.99
+    """Discount factor."""
+    tau: float = 0.005
+    """Polyak rate of the target critics, applied after every update."""
+    init_temperature: float = 1.0
+    """Initial entropy temperature alpha of every task."""
+    target_entropy: float | None = None
+    """Entropy target of each task's temperature; None means -|A| (-4 on Meta-World)."""
+    log_std_min: float = -20.0
+    """Lower bound of the actor's log standard deviation."""
+    log_std_max: float = 2.0
+    """Upper bound of the actor's log standard deviation."""
+    grad_clip: float | None = None
+    """Global-norm gradient clipping for actor and critic; None disables it (mtrl)."""
+    reward_scale: float = 1.0
+    """Dense rewards are multiplied by this before the TD target (Meta-World v2 rewards lie in [0, 10])."""
+
+    def validate(self) -> SACConfig:
+        """Raise :class:`ConfigError` on the first invalid field; return self."""
+        if (not isinstance(self.hidden_sizes, (tuple, list)) or not self.hidden_sizes
+                or not all(isinstance(h, int) and h > 0 for h in self.hidden_sizes)):
+            raise ConfigError(f"sac.hidden_sizes: {self.hidden_sizes!r} must be a non-empty sequence of positive ints")
+        for name in ("actor_lr", "critic_lr", "alpha_lr", "adam_eps", "init_temperature", "reward_scale"):
+            _positive_float(f"sac.{name}", getattr(self, name))
+        if not 0.0 <= self.gamma < 1.0:
+            raise ConfigError(f"sac.gamma: {self.gamma} must lie in [0, 1)")
+        if not 0.0 < self.tau <= 1.0:
+            raise ConfigError(f"sac.tau: {self.tau} must lie in (0, 1]")
+        if not self.log_std_min < self.log_std_max:
+            raise ConfigError(f"sac.log_std_min ({self.log_std_min}) must be below sac.log_std_max ({self.log_std_max})")
+        if self.grad_clip is not None:
+            _positive_float("sac.grad_clip", self.grad_clip)
+        if self.target_entropy is not None and not math.isfinite(self.target_entropy):
+            raise ConfigError(f"sac.target_entropy: {self.target_entropy} must be finite or None")
+        return self
+
+
+@dataclass
+class TrainConfig:
+    """One training run: benchmark, horizon, data collection, evaluation and checkpoints."""
+
+    algo: str = "mtsac"
+    """Algorithm; see ``tsac_lite.agents.ALGORITHMS`` for the valid names."""
+    benchmark: str = "MT10"
+    """'MT10', 'MT50', or one Meta-World v3 task name such as 'reach-v3' (MT1)."""
+    steps: int = 20_000
+    """Training length in steps per task: one step is one step of every task's env (the paper's unit)."""
+    seed: int = 1
+    """Seeds torch, numpy, the random warm-up actions and the environments."""
+    device: str = "cpu"
+    """Torch device for the networks: 'cpu', 'cuda', 'cuda:N' or 'mps'."""
+    torch_threads: int = 0
+    """Threads torch may use on the CPU; 0 leaves torch's default."""
+    warmup_steps: int = 1_500
+    """Steps per task with uniformly random actions before the policy acts and updates start (mtrl: 1,500)."""
+    utd_ratio: float = 1.0
+    """Gradient updates per step (update-to-data ratio); 0.5 updates every other step."""
+    batch_size_per_task: int = 128
+    """Transitions per task in one mini-batch (mtrl: 128, so 1,280 on MT10)."""
+    buffer_capacity: int = 1_000_000
+    """Replay capacity in transitions over all tasks (split evenly between tasks)."""
+    sampling: str = "equal"
+    """Mini-batch composition: 'equal' (the same share per task) or 'uniform' (over all stored transitions)."""
+    max_episode_steps: int = 500
+    """Episode length; Meta-World v3 uses 500, mtrl (Meta-World v1) used 150."""
+    reward_version: str = "v2"
+    """Meta-World dense reward: 'v2' (default of v3) or 'v1' (the 2019 rewards)."""
+    vector_strategy: str = "sync"
+    """'sync' steps every task in this process; 'async' gives each task a worker process."""
+    eval_every: int = 5_000
+    """Steps per task between evaluations; the last step is always evaluated."""
+    eval_episodes: int = 5
+    """Evaluation episodes per task (deterministic policy, success at any step; Meta-World's protocol uses 50)."""
+    checkpoint_every: int = 5_000
+    """Steps per task between checkpoints; must be a multiple of max_episode_steps (episode boundaries)."""
+    sac: SACConfig = field(default_factory=SACConfig)
+    """Soft Actor-Critic settings shared by every algorithm."""
+
+    def validate(self) -> TrainConfig:
+        """Raise :class:`ConfigError` on the first invalid field; return self when all are valid."""
+        from tsac_lite.agents import ALGORITHMS
+
+        _one_of("algo", self.algo, sorted(ALGORITHMS))
+        try:
+            envs.task_names(self.benchmark)
+        except ValueError as err:
+            raise ConfigError(f"benchmark: {err}") from None
+        for name in ("steps", "batch_size_per_task", "buffer_capacity", "max_episode_steps", "eval_every",
+                     "eval_episodes", "checkpoint_every"):
+            _positive_int(name, getattr(self, name))
+        _int("seed", self.seed)
+        _int("torch_threads", self.torch_threads)
+        if self.torch_threads < 0:
+            raise ConfigError(f"torch_threads: {self.torch_threads} is negative; use 0 for torch's default or a count")
+        _int("warmup_steps", self.warmup_steps)
+        if not 0 <= self.warmup_steps < self.steps:
+            raise ConfigError(f"warmup_steps: {self.warmup_steps} must be >= 0 and shorter than the run "
+                              f"(steps = {self.steps}), or no update would ever happen")
+        if not (isinstance(self.utd_ratio, (int, float)) and math.isfinite(self.utd_ratio) and self.utd_ratio > 0):
+            raise ConfigError(f"utd_ratio: {self.utd_ratio!r} must be a positive number")
+        n_tasks = len(envs.task_names(self.benchmark))
+        if self.buffer_capacity < n_tasks:
+            raise ConfigError(f"buffer_capacity: {self.buffer_capacity} is below one transition per task "
+                              f"({n_tasks} tasks)")
+        batch = self.batch_size_per_task * n_tasks
+        if batch > self.buffer_capacity:
+            raise ConfigError(f"batch_size_per_task: a batch of {self.batch_size_per_task} x {n_tasks} tasks = {batch} "
+                              f"is larger than the buffer (buffer_capacity = {self.buffer_capacity})")
+        _one_of("sampling", self.sampling, ["equal", "uniform"])
+        if self.max_episode_steps > envs.MAX_EPISODE_STEPS:
+            raise ConfigError(f"max_episode_steps: {self.max_episode_steps} exceeds Meta-World's limit of "
+                              f"{envs.MAX_EPISODE_STEPS}")
+        _one_of("reward_version", self.reward_version, list(envs.REWARD_VERSIONS))
+        _one_of("vector_strategy", self.vector_strategy, ["sync", "async"])
+        if self.checkpoint_every % self.max_episode_steps:
+            raise ConfigError(f"checkpoint_every: {self.checkpoint_every} is not a multiple of max_episode_steps "
+                              f"({self.max_episode_steps}); checkpoints are taken at episode boundaries")
+        check_device(self.device)
+        self.sac.validate()
+        return self
+
+
+def check_device(device: str) -> torch.device:
+    """The torch device named by ``device``; a ConfigError if it is unknown or not present on this machine."""
+    valid = "'cpu', 'cuda', 'cuda:N' or 'mps'"
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise ConfigError(f"device: {device!r} is not a torch device; use {valid}") from None
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ConfigError(f"device: {device!r} asked for CUDA but torch sees no CUDA device here; use 'cpu'")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ConfigError(f"device: {device!r} but only {torch.cuda.device_count()} CUDA device(s) exist")
+    elif dev.type == "mps":
+        if not torch.backends.mps.is_available():
+            raise ConfigError(f"device: {device!r} asked for MPS, which is not available here; use 'cpu'")
+    elif dev.type != "cpu":
+        raise ConfigError(f"device: {device!r} is not supported; use {valid}")
+    return dev
+
+
+def _one_of(name: str, value: Any, valid: list[str]) -> None:
+    if value not in valid:
+        raise ConfigError(f"{name}: {value!r} is not one of {valid}")
+
+
+def _int(name: str, value: Any) -> None:
+    if not isinstance(value, int) or isinstance(value, bool):
+        raise ConfigError(f"{name}: {value!r} must be an int")
+
+
+def _positive_int(name: str, value: Any) -> None:
+    _int(name, value)
+    if value <= 0:
+        raise ConfigError(f"{name}: {value} must be positive")
+
+
+def _positive_float(name: str, value: Any) -> None:
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value) or value <= 0:
+        raise ConfigError(f"{name}: {value!r} must be a positive number")
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Plain-dict round trip (config.json) and field documentation (CLI help).
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """The config as JSON-ready nested dicts (tuples become lists)."""
+    return dataclasses.asdict(cfg)
+
+
+def from_dict(cls: type, data: dict[str, Any]) -> Any:
+    """Build ``cls`` from nested dicts, rejecting unknown keys by name (a misspelt key never does nothing)."""
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(known))
+    if unknown:
+        raise ConfigError(f"{cls.__name__}: unknown field(s) {unknown}; valid fields are {sorted(known)}")
+    kwargs = {}
+    hints = _resolved_types(cls)
+    for name, value in data.items():
+        sub = hints[name]
+        if dataclasses.is_dataclass(sub):
+            kwargs[name] = from_dict(sub, value)
+        elif isinstance(value, list):
+            kwargs[name] = tuple(value)
+        else:
+            kwargs[name] = value
+    return cls(**kwargs)
+
+
+@cache
+def _resolved_types(cls: type) -> dict[str, Any]:
+    import typing
+
+    return typing.get_type_hints(cls)
+
+
+@cache
+def field_docs(cls: type) -> dict[str, str]:
+    """The docstring written under each field of a dataclass, read from its source."""
+    tree = ast.parse(inspect.getsource(cls))
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    docs = {}
+    for node, after in zip(body, body[1:]):
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                and isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
+                and isinstance(after.value.value, str)):
+            docs[node.target.id] = " ".join(after.value.value.split())
+    return docs
+
+
+def differences(a: Any, b: Any, prefix: str = "") -> list[str]:
+    """Field paths where two configs of the same class differ, as 'name: a -> b'."""
+    out = []
+    for f in dataclasses.fields(a):
+        va, vb = getattr(a, f.name), getattr(b, f.name)
+        if dataclasses.is_dataclass(va):
+            out += differences(va, vb, prefix + f.name + ".")
+        elif va != vb:
+            out.append(f"{prefix}{f.name}: {va!r} -> {vb!r}")
+    return out

@@ -1,0 +1,105 @@
+"""Networks: MLPs, a squashed Gaussian actor, and critic ensembles evaluated in one batched pass."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+def mlp(in_dim: int, hidden_sizes: tuple[int, ...], out_dim: int) -> nn.Sequential:
+    """Linear-ReLU stack: ``in_dim -> hidden_sizes... -> out_dim`` with no activation on the output."""
+    layers: list[nn.Module] = []
+    for width in hidden_sizes:
+        layers += [nn.Linear(in_dim, width), nn.ReLU()]
+        in_dim = width
+    layers.append(nn.Linear(in_dim, out_dim))
+    return nn.Sequential(*layers)
+
+
+class EnsembleLinear(nn.Module):
+    """``members`` independent linear layers applied in one batched matrix product.
+
+    Input (B, in) is shared by all members; input (members, B, in) gives each member its own rows.
+    Each member is initialised like ``nn.Linear``: uniform in +-1/sqrt(in_features).
+    """
+
+    def __init__(self, members: int, in_features: int, out_features: int):
+        super().__init__()
+        bound = 1.0 / math.sqrt(in_features)
+        self.weight = nn.Parameter(torch.empty(members, in_features, out_features).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(members, 1, out_features).uniform_(-bound, bound))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dim() == 2:
+            return torch.matmul(x, self.weight) + self.bias
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class Critic(nn.Module):
+    """An ensemble of Q-networks Q_k(s, a), k = 1..members, computed together: output shape (members, B).
+
+    MT-SAC uses two members (the twin critics); TSAC uses four (twin dense Q and twin sparse Q_s, Eq. 7).
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: tuple[int, ...], members: int = 2):
+        super().__init__()
+        self.members = members
+        dims = (obs_dim + act_dim, *hidden_sizes, 1)
+        self.layers = nn.ModuleList(EnsembleLinear(members, i, o) for i, o in zip(dims[:-1], dims[1:]))
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([obs, action], dim=-1)
+        for i, layer in enumerate(self.layers):
+            x = layer(x)
+            if i < len(self.layers) - 1:
+                x = F.relu(x)
+        return x.squeeze(-1)
+
+
+_LOG_2 = math.log(2.0)
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+def tanh_log_det(u: torch.Tensor) -> torch.Tensor:
+    """log |d tanh(u) / du| = log(1 - tanh(u)^2), written stably as 2 (log 2 - u - softplus(-2u))."""
+    return 2.0 * (_LOG_2 - u - F.softplus(-2.0 * u))
+
+
+class SquashedGaussianActor(nn.Module):
+    """pi(a | x) = tanh(u), u ~ N(mu(x), sigma(x)^2): actions in (-1, 1), reparameterised.
+
+    The log-std is bounded smoothly to [log_std_min, log_std_max] by a rescaled tanh (as mtrl).
+    """
+
+    def __init__(self, in_dim: int, act_dim: int, hidden_sizes: tuple[int, ...],
+                 log_std_min: float = -20.0, log_std_max: float = 2.0):
+        super().__init__()
+        self.net = mlp(in_dim, hidden_sizes, 2 * act_dim)
+        self.log_std_min, self.log_std_max = log_std_min, log_std_max
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and bounded log-std of the pre-squash Gaussian."""
+        mean, raw = self.net(x).chunk(2, dim=-1)
+        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (torch.tanh(raw) + 1.0)
+        return mean, log_std
+
+    def sample(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """A reparameterised action and its log-density log pi(a | x), shapes (B, act_dim) and (B,)."""
+        mean, log_std = self(x)
+        eps = torch.randn_like(mean)
+        u = mean + log_std.exp() * eps
+        log_prob = (-0.5 * eps.pow(2) - log_std - _HALF_LOG_2PI - tanh_log_det(u)).sum(-1)
+        return torch.tanh(u), log_prob
+
+    def deterministic(self, x: torch.Tensor) -> torch.Tensor:
+        """The evaluation action tanh(mu(x))."""
+        return torch.tanh(self(x)[0])
+
+
+def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """Polyak averaging: target <- (1 - tau) target + tau source."""
+    with torch.no_grad():
+        torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)

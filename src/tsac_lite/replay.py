@@ -1,0 +1,113 @@
+"""Replay buffer with one preallocated ring per task.
+
+Every step of the benchmark adds one transition per task, so the buffer is laid out as (task, slot): the task id of a
+transition is its row, and an equal share per task is one draw of slots per row. Each transition holds the
+observation, the action, the dense reward R_i, the sparse reward R_i^s, the next observation (the true last one when
+an episode ended) and a terminal flag (False on a time-limit truncation, which must be bootstrapped).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+import torch
+
+
+@dataclass
+class Batch:
+    """A mini-batch of transitions as tensors; every field has the batch size B as its first dimension."""
+
+    obs: torch.Tensor
+    """(B, obs_dim) observations, the one-hot task id last."""
+    action: torch.Tensor
+    """(B, act_dim) executed actions (TSAC: the edited action a = h(a_hat, delta))."""
+    reward: torch.Tensor
+    """(B,) guiding dense rewards R_i."""
+    sparse_reward: torch.Tensor
+    """(B,) goal-oriented sparse rewards R_i^s in {0, 1}."""
+    next_obs: torch.Tensor
+    """(B, obs_dim) next observations."""
+    terminal: torch.Tensor
+    """(B,) 1.0 where the next state is terminal (no bootstrap), else 0.0."""
+    task: torch.Tensor
+    """(B,) int64 task ids."""
+
+    def to(self, device: torch.device | str) -> Batch:
+        return Batch(**{f.name: getattr(self, f.name).to(device) for f in fields(self)})
+
+    def __len__(self) -> int:
+        return int(self.task.shape[0])
+
+
+_FIELDS = ("obs", "action", "reward", "sparse_reward", "next_obs", "terminal")
+
+
+class ReplayBuffer:
+    """``capacity`` transitions in all, ``capacity // num_tasks`` per task, oldest overwritten first."""
+
+    def __init__(self, num_tasks: int, obs_dim: int, act_dim: int, capacity: int):
+        if capacity < num_tasks:
+            raise ValueError(f"capacity={capacity} is below one transition per task ({num_tasks} tasks)")
+        self.num_tasks, self.obs_dim, self.act_dim = num_tasks, obs_dim, act_dim
+        self.capacity_per_task = capacity // num_tasks
+        shape = (num_tasks, self.capacity_per_task)
+        self.obs = np.zeros(shape + (obs_dim,), np.float32)
+        self.action = np.zeros(shape + (act_dim,), np.float32)
+        self.reward = np.zeros(shape, np.float32)
+        self.sparse_reward = np.zeros(shape, np.float32)
+        self.next_obs = np.zeros(shape + (obs_dim,), np.float32)
+        self.terminal = np.zeros(shape, np.float32)
+        self.pos = 0
+        """Next slot to write, shared by all tasks."""
+        self.size = 0
+        """Transitions stored per task."""
+
+    def __len__(self) -> int:
+        return self.size * self.num_tasks
+
+    def add(self, obs, action, reward, sparse_reward, next_obs, terminal) -> None:
+        """Store one transition per task; each argument has one row per task, in task order."""
+        p = self.pos
+        self.obs[:, p] = obs
+        self.action[:, p] = action
+        self.reward[:, p] = reward
+        self.sparse_reward[:, p] = sparse_reward
+        self.next_obs[:, p] = next_obs
+        self.terminal[:, p] = terminal
+        self.pos = (p + 1) % self.capacity_per_task
+        self.size = min(self.size + 1, self.capacity_per_task)
+
+    def sample(self, batch_size_per_task: int, rng: np.random.Generator, mode: str = "equal") -> Batch:
+        """Draw ``batch_size_per_task * num_tasks`` transitions with replacement.
+
+        ``mode='equal'`` takes exactly ``batch_size_per_task`` from every task (rows ordered task by task);
+        ``mode='uniform'`` draws from all stored transitions alike, so a task's share varies from batch to batch.
+        """
+        if self.size == 0:
+            raise ValueError("cannot sample from an empty replay buffer")
+        n = batch_size_per_task
+        if mode == "equal":
+            task = np.repeat(np.arange(self.num_tasks), n)
+            slot = rng.integers(0, self.size, size=self.num_tasks * n)
+        elif mode == "uniform":
+            flat = rng.integers(0, self.num_tasks * self.size, size=self.num_tasks * n)
+            task, slot = np.divmod(flat, self.size)
+        else:
+            raise ValueError(f"mode={mode!r} is not one of ['equal', 'uniform']")
+        arrays = {name: torch.from_numpy(getattr(self, name)[task, slot]) for name in _FIELDS}
+        return Batch(**arrays, task=torch.from_numpy(task.astype(np.int64)))
+
+    def state_dict(self) -> dict:
+        """The stored transitions (only the filled slots) and the write position."""
+        state = {name: getattr(self, name)[:, : self.size].copy() for name in _FIELDS}
+        state.update(pos=self.pos, size=self.size, capacity_per_task=self.capacity_per_task)
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        if state["capacity_per_task"] != self.capacity_per_task:
+            raise ValueError(f"checkpoint buffer holds {state['capacity_per_task']} slots per task, "
+                             f"this buffer {self.capacity_per_task}")
+        for name in _FIELDS:
+            getattr(self, name)[:, : state["size"]] = state[name]
+        self.pos, self.size = int(state["pos"]), int(state["size"])

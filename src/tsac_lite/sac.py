@@ -1,0 +1,145 @@
+"""Soft Actor-Critic with one temperature per task (MT-SAC, the paper's baseline and TSAC's base learner).
+
+The losses are plain functions of tensors so that tests can check them against hand computations; ``MTSAC.update``
+is one call over a :class:`~tsac_lite.replay.Batch`. Equation numbers refer to ``shared/paper/tsac.tex``:
+Eq. (1) is the maximum-entropy objective, Eq. (7) the TD backup of the critic.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Iterable
+
+import numpy as np
+import torch
+from torch import nn
+
+from tsac_lite.config import SACConfig
+from tsac_lite.networks import Critic, SquashedGaussianActor, soft_update
+from tsac_lite.replay import Batch
+
+
+def soft_td_target(reward: torch.Tensor, terminal: torch.Tensor, next_q: torch.Tensor, next_log_prob: torch.Tensor,
+                   alpha: torch.Tensor, gamma: float) -> torch.Tensor:
+    """Eq. (7) with SAC's soft value: y = r + gamma (1 - terminal) (Q'(s', a') - alpha log pi(a' | s')).
+
+    ``next_q`` is the target critic at a' ~ pi(. | s') (the min over the twins), ``alpha`` the temperature of each
+    transition's task. A time-limit truncation has terminal = 0 and is bootstrapped.
+    """
+    return reward + gamma * (1.0 - terminal) * (next_q - alpha * next_log_prob)
+
+
+def critic_loss(q: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Squared TD error summed over ensemble members, averaged over the batch: sum_k mean_b (Q_k - y)^2.
+
+    ``q`` has shape (members, B) and ``target`` (B,) or (members, B); the target carries no gradient.
+    """
+    return (q - target.detach()).pow(2).mean(-1).sum()
+
+
+def actor_loss(q: torch.Tensor, log_prob: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
+    """Eq. (1) as SAC's policy loss: mean(alpha log pi(a | s) - Q(s, a)), a reparameterised, alpha held fixed."""
+    return (alpha.detach() * log_prob - q).mean()
+
+
+def temperature_loss(log_alpha: torch.Tensor, log_prob: torch.Tensor, target_entropy: float) -> torch.Tensor:
+    """SAC's automatic temperature: mean(alpha (-log pi - H_target)), the log-density held fixed.
+
+    ``log_alpha`` holds each transition's task temperature (indexed by task), so every task gets its own alpha.
+    Its gradient lowers alpha when the policy's entropy exceeds the target and raises it when below.
+    """
+    return (log_alpha.exp() * (-log_prob.detach() - target_entropy)).mean()
+
+
+def apply_gradients(optimizer: torch.optim.Optimizer, loss: torch.Tensor, params: list[torch.Tensor],
+                    grad_clip: float | None = None) -> None:
+    """One optimiser step on ``loss`` w.r.t. ``params`` only.
+
+    ``torch.autograd.grad`` computes gradients for these parameters alone: a loss never writes ``.grad`` of another
+    module (so an actor loss that passes through a critic leaves the critic untouched) and no work is spent on
+    gradients that nobody applies.
+    """
+    grads = torch.autograd.grad(loss, params)
+    for p, g in zip(params, grads):
+        p.grad = g
+    if grad_clip is not None:
+        torch.nn.utils.clip_grad_norm_(params, grad_clip)
+    optimizer.step()
+
+
+class MTSAC(nn.Module):
+    """Multi-task SAC: one actor and twin critics shared by all tasks (they read the one-hot id in the state) and a
+    temperature per task (the "disentangled alphas" of the paper's baselines)."""
+
+    metric_names = ("critic_loss", "actor_loss", "temperature_loss", "q", "entropy", "alpha")
+    """Keys of the dict that ``update`` returns (the training columns of metrics.csv)."""
+
+    def __init__(self, obs_dim: int, act_dim: int, num_tasks: int, cfg: SACConfig,
+                 device: torch.device | str = "cpu"):
+        super().__init__()
+        self.cfg, self.num_tasks, self.act_dim = cfg, num_tasks, act_dim
+        self.target_entropy = float(-act_dim if cfg.target_entropy is None else cfg.target_entropy)
+        self.actor = SquashedGaussianActor(obs_dim, act_dim, cfg.hidden_sizes, cfg.log_std_min, cfg.log_std_max)
+        self.critic = Critic(obs_dim, act_dim, cfg.hidden_sizes, members=2)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.log_alpha = nn.Parameter(torch.full((num_tasks,), math.log(cfg.init_temperature)))
+        self.to(device)
+        self.device = torch.device(device)
+        self.actor_opt = self._adam(self.actor.parameters(), cfg.actor_lr)
+        self.critic_opt = self._adam(self.critic.parameters(), cfg.critic_lr)
+        self.alpha_opt = self._adam([self.log_alpha], cfg.alpha_lr)
+
+    def _adam(self, params: Iterable[torch.Tensor], lr: float) -> torch.optim.Adam:
+        return torch.optim.Adam(params, lr=lr, eps=self.cfg.adam_eps)
+
+    @property
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"actor": self.actor_opt, "critic": self.critic_opt, "alpha": self.alpha_opt}
+
+    @torch.inference_mode()
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        """Actions for a (N, obs_dim) array of observations: sampled, or tanh(mean) for evaluation."""
+        x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+        action = self.actor.deterministic(x) if deterministic else self.actor.sample(x)[0]
+        return action.cpu().numpy()
+
+    def update(self, batch: Batch) -> dict[str, torch.Tensor]:
+        """One gradient step on critic, actor and temperatures, then the target critic; returns 0-d metrics."""
+        cfg, b = self.cfg, batch.to(self.device)
+        alpha = self.log_alpha.detach().exp()[b.task]
+
+        with torch.no_grad():
+            next_action, next_log_prob = self.actor.sample(b.next_obs)
+            next_q = self.critic_target(b.next_obs, next_action).min(0).values
+            target = soft_td_target(b.reward * cfg.reward_scale, b.terminal, next_q, next_log_prob, alpha, cfg.gamma)
+        q = self.critic(b.obs, b.action)
+        loss_q = critic_loss(q, target)
+        apply_gradients(self.critic_opt, loss_q, list(self.critic.parameters()), cfg.grad_clip)
+
+        action, log_prob = self.actor.sample(b.obs)
+        q_pi = self.critic(b.obs, action).min(0).values
+        loss_pi = actor_loss(q_pi, log_prob, alpha)
+        apply_gradients(self.actor_opt, loss_pi, list(self.actor.parameters()), cfg.grad_clip)
+
+        loss_alpha = temperature_loss(self.log_alpha[b.task], log_prob, self.target_entropy)
+        apply_gradients(self.alpha_opt, loss_alpha, [self.log_alpha])
+
+        soft_update(self.critic_target, self.critic, cfg.tau)
+        return {
+            "critic_loss": loss_q.detach(), "actor_loss": loss_pi.detach(), "temperature_loss": loss_alpha.detach(),
+            "q": q.detach().mean(), "entropy": -log_prob.detach().mean(), "alpha": alpha.mean(),
+        }
+
+    def temperatures(self) -> dict[str, np.ndarray]:
+        """Current temperatures per task (one set for MT-SAC)."""
+        return {"alpha": self.log_alpha.detach().exp().cpu().numpy()}
+
+    def full_state(self) -> dict:
+        """Networks, temperatures and optimiser states, for a checkpoint."""
+        return {"modules": self.state_dict(), "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()}}
+
+    def load_full_state(self, state: dict) -> None:
+        self.load_state_dict(state["modules"])
+        for k, o in self.optimizers.items():
+            o.load_state_dict(state["optimizers"][k])

@@ -1,0 +1,258 @@
+"""The training loop shared by every algorithm, with evaluation and exact resume.
+
+One *step* is one step of every task's env (the paper's "steps per task"), followed by ``utd_ratio`` gradient
+updates on a mini-batch from the replay buffer. Evaluation follows Meta-World's protocol: the deterministic policy,
+``eval_episodes`` episodes per task that end on success, a task solved in an episode if success happened at any step.
+
+Checkpoints are written at episode boundaries, just before the environments reset, with every RNG state (torch,
+numpy, each task's env); a resumed run therefore replays the same data and writes the same metrics as one that was
+never stopped (on the CPU, with the same config).
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from tsac_lite import config as config_lib
+from tsac_lite.agents import make_agent
+from tsac_lite.checkpoint import (
+    CHECKPOINT_FILE,
+    CONFIG_FILE,
+    METRICS_FILE,
+    MetricsLog,
+    load_checkpoint,
+    load_json,
+    save_checkpoint,
+    save_json,
+)
+from tsac_lite.config import ConfigError, TrainConfig
+from tsac_lite.envs import MultiTaskEnv
+from tsac_lite.replay import ReplayBuffer
+
+EVAL_SEED_OFFSET = 10_000
+"""Evaluation envs are seeded with seed + this, so they never share goals' random streams with training envs."""
+TIMING_COLUMNS = ("wall_time", "steps_per_second")
+"""Columns of metrics.csv that measure the machine, not the run: they differ between otherwise identical runs."""
+
+
+class RunningMeans:
+    """Sums of scalar metrics since the last evaluation row (kept as tensors: no device sync in the update loop)."""
+
+    def __init__(self) -> None:
+        self.sums: dict[str, torch.Tensor | float] = {}
+        self.counts: dict[str, int] = {}
+
+    def add(self, metrics: dict) -> None:
+        for k, v in metrics.items():
+            self.sums[k] = self.sums.get(k, 0.0) + v
+            self.counts[k] = self.counts.get(k, 0) + 1
+
+    def means(self) -> dict[str, float]:
+        return {k: float(self.sums[k]) / self.counts[k] for k in self.sums}
+
+    def state_dict(self) -> dict:
+        return {"sums": {k: float(v) for k, v in self.sums.items()}, "counts": dict(self.counts)}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.sums, self.counts = dict(state["sums"]), dict(state["counts"])
+
+
+def evaluate(agent, env: MultiTaskEnv, episodes: int) -> dict[str, np.ndarray]:
+    """Meta-World's protocol: ``episodes`` episodes per task with the deterministic policy.
+
+    Returns per-task arrays: ``success`` (fraction of episodes with success at any step) and ``return`` (mean
+    undiscounted dense return). ``env`` should terminate on success, as Meta-World's evaluation does.
+    """
+    n = env.num_tasks
+    finished = np.zeros(n, dtype=int)
+    solved = np.zeros(n)
+    returns = np.zeros(n)
+    ep_success = np.zeros(n, dtype=bool)
+    ep_return = np.zeros(n)
+    obs = env.reset()
+    while (finished < episodes).any():
+        step = env.step(agent.act(obs, deterministic=True))
+        ep_success |= step.sparse_reward > 0
+        ep_return += step.reward
+        count = step.done & (finished < episodes)
+        solved += count * ep_success
+        returns += count * ep_return
+        finished += count
+        obs = step.obs
+        if step.done.any():
+            ep_success[step.done] = False
+            ep_return[step.done] = 0.0
+            obs = env.reset(step.done)
+    return {"success": solved / episodes, "return": returns / episodes}
+
+
+def seed_everything(seed: int) -> np.random.Generator:
+    """Seed torch and Python; return the numpy Generator the loop uses (warm-up actions, mini-batch draws)."""
+    random.seed(seed)
+    torch.manual_seed(seed)
+    return np.random.default_rng(seed)
+
+
+def _prepare_run_dir(cfg: TrainConfig | None, out: Path, resume: bool) -> tuple[TrainConfig, dict | None]:
+    """Write or check config.json; return the config in force and the checkpoint to resume from (if any)."""
+    saved_cfg_path = out / CONFIG_FILE
+    if not resume:
+        if cfg is None:
+            raise ValueError("a new run needs a config")
+        cfg.validate()
+        if saved_cfg_path.exists():
+            raise FileExistsError(f"{out} already holds a run; resume it (--resume {out}) or choose another --out")
+        out.mkdir(parents=True, exist_ok=True)
+        save_json(saved_cfg_path, config_lib.to_dict(cfg))
+        return cfg, None
+    if not saved_cfg_path.exists():
+        raise FileNotFoundError(f"cannot resume: {saved_cfg_path} does not exist")
+    saved = config_lib.from_dict(TrainConfig, load_json(saved_cfg_path))
+    if cfg is not None:
+        diff = [d for d in config_lib.differences(saved, cfg) if not d.startswith("steps:")]
+        if diff:
+            raise ConfigError(f"cannot resume {out} with a different config (only 'steps' may change): "
+                              + "; ".join(diff))
+        if cfg.steps != saved.steps:
+            saved.steps = cfg.steps
+            saved.validate()
+            save_json(saved_cfg_path, config_lib.to_dict(saved))
+    saved.validate()
+    ckpt_path = out / CHECKPOINT_FILE
+    return saved, (load_checkpoint(ckpt_path) if ckpt_path.exists() else None)
+
+
+def train(cfg: TrainConfig | None, out: str | Path, *, resume: bool = False, progress: bool = True) -> Path:
+    """Train ``cfg.algo`` on ``cfg.benchmark`` into run directory ``out``; return ``out``.
+
+    ``resume=True`` continues the run in ``out`` from its last checkpoint (``cfg`` may be None, or must equal the
+    saved config except for a longer ``steps``). A run directory holds ``config.json``, ``metrics.csv`` (one row per
+    evaluation) and ``checkpoint.pt``.
+    """
+    out = Path(out)
+    cfg, ckpt = _prepare_run_dir(cfg, out, resume)
+    if cfg.torch_threads:
+        torch.set_num_threads(cfg.torch_threads)
+    rng = seed_everything(cfg.seed)
+    env_kwargs = dict(max_episode_steps=cfg.max_episode_steps, reward_version=cfg.reward_version,
+                      vector_strategy=cfg.vector_strategy)
+    env = MultiTaskEnv(cfg.benchmark, cfg.seed, **env_kwargs)
+    eval_env = MultiTaskEnv(cfg.benchmark, cfg.seed + EVAL_SEED_OFFSET, terminate_on_success=True, **env_kwargs)
+    try:
+        agent = make_agent(cfg, env.obs_dim, env.act_dim, env.num_tasks)
+        buffer = ReplayBuffer(env.num_tasks, env.obs_dim, env.act_dim, cfg.buffer_capacity)
+        log = MetricsLog(out / METRICS_FILE)
+        train_stats, episode_stats = RunningMeans(), RunningMeans()
+        step, wall_time = 0, 0.0
+        if ckpt is not None:
+            step, wall_time = ckpt["step"], ckpt["wall_time"]
+            agent.load_full_state(ckpt["agent"])
+            buffer.load_state_dict(ckpt["buffer"])
+            rng.bit_generator.state = ckpt["numpy_rng"]
+            torch.set_rng_state(ckpt["torch_rng"])
+            env.set_rng_state(ckpt["env_rng"])
+            eval_env.set_rng_state(ckpt["eval_env_rng"])
+            train_stats.load_state_dict(ckpt["train_stats"])
+            episode_stats.load_state_dict(ckpt["episode_stats"])
+            log.truncate(step)
+        elif resume:
+            log.truncate(0)
+        _loop(cfg, out, env, eval_env, agent, buffer, rng, log, train_stats, episode_stats, step, wall_time, progress)
+    finally:
+        env.close()
+        eval_env.close()
+    return out
+
+
+def _loop(cfg, out, env, eval_env, agent, buffer, rng, log, train_stats, episode_stats, step, wall_time, progress):
+    n, act_dim = env.num_tasks, env.act_dim
+    obs = env.reset()
+    ep_return, ep_success = np.zeros(n), np.zeros(n, dtype=bool)
+    last_success = math.nan
+    rows = log.rows()
+    if rows:
+        last_success = float(rows[-1]["eval_success"])
+    bar = tqdm(total=cfg.steps, initial=step, disable=not progress, unit="step", dynamic_ncols=True,
+               desc=f"{cfg.algo} {cfg.benchmark}")
+    clock, clock_step = time.perf_counter(), step
+    last_checkpoint = step
+    while step < cfg.steps:
+        if step < cfg.warmup_steps:
+            action = rng.uniform(-1.0, 1.0, size=(n, act_dim)).astype(np.float32)
+        else:
+            action = agent.act(obs)
+        result = env.step(action)
+        buffer.add(obs, action, result.reward, result.sparse_reward, result.obs, result.terminated)
+        ep_return += result.reward
+        ep_success |= result.sparse_reward > 0
+        obs = result.obs
+        step += 1
+
+        if step > cfg.warmup_steps:
+            done_before = math.floor((step - 1 - cfg.warmup_steps) * cfg.utd_ratio)
+            for _ in range(math.floor((step - cfg.warmup_steps) * cfg.utd_ratio) - done_before):
+                batch = buffer.sample(cfg.batch_size_per_task, rng, cfg.sampling)
+                train_stats.add(agent.update(batch))
+
+        if step % cfg.eval_every == 0 or step == cfg.steps:
+            now = time.perf_counter()
+            speed = (step - clock_step) / max(now - clock, 1e-9)
+            evaluation = evaluate(agent, eval_env, cfg.eval_episodes)
+            wall_time += time.perf_counter() - clock
+            row = _metrics_row(cfg, env.task_names, step, agent, evaluation, train_stats, episode_stats,
+                               wall_time, speed)
+            log.append(row)
+            train_stats, episode_stats = RunningMeans(), RunningMeans()
+            last_success = row["eval_success"]
+            clock, clock_step = time.perf_counter(), step
+
+        done = result.done
+        if done.any():
+            episode_stats.add({"train_return": ep_return[done].mean(), "train_success": ep_success[done].mean()})
+            if (step % cfg.checkpoint_every == 0 or step == cfg.steps) and done.all():
+                save_checkpoint(out / CHECKPOINT_FILE, _snapshot(step, wall_time + time.perf_counter() - clock, agent,
+                                                                 buffer, rng, env, eval_env, train_stats, episode_stats))
+                last_checkpoint = step
+            ep_return[done], ep_success[done] = 0.0, False
+            obs = env.reset(done)
+        bar.update(1)
+        if step % 50 == 0 or step == cfg.steps:
+            bar.set_postfix(sps=f"{bar.format_dict.get('rate') or 0:.0f}", success=f"{last_success:.2f}",
+                            refresh=False)
+    bar.close()
+    if last_checkpoint < step:
+        # The run ended inside an episode: keep the final state too (a longer resume restarts the episodes).
+        save_checkpoint(out / CHECKPOINT_FILE, _snapshot(step, wall_time, agent, buffer, rng, env, eval_env,
+                                                         train_stats, episode_stats))
+
+
+def _snapshot(step, wall_time, agent, buffer, rng, env, eval_env, train_stats, episode_stats) -> dict:
+    """Everything a resume needs, taken while every env sits at an episode boundary, before its reset."""
+    return {
+        "step": step, "wall_time": wall_time, "agent": agent.full_state(), "buffer": buffer.state_dict(),
+        "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "env_rng": env.rng_state(),
+        "eval_env_rng": eval_env.rng_state(), "train_stats": train_stats.state_dict(),
+        "episode_stats": episode_stats.state_dict(),
+    }
+
+
+def _metrics_row(cfg, task_names, step, agent, evaluation, train_stats, episode_stats, wall_time, speed) -> dict:
+    row: dict = {"env_steps": step, "total_env_steps": step * len(task_names), "wall_time": wall_time,
+                 "steps_per_second": speed, "eval_success": float(evaluation["success"].mean()),
+                 "eval_return": float(evaluation["return"].mean())}
+    row.update({f"eval_success/{t}": float(s) for t, s in zip(task_names, evaluation["success"])})
+    episode = episode_stats.means()
+    row["train_return"] = episode.get("train_return", math.nan)
+    row["train_success"] = episode.get("train_success", math.nan)
+    means = train_stats.means()
+    row.update({k: means.get(k, math.nan) for k in agent.metric_names})
+    for name, values in agent.temperatures().items():
+        row.update({f"{name}/{t}": float(v) for t, v in zip(task_names, values)})
+    return row
