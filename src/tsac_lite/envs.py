@@ -12,6 +12,7 @@ RNG state of every task can be saved just before a reset and restored for an exa
 from __future__ import annotations
 
 import os
+import warnings
 from dataclasses import dataclass
 from functools import partial
 from typing import Any
@@ -30,7 +31,7 @@ _UPSIDE_DOWN_CAMERAS = ("corner", "corner2", "corner3", "corner4")
 
 
 def all_task_names() -> list[str]:
-    """The 50 Meta-World v3 task names in MT50 (alphabetical) order."""
+    """The 50 Meta-World v3 task names in MT50 order (Meta-World's ALL_V3_ENVIRONMENTS; not alphabetical)."""
     return list(metaworld.env_dict.ALL_V3_ENVIRONMENTS)
 
 
@@ -111,13 +112,16 @@ class MultiTaskEnv:
         if render:
             os.environ.setdefault("MUJOCO_GL", "egl")
             kwargs.update(render_mode="rgb_array", camera_name=camera, width=width, height=height)
-        if benchmark in BENCHMARKS:
-            self.vec = metaworld.make_mt_envs(benchmark, vector_strategy=vector_strategy,
-                                              autoreset_mode=AutoresetMode.DISABLED, **kwargs)
-        else:
-            make_one = partial(metaworld.make_mt_envs, benchmark, env_id=0, num_tasks=1, **kwargs)
-            vector_cls = gym.vector.SyncVectorEnv if vector_strategy == "sync" else gym.vector.AsyncVectorEnv
-            self.vec = vector_cls([make_one], autoreset_mode=AutoresetMode.DISABLED)
+        with warnings.catch_warnings():
+            # Meta-World's spaces trip gymnasium's float64-to-float32 cast notice; it changes nothing here.
+            warnings.filterwarnings("ignore", message=".*precision lowered by casting to float32.*")
+            if benchmark in BENCHMARKS:
+                self.vec = metaworld.make_mt_envs(benchmark, vector_strategy=vector_strategy,
+                                                  autoreset_mode=AutoresetMode.DISABLED, **kwargs)
+            else:
+                make_one = partial(metaworld.make_mt_envs, benchmark, env_id=0, num_tasks=1, **kwargs)
+                vector_cls = gym.vector.SyncVectorEnv if vector_strategy == "sync" else gym.vector.AsyncVectorEnv
+                self.vec = vector_cls([make_one], autoreset_mode=AutoresetMode.DISABLED)
         if render:
             for env in self.vec.envs:  # type: ignore[attr-defined]
                 quality = env.unwrapped.model.vis.quality

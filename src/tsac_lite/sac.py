@@ -142,4 +142,6 @@ class MTSAC(nn.Module):
     def load_full_state(self, state: dict) -> None:
         self.load_state_dict(state["modules"])
         for k, o in self.optimizers.items():
-            o.load_state_dict(state["optimizers"][k])
+            # Optimisers adopt the given tensors (Adam's step counters included): copy, so that two agents never
+            # share state.
+            o.load_state_dict(copy.deepcopy(state["optimizers"][k]))

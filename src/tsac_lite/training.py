@@ -236,7 +236,8 @@ def _loop(cfg, out, env, eval_env, agent, buffer, rng, log, train_stats, episode
 def _snapshot(step, wall_time, agent, buffer, rng, env, eval_env, train_stats, episode_stats) -> dict:
     """Everything a resume needs, taken while every env sits at an episode boundary, before its reset."""
     return {
-        "step": step, "wall_time": wall_time, "agent": agent.full_state(), "buffer": buffer.state_dict(),
+        "dims": {"obs_dim": env.obs_dim, "act_dim": env.act_dim, "num_tasks": env.num_tasks},
+        "task_names": env.task_names, "step": step, "wall_time": wall_time, "agent": agent.full_state(), "buffer": buffer.state_dict(),
         "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "env_rng": env.rng_state(),
         "eval_env_rng": eval_env.rng_state(), "train_stats": train_stats.state_dict(),
         "episode_stats": episode_stats.state_dict(),
@@ -256,3 +257,16 @@ def _metrics_row(cfg, task_names, step, agent, evaluation, train_stats, episode_
     for name, values in agent.temperatures().items():
         row.update({f"{name}/{t}": float(v) for t, v in zip(task_names, values)})
     return row
+
+
+def load_agent(run_dir: str | Path) -> tuple:
+    """The agent of a run's last checkpoint, its config and task names: ``(agent, cfg, task_names)``."""
+    run_dir = Path(run_dir)
+    cfg = config_lib.from_dict(TrainConfig, load_json(run_dir / CONFIG_FILE))
+    ckpt_path = run_dir / CHECKPOINT_FILE
+    if not ckpt_path.exists():
+        raise FileNotFoundError(f"{ckpt_path} does not exist: the run has not reached its first checkpoint")
+    ckpt = load_checkpoint(ckpt_path)
+    agent = make_agent(cfg, **ckpt["dims"])
+    agent.load_full_state(ckpt["agent"])
+    return agent, cfg, ckpt["task_names"]

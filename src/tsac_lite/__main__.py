@@ -1,0 +1,3 @@
+from tsac_lite.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,140 @@
+"""Command line: ``python -m tsac_lite train ...`` runs the same loop as the notebooks; ``video`` films a checkpoint.
+
+Every field of :class:`~tsac_lite.config.TrainConfig` is a flag (``--steps``, ``--batch-size-per-task``) and every
+SAC field a dotted one (``--sac.tau``); the help text of each is the field's docstring.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import types
+import typing
+from pathlib import Path
+from typing import Any
+
+from tsac_lite import config as config_lib
+from tsac_lite.config import ConfigError, TrainConfig
+
+
+def _parse_value(hint: Any, text: str) -> Any:
+    """Convert a flag's text to the field's type (int, float, str, bool, optional, tuple of ints)."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        if text.lower() == "none" and type(None) in args:
+            return None
+        (hint,) = [a for a in args if a is not type(None)]
+        return _parse_value(hint, text)
+    if origin is tuple:
+        return tuple(int(x) for x in text.replace(",", " ").split())
+    if hint is bool:
+        if text.lower() in ("1", "true", "yes"):
+            return True
+        if text.lower() in ("0", "false", "no"):
+            return False
+        raise ValueError(f"{text!r} is not a boolean (true/false)")
+    return hint(text)
+
+
+def _add_config_flags(parser: argparse.ArgumentParser, cls: type, prefix: str = "") -> None:
+    docs, hints = config_lib.field_docs(cls), typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        hint = hints[f.name]
+        if dataclasses.is_dataclass(hint):
+            _add_config_flags(parser, hint, prefix + f.name + ".")
+            continue
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        flag = "--" + prefix + f.name.replace("_", "-")
+        parser.add_argument(flag, dest=prefix + f.name, default=None, metavar=_metavar(hint),
+                            help=f"{docs.get(f.name, '')} (default: {default})")
+
+
+def _metavar(hint: Any) -> str:
+    if typing.get_origin(hint) is tuple:
+        return "INTS"
+    name = getattr(hint, "__name__", None)
+    return (name or "VALUE").upper()
+
+
+def _apply_overrides(cfg: Any, values: dict[str, str]) -> Any:
+    """A copy of ``cfg`` with dotted-path overrides given as text; a bad value raises ConfigError naming it."""
+    changes: dict[str, Any] = {}
+    nested: dict[str, dict[str, str]] = {}
+    hints = typing.get_type_hints(type(cfg))
+    for path, text in values.items():
+        head, _, rest = path.partition(".")
+        if rest:
+            nested.setdefault(head, {})[rest] = text
+            continue
+        try:
+            changes[head] = _parse_value(hints[head], text)
+        except ValueError as err:
+            raise ConfigError(f"{head}: cannot read {text!r} as {_metavar(hints[head]).lower()} ({err})") from None
+    for head, sub in nested.items():
+        changes[head] = _apply_overrides(getattr(cfg, head), sub)
+    return dataclasses.replace(cfg, **changes)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m tsac_lite", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    train = sub.add_parser("train", help="train an agent into a run directory (or resume one)",
+                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    where = train.add_mutually_exclusive_group(required=True)
+    where.add_argument("--out", type=Path, help="new run directory")
+    where.add_argument("--resume", type=Path, help="run directory to continue from its last checkpoint")
+    train.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    _add_config_flags(train, TrainConfig)
+
+    video = sub.add_parser("video", help="film a run's policy on every task of its benchmark")
+    video.add_argument("run", type=Path, help="run directory holding checkpoint.pt")
+    video.add_argument("--out", type=Path, default=None, help="mp4 path (default: RUN/rollout.mp4)")
+    video.add_argument("--camera", default="corner", help="Meta-World camera name")
+    video.add_argument("--size", type=int, default=240, help="frame width and height of each task in pixels")
+    video.add_argument("--steps", type=int, default=None, help="frames per task (default: one episode)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "train":
+            return _train(args)
+        return _video(args)
+    except (ConfigError, FileExistsError, FileNotFoundError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+
+
+def _train(args: argparse.Namespace) -> int:
+    from tsac_lite.checkpoint import CONFIG_FILE, load_json
+    from tsac_lite.training import train
+
+    skip = {"out", "resume", "no_progress", "command"}
+    overrides = {k: v for k, v in vars(args).items() if k not in skip and v is not None}
+    if args.resume is not None:
+        saved_path = args.resume / CONFIG_FILE
+        if not saved_path.exists():
+            raise FileNotFoundError(f"cannot resume: {saved_path} does not exist")
+        base = config_lib.from_dict(TrainConfig, load_json(saved_path))
+        cfg = _apply_overrides(base, overrides) if overrides else None
+        out = train(cfg, args.resume, resume=True, progress=not args.no_progress)
+    else:
+        cfg = _apply_overrides(TrainConfig(), overrides)
+        out = train(cfg, args.out, progress=not args.no_progress)
+    print(f"run written to {out}")
+    return 0
+
+
+def _video(args: argparse.Namespace) -> int:
+    from tsac_lite.video import film_run
+
+    path = film_run(args.run, args.out, camera=args.camera, size=args.size, steps=args.steps)
+    print(f"video written to {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,91 @@
+"""Offscreen rollout videos: film a policy on every task of a benchmark and write an mp4 grid with mediapy.
+
+Rendering uses ``MUJOCO_GL`` (``egl`` by default; set it before MuJoCo first renders) with Meta-World's shadows
+and multisampling turned off, about 8x faster in software rendering (environment.md).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from tsac_lite.envs import MultiTaskEnv  # noqa: E402
+
+
+def rollout_frames(agent, benchmark: str, seed: int, *, steps: int | None = None, camera: str = "corner",
+                   size: int = 240, max_episode_steps: int = 500, deterministic: bool = True) -> np.ndarray:
+    """Frames of one rollout per task, shape (T, N, size, size, 3), the first frame the reset state.
+
+    The rollout lasts ``steps`` frames (default: one episode); each task keeps its last frame once its episode
+    has ended.
+    """
+    steps = max_episode_steps if steps is None else steps
+    with MultiTaskEnv(benchmark, seed, max_episode_steps=max_episode_steps, render=True, camera=camera,
+                      width=size, height=size) as env:
+        obs = env.reset()
+        frames = [env.frames()]
+        ended = np.zeros(env.num_tasks, dtype=bool)
+        for _ in range(steps - 1):
+            step = env.step(agent.act(obs, deterministic=deterministic))
+            current = env.frames()
+            current[ended] = frames[-1][ended]
+            frames.append(current)
+            ended |= step.done
+            if ended.all():
+                break
+            obs = step.obs
+            if step.done.any():
+                obs = env.reset(step.done)
+    return np.stack(frames)
+
+
+def tile(frames: np.ndarray, labels: list[str] | None = None, columns: int | None = None) -> np.ndarray:
+    """Arrange per-task frames (T, N, H, W, 3) in a grid (T, rows*H, columns*W, 3), labelled with ``labels``."""
+    t, n, h, w, c = frames.shape
+    columns = columns or int(np.ceil(np.sqrt(n)))
+    rows = int(np.ceil(n / columns))
+    if labels is not None:
+        frames = frames.copy()
+        for i, label in enumerate(labels):
+            frames[:, i, :14] = _label_strip(label, w, frames[0, i, :14])
+    canvas = np.zeros((t, rows * h, columns * w, c), dtype=frames.dtype)
+    for i in range(n):
+        r, col = divmod(i, columns)
+        canvas[:, r * h:(r + 1) * h, col * w:(col + 1) * w] = frames[:, i]
+    return canvas
+
+
+def _label_strip(text: str, width: int, background: np.ndarray) -> np.ndarray:
+    from PIL import Image, ImageDraw
+
+    strip = Image.fromarray((background * 0.4).astype(np.uint8))
+    ImageDraw.Draw(strip).text((3, 1), text, fill=(255, 255, 255))
+    return np.asarray(strip)
+
+
+def write_video(path: str | Path, frames: np.ndarray, fps: int = 30) -> Path:
+    """Write (T, H, W, 3) uint8 frames as an H.264 mp4 with mediapy and imageio-ffmpeg's ffmpeg binary."""
+    import imageio_ffmpeg
+    import mediapy
+
+    mediapy.set_ffmpeg(imageio_ffmpeg.get_ffmpeg_exe())
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    mediapy.write_video(path, frames, fps=fps)
+    return path
+
+
+def film_run(run_dir: str | Path, out: str | Path | None = None, *, camera: str = "corner", size: int = 240,
+             steps: int | None = None, fps: int = 30) -> Path:
+    """Film the policy saved in a run directory on every task of its benchmark; return the mp4's path."""
+    from tsac_lite.training import EVAL_SEED_OFFSET, load_agent
+
+    run_dir = Path(run_dir)
+    agent, cfg, task_names = load_agent(run_dir)
+    frames = rollout_frames(agent, cfg.benchmark, cfg.seed + EVAL_SEED_OFFSET, steps=steps, camera=camera, size=size,
+                            max_episode_steps=cfg.max_episode_steps)
+    return write_video(out or run_dir / "rollout.mp4", tile(frames, task_names), fps=fps)

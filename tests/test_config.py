@@ -1,0 +1,60 @@
+import dataclasses
+
+import pytest
+
+from tsac_lite import config as config_lib
+from tsac_lite.config import ConfigError, SACConfig, TrainConfig
+
+
+@pytest.mark.parametrize("changes, message", [
+    (dict(steps=0), "steps: 0 must be positive"),
+    (dict(steps=-5), "steps: -5 must be positive"),
+    (dict(steps=2.5), "steps: 2.5 must be an int"),
+    (dict(warmup_steps=20_000, steps=20_000), "warmup_steps: 20000 .* shorter than the run"),
+    (dict(warmup_steps=-1), "warmup_steps: -1"),
+    (dict(batch_size_per_task=128, buffer_capacity=1000), "a batch of 128 x 10 tasks = 1280 is larger than the buffer"),
+    (dict(device="gpu"), "device: 'gpu' is not a torch device"),
+    (dict(device="cuda"), "device: 'cuda' asked for CUDA"),
+    (dict(algo="sac2"), "algo: 'sac2' is not one of \\['mtsac'"),
+    (dict(benchmark="MT20"), "benchmark: unknown benchmark 'MT20'; valid: \\['MT10', 'MT50'\\]"),
+    (dict(sampling="stratified"), "sampling: 'stratified' is not one of \\['equal', 'uniform'\\]"),
+    (dict(max_episode_steps=600, checkpoint_every=600), "max_episode_steps: 600 exceeds Meta-World's limit of 500"),
+    (dict(checkpoint_every=750), "checkpoint_every: 750 is not a multiple of max_episode_steps \\(500\\)"),
+    (dict(utd_ratio=0), "utd_ratio: 0 must be a positive number"),
+    (dict(reward_version="v3"), "reward_version: 'v3' is not one of \\['v2', 'v1'\\]"),
+    (dict(sac=SACConfig(gamma=1.0)), "sac.gamma: 1.0 must lie in \\[0, 1\\)"),
+    (dict(sac=SACConfig(hidden_sizes=())), "sac.hidden_sizes"),
+    (dict(sac=SACConfig(actor_lr=-1e-3)), "sac.actor_lr: -0.001 must be a positive number"),
+])
+def test_bad_values_are_named(changes, message):
+    cfg = dataclasses.replace(TrainConfig(), **changes)
+    with pytest.raises(ConfigError, match=message):
+        cfg.validate()
+
+
+def test_defaults_are_valid_and_follow_mtrl():
+    cfg = TrainConfig().validate()
+    assert cfg.sac.hidden_sizes == (400, 400, 400) and cfg.sac.tau == 0.005 and cfg.sac.gamma == 0.99
+    assert cfg.batch_size_per_task == 128 and cfg.sac.actor_lr == 3e-4 and cfg.sac.init_temperature == 1.0
+
+
+def test_dict_round_trip_and_unknown_keys_are_rejected():
+    cfg = TrainConfig(benchmark="reach-v3", sac=SACConfig(hidden_sizes=(64, 64)))
+    back = config_lib.from_dict(TrainConfig, config_lib.to_dict(cfg))
+    assert back == cfg and back.sac.hidden_sizes == (64, 64)
+    data = config_lib.to_dict(cfg)
+    data["sac"]["learning_rate"] = 1e-3
+    with pytest.raises(ConfigError, match="unknown field\\(s\\) \\['learning_rate'\\]"):
+        config_lib.from_dict(TrainConfig, data)
+
+
+def test_every_field_has_a_docstring():
+    for cls in (TrainConfig, SACConfig):
+        docs = config_lib.field_docs(cls)
+        assert set(docs) == {f.name for f in dataclasses.fields(cls)}
+        assert all(len(d) > 10 for d in docs.values())
+
+
+def test_differences_lists_nested_fields():
+    a, b = TrainConfig(), TrainConfig(seed=2, sac=SACConfig(tau=0.01))
+    assert config_lib.differences(a, b) == ["seed: 1 -> 2", "sac.tau: 0.005 -> 0.01"]

@@ -1,0 +1,143 @@
+import json
+
+import numpy as np
+import pytest
+
+from tsac_lite import checkpoint as ckpt_lib
+from tsac_lite import cli, training
+from tsac_lite.config import ConfigError
+from tsac_lite.envs import Step
+from tsac_lite.training import TIMING_COLUMNS, evaluate, train
+
+
+class ScriptedEnv:
+    """Two tasks; task 0 succeeds at step 2 only (then fails again), task 1 never; episodes of 4 steps."""
+
+    num_tasks = 2
+
+    def __init__(self):
+        self.t = np.zeros(2, dtype=int)
+
+    def reset(self, mask=None):
+        mask = np.ones(2, bool) if mask is None else mask
+        self.t[mask] = 0
+        return np.zeros((2, 3), np.float32)
+
+    def step(self, actions):
+        self.t += 1
+        success = np.array([float(self.t[0] == 2), 0.0], np.float32)
+        return Step(obs=np.zeros((2, 3), np.float32), reward=np.ones(2, np.float32), sparse_reward=success,
+                    terminated=np.zeros(2, bool), truncated=self.t >= 4)
+
+
+class ZeroAgent:
+    def act(self, obs, deterministic=False):
+        assert deterministic
+        return np.zeros((len(obs), 4), np.float32)
+
+
+def test_evaluation_counts_success_at_any_step():
+    result = evaluate(ZeroAgent(), ScriptedEnv(), episodes=3)
+    np.testing.assert_array_equal(result["success"], [1.0, 0.0])
+    np.testing.assert_array_equal(result["return"], [4.0, 4.0])
+
+
+def _timeless(rows):
+    return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
+
+
+def test_killed_run_resumes_exactly(tmp_path, tiny, monkeypatch):
+    """An interrupted-and-resumed run writes the same metrics as an uninterrupted one (timing columns aside)."""
+    cfg = tiny(benchmark="MT10", steps=100, warmup_steps=30, eval_every=25, checkpoint_every=40)
+    train(cfg, tmp_path / "whole", progress=False)
+
+    original_append = ckpt_lib.MetricsLog.append
+
+    def append_then_die(self, row):
+        original_append(self, row)
+        if row["env_steps"] == 75:  # after the checkpoint at 40 (and the next at 80 has not happened yet)
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(ckpt_lib.MetricsLog, "append", append_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, tmp_path / "cut", progress=False)
+    monkeypatch.setattr(ckpt_lib.MetricsLog, "append", original_append)
+    assert [int(r["env_steps"]) for r in ckpt_lib.MetricsLog(tmp_path / "cut" / "metrics.csv").rows()] == [25, 50, 75]
+    assert ckpt_lib.load_checkpoint(tmp_path / "cut" / "checkpoint.pt")["step"] == 40
+
+    train(None, tmp_path / "cut", resume=True, progress=False)
+    whole = ckpt_lib.MetricsLog(tmp_path / "whole" / "metrics.csv").rows()
+    cut = ckpt_lib.MetricsLog(tmp_path / "cut" / "metrics.csv").rows()
+    assert [int(r["env_steps"]) for r in cut] == [25, 50, 75, 100]
+    assert _timeless(cut) == _timeless(whole)
+    assert {"eval_success", "eval_success/reach-v3", "eval_success/window-close-v3", "alpha/push-v3",
+            "critic_loss", "train_return", "steps_per_second"} <= set(whole[0])
+    assert whole[0]["critic_loss"] == "" and whole[-1]["critic_loss"] != ""  # no update before the warm-up ends
+
+
+def test_buffer_holds_true_last_observations_and_no_terminal_on_truncation(tmp_path, tiny):
+    cfg = tiny(steps=60, warmup_steps=59, max_episode_steps=20, checkpoint_every=20)
+    train(cfg, tmp_path / "run", progress=False)
+    buf = ckpt_lib.load_checkpoint(tmp_path / "run" / "checkpoint.pt")["buffer"]
+    assert buf["size"] == 60 and not buf["terminal"].any()  # three truncations, none terminal
+    obs, next_obs = buf["obs"][0], buf["next_obs"][0]
+    inside = [t for t in range(59) if (t + 1) % 20]  # next_obs[t] == obs[t+1] within episodes
+    np.testing.assert_array_equal(next_obs[inside], obs[[t + 1 for t in inside]])
+    for t in (19, 39):  # at a truncation the stored next obs is the episode's last, not the reset obs
+        assert np.abs(next_obs[t, :3] - obs[t, :3]).max() < 0.05
+        assert not np.allclose(next_obs[t], obs[t + 1])
+
+
+def test_resume_with_a_different_config_is_an_error(tmp_path, tiny):
+    train(tiny(steps=50, warmup_steps=10, checkpoint_every=20, eval_every=50), tmp_path / "r", progress=False)
+    with pytest.raises(ConfigError, match="seed: 1 -> 2"):
+        train(tiny(steps=50, warmup_steps=10, checkpoint_every=20, eval_every=50, seed=2), tmp_path / "r",
+              resume=True)
+    with pytest.raises(FileExistsError, match="already holds a run"):
+        train(tiny(), tmp_path / "r")
+    # A longer horizon is allowed: it extends the run.
+    train(tiny(steps=60, warmup_steps=10, checkpoint_every=20, eval_every=50), tmp_path / "r", resume=True,
+          progress=False)
+    rows = ckpt_lib.MetricsLog(tmp_path / "r" / "metrics.csv").rows()
+    assert [int(r["env_steps"]) for r in rows] == [50, 60]
+    assert json.loads((tmp_path / "r" / "config.json").read_text())["steps"] == 60
+
+
+def test_cli_trains_and_resumes(tmp_path, capsys):
+    out = tmp_path / "cli"
+    args = ["train", "--benchmark", "reach-v3", "--steps", "40", "--warmup-steps", "20", "--max-episode-steps", "20",
+            "--checkpoint-every", "20", "--eval-every", "40", "--eval-episodes", "1", "--batch-size-per-task", "8",
+            "--sac.hidden-sizes", "16,16", "--out", str(out), "--no-progress"]
+    assert cli.main(args) == 0
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["sac"]["hidden_sizes"] == [16, 16] and saved["steps"] == 40
+    assert len(ckpt_lib.MetricsLog(out / "metrics.csv").rows()) == 1
+    assert cli.main(["train", "--resume", str(out), "--no-progress"]) == 0  # complete: nothing left to do
+    assert cli.main(["train", "--resume", str(out), "--seed", "9"]) == 2
+    assert "seed: 1 -> 9" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--steps", "-3"], "steps: -3 must be positive"),
+    (["--steps", "ten"], "steps: cannot read 'ten' as int"),
+    (["--benchmark", "reach"], "unknown benchmark 'reach'"),
+    (["--device", "tpu"], "device: 'tpu'"),
+    (["--batch-size-per-task", "5000", "--buffer-capacity", "100"], "larger than the buffer"),
+    (["--sac.gamma", "1.5"], "sac.gamma: 1.5"),
+])
+def test_cli_errors_name_the_bad_value(tmp_path, capsys, args, message):
+    assert cli.main(["train", "--out", str(tmp_path / "x"), *args]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()  # nothing is written for a rejected config
+
+
+def test_cli_resume_of_a_missing_run(tmp_path, capsys):
+    assert cli.main(["train", "--resume", str(tmp_path / "none")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+
+
+def test_load_agent_restores_the_policy(tmp_path, tiny):
+    train(tiny(steps=40, warmup_steps=20, checkpoint_every=20, eval_every=40), tmp_path / "r", progress=False)
+    agent, cfg, names = training.load_agent(tmp_path / "r")
+    assert names == ["reach-v3"] and cfg.steps == 40
+    assert agent.act(np.zeros((1, 40), np.float32), deterministic=True).shape == (1, 4)
