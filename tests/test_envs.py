@@ -108,3 +108,20 @@ def test_frames_are_rendered_the_right_way_up():
 def test_bad_render_camera_is_named():
     with pytest.raises(ValueError, match="camera='nope'"):
         MultiTaskEnv("reach-v3", seed=0, render=True, camera="nope")
+
+
+def test_expert_solves_every_mt10_task_and_evaluation_sees_it():
+    from tsac_lite.envs import ScriptedPolicy
+    from tsac_lite.training import evaluate
+
+    with MultiTaskEnv("MT10", seed=0, terminate_on_success=True) as env:
+        result = evaluate(ScriptedPolicy("MT10"), env, episodes=1)
+    np.testing.assert_array_equal(result["success"], np.ones(10))
+
+
+def test_record_episode_shapes():
+    from tsac_lite.envs import RandomPolicy, record_episode
+
+    with MultiTaskEnv("MT10", seed=0, max_episode_steps=7) as env:
+        rec = record_episode(RandomPolicy(), env)
+    assert rec["reward"].shape == rec["sparse_reward"].shape == (7, 10)

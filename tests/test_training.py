@@ -136,8 +136,9 @@ def test_cli_resume_of_a_missing_run(tmp_path, capsys):
     assert "does not exist" in capsys.readouterr().err
 
 
-def test_load_agent_restores_the_policy(tmp_path, tiny):
+def test_load_run_restores_the_policy_and_buffer(tmp_path, tiny):
     train(tiny(steps=40, warmup_steps=20, checkpoint_every=20, eval_every=40), tmp_path / "r", progress=False)
-    agent, cfg, names = training.load_agent(tmp_path / "r")
-    assert names == ["reach-v3"] and cfg.steps == 40
-    assert agent.act(np.zeros((1, 40), np.float32), deterministic=True).shape == (1, 4)
+    run = training.load_run(tmp_path / "r")
+    assert run.task_names == ["reach-v3"] and run.config.steps == 40 and run.step == 40
+    assert len(run.buffer) == 40
+    assert run.agent.act(np.zeros((1, 40), np.float32), deterministic=True).shape == (1, 4)

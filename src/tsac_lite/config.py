@@ -67,7 +67,8 @@ class SACConfig:
         if not 0.0 < self.tau <= 1.0:
             raise ConfigError(f"sac.tau: {self.tau} must lie in (0, 1]")
         if not self.log_std_min < self.log_std_max:
-            raise ConfigError(f"sac.log_std_min ({self.log_std_min}) must be below sac.log_std_max ({self.log_std_max})")
+            raise ConfigError(f"sac.log_std_min ({self.log_std_min}) must be below "
+                              f"sac.log_std_max ({self.log_std_max})")
         if self.grad_clip is not None:
             _positive_float("sac.grad_clip", self.grad_clip)
         if self.target_entropy is not None and not math.isfinite(self.target_entropy):

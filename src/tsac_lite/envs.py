@@ -50,6 +50,24 @@ def task_names(benchmark: str) -> list[str]:
     raise ValueError(f"unknown benchmark {benchmark!r}; valid: {list(BENCHMARKS)} or one v3 task: {all_task_names()}")
 
 
+class ScriptedPolicy:
+    """Meta-World's hand-written expert for each task, behind the ``act(obs, deterministic)`` of an agent.
+
+    It reads the 39 state dims of each row and ignores the one-hot id; useful to see what success looks like.
+    """
+
+    def __init__(self, benchmark: str):
+        import metaworld.policies
+
+        self.policies = [metaworld.policies.ENV_POLICY_MAP[name]() for name in task_names(benchmark)]
+
+    def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*Constant\\(s\\) may be too high.*")
+            actions = [p.get_action(o[:39]) for p, o in zip(self.policies, obs)]
+        return np.clip(np.stack(actions), -1.0, 1.0).astype(np.float32)
+
+
 @dataclass
 class Step:
     """What one step of every task's env gives back (arrays with one row per task)."""
@@ -173,3 +191,27 @@ class MultiTaskEnv:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def record_episode(agent, env: MultiTaskEnv, deterministic: bool = True) -> dict[str, np.ndarray]:
+    """Run one episode of every task with ``agent`` and return its dense and sparse rewards, each (T, N)."""
+    obs = env.reset()
+    dense, sparse = [], []
+    for _ in range(env.max_episode_steps):
+        step = env.step(agent.act(obs, deterministic=deterministic))
+        dense.append(step.reward)
+        sparse.append(step.sparse_reward)
+        obs = step.obs
+        if step.done.all():
+            break
+    return {"reward": np.stack(dense), "sparse_reward": np.stack(sparse)}
+
+
+class RandomPolicy:
+    """Uniform random actions in [-1, 1], behind the ``act`` of an agent (the warm-up's behaviour)."""
+
+    def __init__(self, act_dim: int = 4, seed: int = 0):
+        self.act_dim, self.rng = act_dim, np.random.default_rng(seed)
+
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        return self.rng.uniform(-1.0, 1.0, size=(len(obs), self.act_dim)).astype(np.float32)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import random
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -217,8 +218,9 @@ def _loop(cfg, out, env, eval_env, agent, buffer, rng, log, train_stats, episode
         if done.any():
             episode_stats.add({"train_return": ep_return[done].mean(), "train_success": ep_success[done].mean()})
             if (step % cfg.checkpoint_every == 0 or step == cfg.steps) and done.all():
-                save_checkpoint(out / CHECKPOINT_FILE, _snapshot(step, wall_time + time.perf_counter() - clock, agent,
-                                                                 buffer, rng, env, eval_env, train_stats, episode_stats))
+                elapsed = wall_time + time.perf_counter() - clock
+                save_checkpoint(out / CHECKPOINT_FILE, _snapshot(step, elapsed, agent, buffer, rng, env, eval_env,
+                                                                 train_stats, episode_stats))
                 last_checkpoint = step
             ep_return[done], ep_success[done] = 0.0, False
             obs = env.reset(done)
@@ -237,7 +239,8 @@ def _snapshot(step, wall_time, agent, buffer, rng, env, eval_env, train_stats, e
     """Everything a resume needs, taken while every env sits at an episode boundary, before its reset."""
     return {
         "dims": {"obs_dim": env.obs_dim, "act_dim": env.act_dim, "num_tasks": env.num_tasks},
-        "task_names": env.task_names, "step": step, "wall_time": wall_time, "agent": agent.full_state(), "buffer": buffer.state_dict(),
+        "task_names": env.task_names, "step": step, "wall_time": wall_time, "agent": agent.full_state(),
+        "buffer": buffer.state_dict(),
         "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "env_rng": env.rng_state(),
         "eval_env_rng": eval_env.rng_state(), "train_stats": train_stats.state_dict(),
         "episode_stats": episode_stats.state_dict(),
@@ -259,14 +262,28 @@ def _metrics_row(cfg, task_names, step, agent, evaluation, train_stats, episode_
     return row
 
 
-def load_agent(run_dir: str | Path) -> tuple:
-    """The agent of a run's last checkpoint, its config and task names: ``(agent, cfg, task_names)``."""
+@dataclass
+class LoadedRun:
+    """A run directory's last checkpoint, ready to use: the agent, its config, task names and replay buffer."""
+
+    agent: object
+    config: TrainConfig
+    task_names: list[str]
+    buffer: ReplayBuffer
+    step: int
+
+
+def load_run(run_dir: str | Path) -> LoadedRun:
+    """Rebuild the agent and replay buffer of a run's last checkpoint (to film, evaluate or dissect it)."""
     run_dir = Path(run_dir)
     cfg = config_lib.from_dict(TrainConfig, load_json(run_dir / CONFIG_FILE))
     ckpt_path = run_dir / CHECKPOINT_FILE
     if not ckpt_path.exists():
         raise FileNotFoundError(f"{ckpt_path} does not exist: the run has not reached its first checkpoint")
     ckpt = load_checkpoint(ckpt_path)
-    agent = make_agent(cfg, **ckpt["dims"])
+    dims = ckpt["dims"]
+    agent = make_agent(cfg, **dims)
     agent.load_full_state(ckpt["agent"])
-    return agent, cfg, ckpt["task_names"]
+    buffer = ReplayBuffer(dims["num_tasks"], dims["obs_dim"], dims["act_dim"], cfg.buffer_capacity)
+    buffer.load_state_dict(ckpt["buffer"])
+    return LoadedRun(agent, cfg, ckpt["task_names"], buffer, ckpt["step"])

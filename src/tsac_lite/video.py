@@ -82,10 +82,11 @@ def write_video(path: str | Path, frames: np.ndarray, fps: int = 30) -> Path:
 def film_run(run_dir: str | Path, out: str | Path | None = None, *, camera: str = "corner", size: int = 240,
              steps: int | None = None, fps: int = 30) -> Path:
     """Film the policy saved in a run directory on every task of its benchmark; return the mp4's path."""
-    from tsac_lite.training import EVAL_SEED_OFFSET, load_agent
+    from tsac_lite.training import EVAL_SEED_OFFSET, load_run
 
     run_dir = Path(run_dir)
-    agent, cfg, task_names = load_agent(run_dir)
-    frames = rollout_frames(agent, cfg.benchmark, cfg.seed + EVAL_SEED_OFFSET, steps=steps, camera=camera, size=size,
-                            max_episode_steps=cfg.max_episode_steps)
-    return write_video(out or run_dir / "rollout.mp4", tile(frames, task_names), fps=fps)
+    run = load_run(run_dir)
+    cfg = run.config
+    frames = rollout_frames(run.agent, cfg.benchmark, cfg.seed + EVAL_SEED_OFFSET, steps=steps, camera=camera,
+                            size=size, max_episode_steps=cfg.max_episode_steps)
+    return write_video(out or run_dir / "rollout.mp4", tile(frames, run.task_names), fps=fps)

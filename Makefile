@@ -1,0 +1,46 @@
+# Two commands on a fresh machine (each does its own set-up):
+#   make demo   train on MT10 at a short horizon; leaves the executed notebook, curves and video in runs/demo/
+#   make test   the whole test suite, notebooks included
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed-stamp
+export MUJOCO_GL ?= egl
+
+.PHONY: setup system-deps test demo lint benchmarks clean
+
+# Debian packages for offscreen rendering with EGL (Mesa); installed only where they are missing and apt-get exists.
+system-deps:
+	@if ! ldconfig -p | grep -q 'libEGL.so.1' || ! ldconfig -p | grep -q 'libOpenGL.so.0'; then \
+	  if command -v apt-get >/dev/null; then \
+	    echo "installing EGL/OpenGL libraries for offscreen MuJoCo rendering"; \
+	    apt-get update -qq && apt-get install -y -qq libegl1 libopengl0 libgl1-mesa-dri >/dev/null; \
+	  else echo "warning: libEGL/libOpenGL not found; see environment.md for MUJOCO_GL back-ends"; fi; \
+	fi
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	# torch first and exactly pinned: the CPU wheel (a bare 'torch' pulls a multi-GB CUDA build; environment.md)
+	$(BIN)/pip install -q torch==2.13.0
+	$(BIN)/pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+setup: system-deps $(STAMP)
+
+test: setup
+	$(BIN)/python -m pytest -q
+
+DEMO_NOTEBOOK ?= 01_sac_single_task
+demo: setup
+	mkdir -p runs/demo
+	$(BIN)/papermill notebooks/$(DEMO_NOTEBOOK).ipynb runs/demo/$(DEMO_NOTEBOOK).ipynb \
+	  -p out_dir runs/demo/$(DEMO_NOTEBOOK) --cwd . $(DEMO_ARGS)
+	@echo "executed notebook: runs/demo/$(DEMO_NOTEBOOK).ipynb"
+	@echo "curves and video:  runs/demo/$(DEMO_NOTEBOOK)/curves.png, runs/demo/$(DEMO_NOTEBOOK)/rollout.mp4"
+
+lint: setup
+	$(BIN)/ruff check src tests benchmarks
+
+clean:
+	rm -rf $(VENV) runs

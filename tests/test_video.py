@@ -1,0 +1,33 @@
+import mediapy
+import numpy as np
+
+from tsac_lite.envs import RandomPolicy
+from tsac_lite.video import rollout_frames, tile, write_video
+
+
+def test_rollout_frames_and_mp4_round_trip(tmp_path):
+    frames = rollout_frames(RandomPolicy(), "reach-v3", seed=0, steps=6, size=48, max_episode_steps=20)
+    assert frames.shape == (6, 1, 48, 48, 3) and frames.dtype == np.uint8
+    assert not np.array_equal(frames[0], frames[-1])  # the arm moved
+    grid = tile(np.repeat(frames, 3, axis=1), labels=["a", "b", "c"])
+    assert grid.shape == (6, 96, 96, 3)  # 3 tasks -> 2 x 2 grid, the empty cell black
+    assert grid[:, 48:, 48:].max() == 0
+    path = write_video(tmp_path / "v.mp4", grid, fps=10)
+    import imageio_ffmpeg
+
+    mediapy.set_ffmpeg(imageio_ffmpeg.get_ffmpeg_exe())
+    back = mediapy.read_video(path)
+    assert back.shape == (6, 96, 96, 3)
+
+
+def test_rollout_stops_when_every_episode_ended():
+    frames = rollout_frames(RandomPolicy(), "reach-v3", seed=0, steps=50, size=32, max_episode_steps=5)
+    assert len(frames) == 6  # the reset frame and five steps
+
+
+def test_tile_places_tasks_row_by_row():
+    frames = np.zeros((1, 4, 2, 2, 3), np.uint8)
+    for i in range(4):
+        frames[:, i] = i + 1
+    grid = tile(frames, columns=2)
+    assert grid[0, 0, 0, 0] == 1 and grid[0, 0, 2, 0] == 2 and grid[0, 2, 0, 0] == 3 and grid[0, 2, 2, 0] == 4
