@@ -46,9 +46,10 @@ def _timeless(rows):
     return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
 
 
-def test_killed_run_resumes_exactly(tmp_path, tiny, monkeypatch):
+@pytest.mark.parametrize("algo", ["mtsac", "tsac"])
+def test_killed_run_resumes_exactly(tmp_path, tiny, monkeypatch, algo):
     """An interrupted-and-resumed run writes the same metrics as an uninterrupted one (timing columns aside)."""
-    cfg = tiny(benchmark="MT10", steps=100, warmup_steps=30, eval_every=25, checkpoint_every=40)
+    cfg = tiny(algo=algo, benchmark="MT10", steps=100, warmup_steps=30, eval_every=25, checkpoint_every=40)
     train(cfg, tmp_path / "whole", progress=False)
 
     original_append = ckpt_lib.MetricsLog.append
@@ -70,7 +71,8 @@ def test_killed_run_resumes_exactly(tmp_path, tiny, monkeypatch):
     cut = ckpt_lib.MetricsLog(tmp_path / "cut" / "metrics.csv").rows()
     assert [int(r["env_steps"]) for r in cut] == [25, 50, 75, 100]
     assert _timeless(cut) == _timeless(whole)
-    assert {"eval_success", "eval_success/reach-v3", "eval_success/window-close-v3", "alpha/push-v3",
+    temperature = {"mtsac": "alpha/push-v3", "tsac": "alpha_acp/push-v3"}[algo]
+    assert {"eval_success", "eval_success/reach-v3", "eval_success/window-close-v3", temperature,
             "critic_loss", "train_return", "steps_per_second"} <= set(whole[0])
     assert whole[0]["critic_loss"] == "" and whole[-1]["critic_loss"] != ""  # no update before the warm-up ends
 

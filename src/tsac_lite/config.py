@@ -76,6 +76,62 @@ class SACConfig:
         return self
 
 
+EDITING_FUNCTIONS = ("sp_dominated", "acp_dominated", "equal", "softclip")
+DISTANCES = ("hinge", "l2")
+LAMBDA_DATA = ("rollout", "batch")
+ENTROPY_TERMS = ("both", "sp", "acp", "none")
+
+
+@dataclass
+class TSACConfig:
+    """Task-Specific Action Correction: the action correction policy, the sparse critic and the Lagrange multiplier.
+
+    Where the paper is silent the default is our choice, and the docstring says so.
+    """
+
+    editing: str = "sp_dominated"
+    """Editing function h (Eq. 10 and the ablation): 'sp_dominated' clip(2 a_hat + delta) (the paper's), 'acp_dominated'
+    clip(a_hat + 2 delta), 'equal' clip(a_hat + delta), 'softclip' A tanh((2 a_hat + delta) / A)."""
+    distance: str = "hinge"
+    """Distance d(a, a_hat) in the ACP loss: 'hinge' max(0, Q(s, a_hat) - Q(s, a)) (Eq. 11) or 'l2' ||a - a_hat||^2."""
+    budget: float = -0.5
+    """Per-step virtual expected budget c of Eq. 5 (our choice; the paper gives none). With R_s in {0, 1} the constraint
+    mean(R_s) + c >= 0 binds only for c < 0: -c is the target mean sparse reward per step, so it must lie in [-1, 0]."""
+    lambda_init: float = 1.0
+    """Initial Lagrange multiplier lambda (>= 0; our choice)."""
+    lambda_lr: float = 1e-4
+    """Step size of lambda <- max(0, lambda - lr (mean(R_s) + c)) (Eq. 8b, Eq. 12; our choice)."""
+    lambda_data: str = "rollout"
+    """Data for Eq. 12: 'rollout' (the sparse rewards of the latest rollout step, as the text says) or 'batch' (the
+    training mini-batch, as Algorithm 1 says)."""
+    entropy_in_targets: str = "both"
+    """Entropy terms in the dense critic's TD target of the composed policy: 'both' alpha_sp log pi_sp + alpha_acp
+    log pi_acp (our choice, SAC's soft value), 'sp', 'acp' or 'none' (SEditor). The sparse critic never has one."""
+    sp_target_entropy: float | None = None
+    """Entropy target of the SP temperatures; None means -|A|."""
+    acp_target_entropy: float | None = None
+    """Entropy target of the ACP temperatures; None means -|A|."""
+
+    def validate(self) -> TSACConfig:
+        """Raise :class:`ConfigError` on the first invalid field; return self."""
+        _one_of("tsac.editing", self.editing, list(EDITING_FUNCTIONS))
+        _one_of("tsac.distance", self.distance, list(DISTANCES))
+        _one_of("tsac.lambda_data", self.lambda_data, list(LAMBDA_DATA))
+        _one_of("tsac.entropy_in_targets", self.entropy_in_targets, list(ENTROPY_TERMS))
+        if not isinstance(self.budget, (int, float)) or not -1.0 <= self.budget <= 0.0:
+            raise ConfigError(f"tsac.budget: {self.budget!r} must lie in [-1, 0] (-c is the target mean sparse reward "
+                              "per step, and sparse rewards lie in {0, 1})")
+        lam = self.lambda_init
+        if not isinstance(lam, (int, float)) or not math.isfinite(lam) or lam < 0:
+            raise ConfigError(f"tsac.lambda_init: {self.lambda_init!r} must be a finite number >= 0")
+        _positive_float("tsac.lambda_lr", self.lambda_lr)
+        for name in ("sp_target_entropy", "acp_target_entropy"):
+            value = getattr(self, name)
+            if value is not None and not math.isfinite(value):
+                raise ConfigError(f"tsac.{name}: {value} must be finite or None")
+        return self
+
+
 @dataclass
 class TrainConfig:
     """One training run: benchmark, horizon, data collection, evaluation and checkpoints."""
@@ -116,6 +172,8 @@ class TrainConfig:
     """Steps per task between checkpoints; must be a multiple of max_episode_steps (episode boundaries)."""
     sac: SACConfig = field(default_factory=SACConfig)
     """Soft Actor-Critic settings shared by every algorithm."""
+    tsac: TSACConfig = field(default_factory=TSACConfig)
+    """TSAC's own settings (used by the 'tsac' algorithms only)."""
 
     def validate(self) -> TrainConfig:
         """Raise :class:`ConfigError` on the first invalid field; return self when all are valid."""
@@ -158,6 +216,7 @@ class TrainConfig:
                               f"({self.max_episode_steps}); checkpoints are taken at episode boundaries")
         check_device(self.device)
         self.sac.validate()
+        self.tsac.validate()
         return self
 
 

@@ -68,6 +68,14 @@ def tanh_log_det(u: torch.Tensor) -> torch.Tensor:
     return 2.0 * (_LOG_2 - u - F.softplus(-2.0 * u))
 
 
+def squashed_sample(mean: torch.Tensor, log_std: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """a = tanh(mean + std * eps), eps ~ N(0, I), and log pi(a) = log N(u; mean, std) - sum log(1 - tanh(u)^2)."""
+    eps = torch.randn_like(mean)
+    u = mean + log_std.exp() * eps
+    log_prob = (-0.5 * eps.pow(2) - log_std - _HALF_LOG_2PI - tanh_log_det(u)).sum(-1)
+    return torch.tanh(u), log_prob
+
+
 class SquashedGaussianActor(nn.Module):
     """pi(a | x) = tanh(u), u ~ N(mu(x), sigma(x)^2): actions in (-1, 1), reparameterised.
 
@@ -88,11 +96,7 @@ class SquashedGaussianActor(nn.Module):
 
     def sample(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """A reparameterised action and its log-density log pi(a | x), shapes (B, act_dim) and (B,)."""
-        mean, log_std = self(x)
-        eps = torch.randn_like(mean)
-        u = mean + log_std.exp() * eps
-        log_prob = (-0.5 * eps.pow(2) - log_std - _HALF_LOG_2PI - tanh_log_det(u)).sum(-1)
-        return torch.tanh(u), log_prob
+        return squashed_sample(*self(x))
 
     def deterministic(self, x: torch.Tensor) -> torch.Tensor:
         """The evaluation action tanh(mu(x))."""

@@ -20,6 +20,11 @@ from tsac_lite.networks import Critic, SquashedGaussianActor, soft_update
 from tsac_lite.replay import Batch
 
 
+def td_target(reward: torch.Tensor, terminal: torch.Tensor, next_value: torch.Tensor, gamma: float) -> torch.Tensor:
+    """Eq. (7), the TD backup: y = r + gamma (1 - terminal) V(s'). A time-limit truncation has terminal = 0."""
+    return reward + gamma * (1.0 - terminal) * next_value
+
+
 def soft_td_target(reward: torch.Tensor, terminal: torch.Tensor, next_q: torch.Tensor, next_log_prob: torch.Tensor,
                    alpha: torch.Tensor, gamma: float) -> torch.Tensor:
     """Eq. (7) with SAC's soft value: y = r + gamma (1 - terminal) (Q'(s', a') - alpha log pi(a' | s')).
@@ -27,7 +32,7 @@ def soft_td_target(reward: torch.Tensor, terminal: torch.Tensor, next_q: torch.T
     ``next_q`` is the target critic at a' ~ pi(. | s') (the min over the twins), ``alpha`` the temperature of each
     transition's task. A time-limit truncation has terminal = 0 and is bootstrapped.
     """
-    return reward + gamma * (1.0 - terminal) * (next_q - alpha * next_log_prob)
+    return td_target(reward, terminal, next_q - alpha * next_log_prob, gamma)
 
 
 def critic_loss(q: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -68,75 +73,45 @@ def apply_gradients(optimizer: torch.optim.Optimizer, loss: torch.Tensor, params
     optimizer.step()
 
 
-class MTSAC(nn.Module):
-    """Multi-task SAC: one actor and twin critics shared by all tasks (they read the one-hot id in the state) and a
-    temperature per task (the "disentangled alphas" of the paper's baselines)."""
+class Agent(nn.Module):
+    """What the training loop needs of every algorithm: act, observe the rollout, update on a batch, checkpoint.
 
-    metric_names = ("critic_loss", "actor_loss", "temperature_loss", "q", "entropy", "alpha")
-    """Keys of the dict that ``update`` returns (the training columns of metrics.csv)."""
+    Subclasses set ``metric_names`` (the keys ``update`` returns), fill ``self.optimizers`` and implement ``policy``
+    and ``update``.
+    """
 
-    def __init__(self, obs_dim: int, act_dim: int, num_tasks: int, cfg: SACConfig,
-                 device: torch.device | str = "cpu"):
+    metric_names: tuple[str, ...] = ()
+
+    def __init__(self, cfg: SACConfig, device: torch.device | str):
         super().__init__()
-        self.cfg, self.num_tasks, self.act_dim = cfg, num_tasks, act_dim
-        self.target_entropy = float(-act_dim if cfg.target_entropy is None else cfg.target_entropy)
-        self.actor = SquashedGaussianActor(obs_dim, act_dim, cfg.hidden_sizes, cfg.log_std_min, cfg.log_std_max)
-        self.critic = Critic(obs_dim, act_dim, cfg.hidden_sizes, members=2)
-        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.log_alpha = nn.Parameter(torch.full((num_tasks,), math.log(cfg.init_temperature)))
-        self.to(device)
-        self.device = torch.device(device)
-        self.actor_opt = self._adam(self.actor.parameters(), cfg.actor_lr)
-        self.critic_opt = self._adam(self.critic.parameters(), cfg.critic_lr)
-        self.alpha_opt = self._adam([self.log_alpha], cfg.alpha_lr)
+        self.cfg, self.device = cfg, torch.device(device)
+        self.optimizers: dict[str, torch.optim.Optimizer] = {}
 
     def _adam(self, params: Iterable[torch.Tensor], lr: float) -> torch.optim.Adam:
         return torch.optim.Adam(params, lr=lr, eps=self.cfg.adam_eps)
 
-    @property
-    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
-        return {"actor": self.actor_opt, "critic": self.critic_opt, "alpha": self.alpha_opt}
+    def policy(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
+        """The executed action for a batch of observations."""
+        raise NotImplementedError
 
     @torch.inference_mode()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        """Actions for a (N, obs_dim) array of observations: sampled, or tanh(mean) for evaluation."""
+        """Actions for a (N, obs_dim) array of observations: sampled, or the deterministic evaluation action."""
         x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
-        action = self.actor.deterministic(x) if deterministic else self.actor.sample(x)[0]
-        return action.cpu().numpy()
+        return self.policy(x, deterministic).cpu().numpy()
+
+    def observe(self, sparse_reward: np.ndarray) -> None:
+        """Called with the sparse rewards of each rollout step taken by the policy; MT-SAC does not use them."""
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
-        """One gradient step on critic, actor and temperatures, then the target critic; returns 0-d metrics."""
-        cfg, b = self.cfg, batch.to(self.device)
-        alpha = self.log_alpha.detach().exp()[b.task]
-
-        with torch.no_grad():
-            next_action, next_log_prob = self.actor.sample(b.next_obs)
-            next_q = self.critic_target(b.next_obs, next_action).min(0).values
-            target = soft_td_target(b.reward * cfg.reward_scale, b.terminal, next_q, next_log_prob, alpha, cfg.gamma)
-        q = self.critic(b.obs, b.action)
-        loss_q = critic_loss(q, target)
-        apply_gradients(self.critic_opt, loss_q, list(self.critic.parameters()), cfg.grad_clip)
-
-        action, log_prob = self.actor.sample(b.obs)
-        q_pi = self.critic(b.obs, action).min(0).values
-        loss_pi = actor_loss(q_pi, log_prob, alpha)
-        apply_gradients(self.actor_opt, loss_pi, list(self.actor.parameters()), cfg.grad_clip)
-
-        loss_alpha = temperature_loss(self.log_alpha[b.task], log_prob, self.target_entropy)
-        apply_gradients(self.alpha_opt, loss_alpha, [self.log_alpha])
-
-        soft_update(self.critic_target, self.critic, cfg.tau)
-        return {
-            "critic_loss": loss_q.detach(), "actor_loss": loss_pi.detach(), "temperature_loss": loss_alpha.detach(),
-            "q": q.detach().mean(), "entropy": -log_prob.detach().mean(), "alpha": alpha.mean(),
-        }
+        raise NotImplementedError
 
     def temperatures(self) -> dict[str, np.ndarray]:
-        """Current temperatures per task (one set for MT-SAC)."""
-        return {"alpha": self.log_alpha.detach().exp().cpu().numpy()}
+        """Each set of per-task temperatures by name (metrics.csv gets a column per task and set)."""
+        raise NotImplementedError
 
     def full_state(self) -> dict:
-        """Networks, temperatures and optimiser states, for a checkpoint."""
+        """Networks, temperatures, multipliers and optimiser states, for a checkpoint."""
         return {"modules": self.state_dict(), "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()}}
 
     def load_full_state(self, state: dict) -> None:
@@ -145,3 +120,62 @@ class MTSAC(nn.Module):
             # Optimisers adopt the given tensors (Adam's step counters included): copy, so that two agents never
             # share state.
             o.load_state_dict(copy.deepcopy(state["optimizers"][k]))
+
+
+def make_temperatures(num_tasks: int, init_temperature: float) -> nn.Parameter:
+    """One log-temperature per task ("disentangled alphas"), all starting at ``init_temperature``."""
+    return nn.Parameter(torch.full((num_tasks,), math.log(init_temperature)))
+
+
+class MTSAC(Agent):
+    """Multi-task SAC: one actor and twin critics shared by all tasks (they read the one-hot id in the state) and a
+    temperature per task (the "disentangled alphas" of the paper's baselines)."""
+
+    metric_names = ("critic_loss", "actor_loss", "temperature_loss", "q", "entropy", "alpha")
+
+    def __init__(self, obs_dim: int, act_dim: int, num_tasks: int, cfg: SACConfig,
+                 device: torch.device | str = "cpu"):
+        super().__init__(cfg, device)
+        self.num_tasks, self.act_dim = num_tasks, act_dim
+        self.target_entropy = float(-act_dim if cfg.target_entropy is None else cfg.target_entropy)
+        self.actor = SquashedGaussianActor(obs_dim, act_dim, cfg.hidden_sizes, cfg.log_std_min, cfg.log_std_max)
+        self.critic = Critic(obs_dim, act_dim, cfg.hidden_sizes, members=2)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.log_alpha = make_temperatures(num_tasks, cfg.init_temperature)
+        self.to(self.device)
+        self.optimizers = {"actor": self._adam(self.actor.parameters(), cfg.actor_lr),
+                           "critic": self._adam(self.critic.parameters(), cfg.critic_lr),
+                           "alpha": self._adam([self.log_alpha], cfg.alpha_lr)}
+
+    def policy(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
+        return self.actor.deterministic(obs) if deterministic else self.actor.sample(obs)[0]
+
+    def update(self, batch: Batch) -> dict[str, torch.Tensor]:
+        """One gradient step on critic, actor and temperatures, then the target critic; returns 0-d metrics."""
+        cfg, b, opt = self.cfg, batch.to(self.device), self.optimizers
+        alpha = self.log_alpha.detach().exp()[b.task]
+
+        with torch.no_grad():
+            next_action, next_log_prob = self.actor.sample(b.next_obs)
+            next_q = self.critic_target(b.next_obs, next_action).min(0).values
+            target = soft_td_target(b.reward * cfg.reward_scale, b.terminal, next_q, next_log_prob, alpha, cfg.gamma)
+        q = self.critic(b.obs, b.action)
+        loss_q = critic_loss(q, target)
+        apply_gradients(opt["critic"], loss_q, list(self.critic.parameters()), cfg.grad_clip)
+
+        action, log_prob = self.actor.sample(b.obs)
+        q_pi = self.critic(b.obs, action).min(0).values
+        loss_pi = actor_loss(q_pi, log_prob, alpha)
+        apply_gradients(opt["actor"], loss_pi, list(self.actor.parameters()), cfg.grad_clip)
+
+        loss_alpha = temperature_loss(self.log_alpha[b.task], log_prob, self.target_entropy)
+        apply_gradients(opt["alpha"], loss_alpha, [self.log_alpha])
+
+        soft_update(self.critic_target, self.critic, cfg.tau)
+        return {
+            "critic_loss": loss_q.detach(), "actor_loss": loss_pi.detach(), "temperature_loss": loss_alpha.detach(),
+            "q": q.detach().mean(), "entropy": -log_prob.detach().mean(), "alpha": alpha.mean(),
+        }
+
+    def temperatures(self) -> dict[str, np.ndarray]:
+        return {"alpha": self.log_alpha.detach().exp().cpu().numpy()}

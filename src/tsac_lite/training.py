@@ -190,6 +190,8 @@ def _loop(cfg, out, env, eval_env, agent, buffer, rng, log, train_stats, episode
         else:
             action = agent.act(obs)
         result = env.step(action)
+        if step >= cfg.warmup_steps:
+            agent.observe(result.sparse_reward)
         buffer.add(obs, action, result.reward, result.sparse_reward, result.obs, result.terminated)
         ep_return += result.reward
         ep_success |= result.sparse_reward > 0

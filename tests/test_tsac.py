@@ -1,0 +1,272 @@
+import dataclasses
+
+import pytest
+import torch
+
+from tsac_lite import editing
+from tsac_lite.config import ConfigError, SACConfig, TrainConfig, TSACConfig
+from tsac_lite.lagrangian import LagrangeMultiplier, lagrange_gradient
+from tsac_lite.replay import Batch
+from tsac_lite.tsac import DENSE, SPARSE, TSAC, acp_loss, sp_loss
+
+A_HAT = torch.tensor([0.6, -0.2, 0.1, -0.9])
+DELTA = torch.tensor([-0.5, 0.9, 0.3, -0.4])
+
+
+# ---------------------------------------------------------------- editing functions (Eq. 10 and the ablation)
+
+def test_sp_dominated_by_hand():
+    # 2 a_hat + delta = [0.7, 0.5, 0.5, -2.2] -> clip to [-1, 1]
+    torch.testing.assert_close(editing.sp_dominated(A_HAT, DELTA), torch.tensor([0.7, 0.5, 0.5, -1.0]))
+
+
+def test_acp_dominated_by_hand():
+    # a_hat + 2 delta = [-0.4, 1.6, 0.7, -1.7]
+    torch.testing.assert_close(editing.acp_dominated(A_HAT, DELTA), torch.tensor([-0.4, 1.0, 0.7, -1.0]))
+
+
+def test_equal_by_hand():
+    # a_hat + delta = [0.1, 0.7, 0.4, -1.3]
+    torch.testing.assert_close(editing.equal(A_HAT, DELTA), torch.tensor([0.1, 0.7, 0.4, -1.0]))
+
+
+def test_softclip_by_hand_and_smooth():
+    x = torch.tensor([0.7, 0.5, 0.5, -2.2])
+    expected = torch.tensor([0.604368, 0.462117, 0.462117, -0.975743])  # tanh of x, computed separately
+    torch.testing.assert_close(editing.softclip(A_HAT, DELTA), expected, atol=1e-6, rtol=0)
+    torch.testing.assert_close(editing.softclip(A_HAT, DELTA, bound=2.0), 2.0 * torch.tanh(x / 2.0))
+    a_hat = torch.tensor([0.9], requires_grad=True)
+    editing.softclip(a_hat, torch.tensor([0.9])).sum().backward()
+    assert a_hat.grad.item() > 0  # unlike the hard clip, gradient survives beyond the box
+    a_hat2 = torch.tensor([0.9], requires_grad=True)
+    editing.sp_dominated(a_hat2, torch.tensor([0.9])).sum().backward()
+    assert a_hat2.grad.item() == 0
+
+
+@pytest.mark.parametrize("name", list(editing.EDITING_FUNCTIONS))
+def test_every_editing_function_stays_in_bounds(name):
+    g = torch.Generator().manual_seed(0)
+    a_hat, delta = torch.rand(1000, 4, generator=g) * 2 - 1, torch.rand(1000, 4, generator=g) * 2 - 1
+    for bound in (1.0, 0.5):
+        out = editing.EDITING_FUNCTIONS[name](a_hat * bound, delta * bound, bound)
+        assert out.abs().max() <= bound
+
+
+# ---------------------------------------------------------------- distances (Eq. 11)
+
+def test_hinge_zero_and_nonzero_and_no_gradient_to_q_hat():
+    q_hat = torch.tensor([5.0, 2.0, 3.0], requires_grad=True)
+    q_edit = torch.tensor([4.0, 2.5, 3.0], requires_grad=True)
+    d = editing.hinge_distance(q_hat, q_edit)
+    torch.testing.assert_close(d, torch.tensor([1.0, 0.0, 0.0]))
+    d.sum().backward()
+    assert q_hat.grad is None
+    torch.testing.assert_close(q_edit.grad, torch.tensor([-1.0, 0.0, 0.0]))
+
+
+def test_l2_distance_by_hand():
+    a, a_hat = torch.tensor([[0.5, -0.5]], requires_grad=True), torch.tensor([[0.0, 0.5]], requires_grad=True)
+    d = editing.l2_distance(a, a_hat)
+    assert d.item() == pytest.approx(0.25 + 1.0)
+    d.sum().backward()
+    assert a_hat.grad is None
+
+
+# ---------------------------------------------------------------- Lagrange multiplier (Eq. 8b, 12)
+
+def test_lagrange_gradient_is_mean_sparse_reward_plus_budget():
+    assert lagrange_gradient(torch.tensor([1.0, 0.0, 0.0, 1.0]), budget=-0.3).item() == pytest.approx(0.2)
+
+
+def test_lambda_grows_while_the_budget_is_missed_and_shrinks_to_zero_when_met():
+    lam = LagrangeMultiplier(init=1.0, lr=0.1, budget=-0.5)
+    grad = lam.step(torch.zeros(10))  # success 0 < 0.5: Lambda = -0.5
+    assert grad.item() == pytest.approx(-0.5) and lam.value.item() == pytest.approx(1.05)
+    lam.step(torch.ones(10))  # success 1 > 0.5: Lambda = +0.5
+    assert lam.value.item() == pytest.approx(1.0)
+    for _ in range(100):
+        lam.step(torch.ones(10))
+    assert lam.value.item() == 0.0  # projected onto lambda >= 0
+    assert "value" in dict(lam.named_buffers())
+
+
+def test_tsac_config_errors():
+    for changes, message in [(dict(editing="mult"), "tsac.editing: 'mult' is not one of"),
+                             (dict(budget=0.5), "tsac.budget: 0.5 must lie in \\[-1, 0\\]"),
+                             (dict(lambda_init=-1.0), "tsac.lambda_init: -1.0"),
+                             (dict(lambda_data="episode"), "tsac.lambda_data: 'episode'"),
+                             (dict(entropy_in_targets="all"), "tsac.entropy_in_targets: 'all'")]:
+        cfg = TrainConfig(algo="tsac", tsac=dataclasses.replace(TSACConfig(), **changes))
+        with pytest.raises(ConfigError, match=message):
+            cfg.validate()
+
+
+# ---------------------------------------------------------------- losses (Eq. 9a, 9b) by hand
+
+def test_sp_loss_by_hand():
+    loss = sp_loss(torch.tensor([2.0, 4.0]), torch.tensor([-1.0, 1.0]), torch.tensor([0.5, 0.5]))
+    assert loss.item() == pytest.approx(((-0.5 - 2.0) + (0.5 - 4.0)) / 2)
+
+
+def test_acp_loss_by_hand():
+    # mean(alpha_acp log pi_acp + d - lambda Q_s)
+    loss = acp_loss(distance=torch.tensor([1.0, 0.0]), q_sparse_edit=torch.tensor([3.0, 5.0]),
+                    lam=torch.tensor(2.0), log_prob_acp=torch.tensor([-2.0, 0.5]), alpha_acp=torch.tensor([0.1, 0.1]))
+    assert loss.item() == pytest.approx(((-0.2 + 1.0 - 6.0) + (0.05 + 0.0 - 10.0)) / 2)
+
+
+# ---------------------------------------------------------------- the agent
+
+def tsac_agent(**tsac):
+    torch.manual_seed(0)
+    return TSAC(8, 4, 2, SACConfig(hidden_sizes=(16, 16)), TSACConfig(**tsac))
+
+
+def batch(n=12, seed=0) -> Batch:
+    g = torch.Generator().manual_seed(seed)
+    return Batch(obs=torch.randn(n, 8, generator=g), action=torch.rand(n, 4, generator=g) * 2 - 1,
+                 reward=torch.rand(n, generator=g) * 10, sparse_reward=(torch.arange(n) % 3 == 0).float(),
+                 next_obs=torch.randn(n, 8, generator=g), terminal=(torch.arange(n) == 5).float(),
+                 task=torch.arange(n) % 2)
+
+
+@pytest.mark.parametrize("terms", ["none", "sp", "acp", "both"])
+def test_critic_targets_recomputed_independently(terms):
+    """Eq. 7 for both critics: y_s = r_s + gamma (1 - d) min Q_s', y = r + gamma (1 - d) (min Q' - entropy)."""
+    agent, b = tsac_agent(entropy_in_targets=terms), batch()
+    torch.manual_seed(3)
+    target = agent.critic_targets(b)
+    torch.manual_seed(3)
+    with torch.no_grad():
+        a_hat, lp_sp = agent.sp.sample(b.next_obs)
+        delta, lp_acp = agent.acp.sample(torch.cat([b.next_obs, a_hat], -1))
+        a = torch.clamp(2 * a_hat + delta, -1, 1)
+        qs = agent.critic_target(b.next_obs, a)
+        alpha_sp, alpha_acp = agent.log_alpha_sp.exp()[b.task], agent.log_alpha_acp.exp()[b.task]
+        entropy = {"none": 0.0, "sp": alpha_sp * lp_sp, "acp": alpha_acp * lp_acp,
+                   "both": alpha_sp * lp_sp + alpha_acp * lp_acp}[terms]
+        y = b.reward + 0.99 * (1 - b.terminal) * (torch.minimum(qs[0], qs[1]) - entropy)
+        y_s = b.sparse_reward + 0.99 * (1 - b.terminal) * torch.minimum(qs[2], qs[3])
+    torch.testing.assert_close(target, torch.stack([y, y, y_s, y_s]))
+    assert target[2, 5] == b.sparse_reward[5]  # terminal: no bootstrap
+
+
+def _reach(loss, params):
+    grads = torch.autograd.grad(loss, list(params), allow_unused=True, retain_graph=True)
+    return any(g is not None and g.abs().sum() > 0 for g in grads)
+
+
+def test_gradient_paths_of_the_policy_losses():
+    agent, b = tsac_agent(), batch()
+    losses = agent.policy_losses(b)
+    # SP loss: phi only; ACP loss: psi only.
+    assert _reach(losses["sp_loss"], agent.sp.parameters())
+    assert not _reach(losses["sp_loss"], agent.acp.parameters())
+    assert _reach(losses["acp_loss"], agent.acp.parameters())
+    assert not _reach(losses["acp_loss"], agent.sp.parameters())
+    # Neither reaches the temperatures or lambda.
+    assert not _reach(losses["sp_loss"] + losses["acp_loss"], [agent.log_alpha_sp, agent.log_alpha_acp])
+
+
+def test_sp_gradient_also_flows_through_the_acp_input():
+    """The SP gradient must include the path a_hat -> ACP input -> delta -> a (Fig. 5), psi being frozen."""
+    agent, b = tsac_agent(editing="equal"), batch()
+    params = list(agent.sp.parameters())
+    torch.manual_seed(5)
+    g_lib = torch.autograd.grad(agent.policy_losses(b)["sp_loss"], params)
+
+    def manual(cut_acp_input: bool):
+        torch.manual_seed(5)
+        a_hat, lp = agent.sp.sample(b.obs)
+        inp = a_hat.detach() if cut_acp_input else a_hat
+        mean, log_std = agent.acp(torch.cat([b.obs, inp], -1))
+        eps = torch.randn_like(mean)
+        delta = torch.tanh(mean + log_std.exp() * eps)
+        a = torch.clamp(a_hat + delta, -1, 1)
+        q = agent.critic(b.obs, a)[DENSE].min(0).values
+        alpha = agent.log_alpha_sp.exp()[b.task].detach()
+        return torch.autograd.grad((alpha * lp - q).mean(), params)
+
+    with_path, without_path = manual(False), manual(True)
+    for g, w in zip(g_lib, with_path):
+        torch.testing.assert_close(g, w, rtol=1e-4, atol=1e-6)
+    assert any(not torch.allclose(w, c) for w, c in zip(with_path, without_path))
+
+
+def test_critic_losses_reach_no_policy():
+    agent, b = tsac_agent(), batch()
+    target = agent.critic_targets(b)
+    q = agent.critic(b.obs, b.action)
+    from tsac_lite.sac import critic_loss
+
+    loss = critic_loss(q[DENSE], target[DENSE]) + critic_loss(q[SPARSE], target[SPARSE])
+    assert _reach(loss, agent.critic.parameters())
+    assert not _reach(loss, list(agent.sp.parameters()) + list(agent.acp.parameters()))
+
+
+def test_hinge_q_hat_carries_no_gradient_inside_the_acp_loss():
+    """Moving Q(s, a_hat) must not be a way for the ACP to lower its loss: the gradient of the ACP loss equals the
+    one computed with Q(s, a_hat) as a plain number."""
+    agent, b = tsac_agent(), batch()
+    params = list(agent.acp.parameters())
+    torch.manual_seed(2)
+    g_lib = torch.autograd.grad(agent.policy_losses(b)["acp_loss"], params)
+    torch.manual_seed(2)
+    a_hat, _ = agent.sp.sample(b.obs)
+    torch.randn_like(a_hat)  # the noise of the SP branch's (frozen) ACP draw, which comes next in policy_losses
+    a_hat = a_hat.detach()
+    delta, lp = agent.acp.sample(torch.cat([b.obs, a_hat], -1))
+    a = torch.clamp(2 * a_hat + delta, -1, 1)
+    q = agent.critic(b.obs, a)
+    q_edit, q_s = q[DENSE].min(0).values, q[SPARSE].min(0).values
+    q_hat = agent.critic(b.obs, a_hat)[DENSE].min(0).values.detach().numpy()
+    d = torch.relu(torch.as_tensor(q_hat) - q_edit)
+    alpha = agent.log_alpha_acp.exp()[b.task].detach()
+    manual = (alpha * lp + d - agent.lagrange.value * q_s).mean()
+    for g, m in zip(g_lib, torch.autograd.grad(manual, params)):
+        torch.testing.assert_close(g, m, rtol=1e-4, atol=1e-6)
+
+
+def test_update_batch_mode_moves_lambda_by_eq12_and_both_temperature_sets():
+    agent = tsac_agent(lambda_data="batch", lambda_lr=0.1, budget=-0.5)
+    b = batch()
+    before = {k: v.copy() for k, v in agent.temperatures().items()}
+    metrics = agent.update(b)
+    expected_grad = b.sparse_reward.mean().item() - 0.5
+    assert metrics["lagrange_gradient"].item() == pytest.approx(expected_grad)
+    assert agent.lagrange.value.item() == pytest.approx(1.0 - 0.1 * expected_grad)
+    assert set(metrics) == set(agent.metric_names)
+    after = agent.temperatures()
+    assert set(after) == {"alpha_sp", "alpha_acp"}
+    assert all((after[k] != before[k]).all() for k in after)
+    agent.observe(torch.ones(2).numpy())  # batch mode: the rollout does not move lambda
+    assert agent.lagrange.value.item() == pytest.approx(1.0 - 0.1 * expected_grad)
+
+
+def test_rollout_mode_moves_lambda_in_observe():
+    agent = tsac_agent(lambda_data="rollout", lambda_lr=0.2, budget=-0.25)
+    agent.observe(torch.tensor([1.0, 0.0]).numpy())  # Lambda = 0.5 - 0.25
+    assert agent.lagrange.value.item() == pytest.approx(1.0 - 0.2 * 0.25)
+    lam = agent.lagrange.value.item()
+    metrics = agent.update(batch())
+    assert agent.lagrange.value.item() == lam and metrics["lagrange_gradient"].item() == pytest.approx(0.25)
+
+
+def test_executed_action_is_the_edited_one_and_deterministic_for_evaluation():
+    agent = tsac_agent(editing="acp_dominated")
+    obs = torch.randn(5, 8)
+    with torch.no_grad():
+        c = agent.compose(obs, deterministic=True)
+        torch.testing.assert_close(c.action, torch.clamp(c.a_hat + 2 * c.delta, -1, 1))
+        torch.testing.assert_close(c.a_hat, torch.tanh(agent.sp(obs)[0]))
+        torch.testing.assert_close(c.delta, torch.tanh(agent.acp(torch.cat([obs, c.a_hat], -1))[0]))
+    act = agent.act(obs.numpy(), deterministic=True)
+    torch.testing.assert_close(torch.as_tensor(act), c.action)
+
+
+def test_full_state_round_trip_keeps_lambda():
+    a = tsac_agent(lambda_data="batch", lambda_lr=0.5)
+    a.update(batch())
+    b = tsac_agent()
+    b.load_full_state(a.full_state())
+    assert b.lagrange.value.item() == a.lagrange.value.item() != 1.0
