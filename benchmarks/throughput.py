@@ -2,11 +2,11 @@
 
 1. raw vector-env steps/s with random actions (no learning, no buffer);
 2. the training loop's collection steps/s (policy acting, buffer writes; updates switched off);
-3. updates/s of our MT-SAC update at batch 1280 (128 per task), 1 and 2 torch threads, beside a plain eager
-   reference update written here: two critics as two separate modules, one backward per loss through everything,
-   as mtrl does.
+3. updates/s of every algorithm's update at batch 1280 (128 per task), 1 and 2 torch threads, beside a plain
+   eager MT-SAC reference update written here (two critics as two separate modules, one backward per loss through
+   everything, as mtrl does), and each algorithm's cost relative to our MT-SAC in the same run.
 
-    python benchmarks/throughput.py [--env-steps 1500] [--updates 60]
+    python benchmarks/throughput.py [--env-steps 1500] [--updates 40] [--skip-env]
 """
 
 from __future__ import annotations
@@ -21,14 +21,13 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
-from torch import nn
 
+from tsac_lite.agents import ALGORITHMS, make_agent
 from tsac_lite.checkpoint import load_metrics
-from tsac_lite.config import SACConfig, TrainConfig
+from tsac_lite.config import TrainConfig
 from tsac_lite.envs import MultiTaskEnv
 from tsac_lite.networks import mlp
 from tsac_lite.replay import Batch
-from tsac_lite.sac import MTSAC
 
 
 def raw_env_rate(steps: int) -> float:
@@ -134,28 +133,31 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--env-steps", type=int, default=1500)
     p.add_argument("--updates", type=int, default=40)
+    p.add_argument("--skip-env", action="store_true", help="only time the updates")
     args = p.parse_args()
 
-    raw = raw_env_rate(args.env_steps)
-    collected = collection_rate(args.env_steps)
-    print(f"MT10 raw vector env, random actions: {raw:8.0f} steps/s ({raw * 10:.0f} transitions/s)")
-    print(f"training-loop collection (policy):   {collected:8.0f} steps/s ({collected * 10:.0f} transitions/s)"
-          f"  = {collected / raw:.0%} of raw (target >= 90%)")
+    if not args.skip_env:
+        raw = raw_env_rate(args.env_steps)
+        collected = collection_rate(args.env_steps)
+        print(f"MT10 raw vector env, random actions: {raw:8.0f} steps/s ({raw * 10:.0f} transitions/s)")
+        print(f"training-loop collection (policy):   {collected:8.0f} steps/s ({collected * 10:.0f} transitions/s)"
+              f"  = {collected / raw:.0%} of raw (target >= 90%)")
 
     batch = synthetic_batch()
     print(f"\nupdates/s at batch {len(batch)} (3 x 400 networks), best of 3 x {args.updates}:")
-    print(f"{'threads':>7} {'tsac_lite MT-SAC':>17} {'eager reference':>16} {'ratio':>6}")
+    names = ["eager reference MT-SAC", *ALGORITHMS]
+    print(f"{'threads':>7} " + " ".join(f"{n:>22}" for n in names) + "   cost relative to our mtsac")
     for threads in (1, 2):
         torch.set_num_threads(threads)
         torch.manual_seed(0)
-        ours = MTSAC(49, 4, 10, SACConfig())
-        ref = ReferenceSAC(49, 4, 10)
-        # Interleave the two so that a noisy neighbour affects both alike.
-        ours_rate = updates_per_second(ours.update, batch, args.updates)
-        ref_rate = updates_per_second(ref.update, batch, args.updates)
-        ours_rate = max(ours_rate, updates_per_second(ours.update, batch, args.updates, repeats=1))
-        ref_rate = max(ref_rate, updates_per_second(ref.update, batch, args.updates, repeats=1))
-        print(f"{threads:>7} {ours_rate:>17.1f} {ref_rate:>16.1f} {ours_rate / ref_rate:>6.2f}")
+        updates = {"eager reference MT-SAC": ReferenceSAC(49, 4, 10).update}
+        for name in ALGORITHMS:
+            updates[name] = make_agent(TrainConfig(algo=name), 49, 4, 10).update
+        rates = {n: updates_per_second(u, batch, args.updates) for n, u in updates.items()}
+        # A second pass, best of both: a noisy neighbour during one pass then affects every algorithm alike.
+        rates = {n: max(r, updates_per_second(updates[n], batch, args.updates, repeats=1)) for n, r in rates.items()}
+        ratios = ", ".join(f"{n} {rates['mtsac'] / rates[n]:.2f}x" for n in names)
+        print(f"{threads:>7} " + " ".join(f"{rates[n]:>22.1f}" for n in names) + f"   {ratios}")
 
 
 if __name__ == "__main__":

@@ -8,10 +8,14 @@ import pytest
 
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 
+_SHORT = dict(warmup_steps=20, max_episode_steps=20, eval_every=20, eval_episodes=1, batch_size_per_task=8,
+              hidden_sizes=[16, 16])
 TINY = {
-    "01_sac_single_task.ipynb": dict(steps=60, warmup_steps=20, max_episode_steps=20, eval_every=30, eval_episodes=1,
-                                     batch_size_per_task=16, hidden_sizes=[16, 16], video_steps=8),
+    "01_sac_single_task.ipynb": dict(_SHORT, steps=60, video_steps=8),
+    "03_tsac_mt10.ipynb": dict(_SHORT, steps=40, video_steps=5, video_size=48),
+    "04_ablation_editing.ipynb": dict(_SHORT, steps=40, benchmark="reach-v3"),  # MT10 is exercised by 03
 }
+"""Parameters that make each notebook finish in seconds to a minute (the notebooks' defaults are the real runs)."""
 
 
 def test_every_notebook_has_a_tiny_parameter_set_and_no_outputs():
@@ -29,4 +33,4 @@ def test_notebook_executes(tmp_path, name):
     params = dict(TINY[name], out_dir=str(tmp_path / "run"))
     papermill.execute_notebook(str(NOTEBOOKS / name), str(tmp_path / name), parameters=params, cwd=str(tmp_path),
                                progress_bar=False, kernel_name="python3")
-    assert (tmp_path / "run" / "metrics.csv").exists()
+    assert list((tmp_path / "run").rglob("metrics.csv")), "the notebook trained nothing"

@@ -106,3 +106,30 @@ def plot_success(runs: Mapping[str, str | Path | list[str | Path]], ax: plt.Axes
     ax.grid(alpha=0.3)
     ax.legend()
     return ax
+
+
+def plot_columns(run_dir: str | Path, columns: Mapping[str, str], ncols: int = 3) -> plt.Figure:
+    """One panel per metrics.csv column of a run, titled by ``columns`` ({column: title})."""
+    m = load_metrics(run_dir)
+    rows = int(np.ceil(len(columns) / ncols))
+    fig, axes = plt.subplots(rows, ncols, figsize=(4.2 * ncols, 3.0 * rows), squeeze=False, constrained_layout=True)
+    for ax, (column, title) in zip(axes.ravel(), columns.items()):
+        ax.plot(m["env_steps"], m[column], marker="o", ms=3)
+        ax.set(title=title, xlabel="steps per task")
+        ax.grid(alpha=0.3)
+    for ax in axes.ravel()[len(columns):]:
+        ax.axis("off")
+    return fig
+
+
+def success_table(runs: Mapping[str, str | Path]) -> str:
+    """A text table: per run, final and best mean eval success, and the final success of every task."""
+    loaded = {label: load_metrics(d) for label, d in runs.items()}
+    tasks = [k.removeprefix("eval_success/") for k in next(iter(loaded.values())) if k.startswith("eval_success/")]
+    short = [t.removesuffix("-v3")[:12] for t in tasks]
+    width = max(len(label) for label in loaded) + 2
+    lines = [f"{'':<{width}}{'final':>7}{'best':>7}  " + " ".join(f"{s:>12}" for s in short)]
+    for label, m in loaded.items():
+        per_task = " ".join(f"{m['eval_success/' + t][-1]:>12.2f}" for t in tasks)
+        lines.append(f"{label:<{width}}{m['eval_success'][-1]:>7.2f}{np.nanmax(m['eval_success']):>7.2f}  {per_task}")
+    return "\n".join(lines)
