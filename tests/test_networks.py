@@ -72,3 +72,10 @@ def test_soft_update_moves_by_tau():
     before = a.weight.detach().clone()
     soft_update(a, b, 0.25)
     torch.testing.assert_close(a.weight, 0.75 * before + 0.25 * b.weight.detach())
+
+
+def test_critic_member_slice_equals_the_full_ensemble_rows():
+    torch.manual_seed(0)
+    critic = Critic(obs_dim=3, act_dim=2, hidden_sizes=(8,), members=4)
+    obs, act = torch.randn(6, 3), torch.randn(6, 2)
+    torch.testing.assert_close(critic(obs, act, slice(2, 4)), critic(obs, act)[2:4])

@@ -32,10 +32,12 @@ class EnsembleLinear(nn.Module):
         self.weight = nn.Parameter(torch.empty(members, in_features, out_features).uniform_(-bound, bound))
         self.bias = nn.Parameter(torch.empty(members, 1, out_features).uniform_(-bound, bound))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, members: slice = slice(None)) -> torch.Tensor:
+        """Apply the layer of every member (or of ``members`` only, a slice: no copy of the weights)."""
+        weight, bias = self.weight[members], self.bias[members]
         if x.dim() == 2:
-            return torch.matmul(x, self.weight) + self.bias
-        return torch.baddbmm(self.bias, x, self.weight)
+            return torch.matmul(x, weight) + bias
+        return torch.baddbmm(bias, x, weight)
 
 
 class Critic(nn.Module):
@@ -50,10 +52,11 @@ class Critic(nn.Module):
         dims = (obs_dim + act_dim, *hidden_sizes, 1)
         self.layers = nn.ModuleList(EnsembleLinear(members, i, o) for i, o in zip(dims[:-1], dims[1:]))
 
-    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def forward(self, obs: torch.Tensor, action: torch.Tensor, members: slice = slice(None)) -> torch.Tensor:
+        """Q-values of every member (or of the ``members`` slice only), shape (members, B)."""
         x = torch.cat([obs, action], dim=-1)
         for i, layer in enumerate(self.layers):
-            x = layer(x)
+            x = layer(x, members)
             if i < len(self.layers) - 1:
                 x = F.relu(x)
         return x.squeeze(-1)

@@ -160,13 +160,12 @@ class TSAC(Agent):
         delta, log_prob_acp = self.acp.sample(torch.cat([b.obs, fixed_hat], -1))
         a = self.edit(fixed_hat, delta)
 
-        n = len(b)
-        q = self.critic(torch.cat([b.obs, b.obs]), torch.cat([a_sp, a]))  # one pass for both branches, (4, 2B)
-        q_sp_edit = q[DENSE, :n].min(0).values
-        q_edit, q_sparse_edit = q[DENSE, n:].min(0).values, q[SPARSE, n:].min(0).values
+        q_sp_edit = self.critic(b.obs, a_sp, DENSE).min(0).values  # the SP branch needs the dense twin only
+        q = self.critic(b.obs, a)
+        q_edit, q_sparse_edit = q[DENSE].min(0).values, q[SPARSE].min(0).values
         if self.tsac.distance == "hinge":
             with torch.no_grad():
-                q_hat = self.critic(b.obs, fixed_hat)[DENSE].min(0).values
+                q_hat = self.critic(b.obs, fixed_hat, DENSE).min(0).values
             distance = hinge_distance(q_hat, q_edit)
             active = (q_hat > q_edit).float().mean()
         else:
