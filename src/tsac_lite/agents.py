@@ -6,6 +6,8 @@ from typing import TYPE_CHECKING
 
 import torch
 
+from tsac_lite import envs
+from tsac_lite.care import CAREEncoder, task_metadata
 from tsac_lite.sac import MTSAC, Agent
 from tsac_lite.tsac import TSAC
 
@@ -13,11 +15,13 @@ if TYPE_CHECKING:
     from tsac_lite.config import TrainConfig
 
 ALGORITHMS = {
-    "mtsac": MTSAC,
-    "tsac": TSAC,
+    "mtsac": "MT-SAC: one actor and twin critics on [state, one-hot], a temperature per task",
+    "care": "CARE: MT-SAC on CARE's metadata-driven mixture of state encoders",
+    "tsac": "TSAC on the plain trunk: shared policy + action correction policy, sparse critic, lambda",
+    "tsac-care": "TSAC on CARE's encoder (the paper's main configuration)",
 }
-"""Name -> agent class. Every agent has ``act``, ``update(batch)``, ``temperatures``, ``full_state`` and
-``load_full_state``, so the training loop never needs to know which one it drives."""
+"""Name -> one-line description. Every agent has ``act``, ``observe``, ``update(batch)``, ``temperatures``,
+``full_state`` and ``load_full_state``, so the training loop never needs to know which one it drives."""
 
 
 def make_agent(cfg: TrainConfig, obs_dim: int, act_dim: int, num_tasks: int) -> Agent:
@@ -25,6 +29,12 @@ def make_agent(cfg: TrainConfig, obs_dim: int, act_dim: int, num_tasks: int) -> 
     if cfg.algo not in ALGORITHMS:
         raise ValueError(f"algo={cfg.algo!r} is not one of {sorted(ALGORITHMS)}")
     device = torch.device(cfg.device)
-    if cfg.algo == "tsac":
-        return TSAC(obs_dim, act_dim, num_tasks, cfg.sac, cfg.tsac, device=device)
-    return ALGORITHMS[cfg.algo](obs_dim, act_dim, num_tasks, cfg.sac, device=device)
+    encoder = None
+    if cfg.algo.endswith("care"):
+        names = envs.task_names(cfg.benchmark)
+        if len(names) != num_tasks:
+            raise ValueError(f"{cfg.benchmark} has {len(names)} tasks, the agent was asked for {num_tasks}")
+        encoder = CAREEncoder(obs_dim, task_metadata(names))
+    if cfg.algo.startswith("tsac"):
+        return TSAC(obs_dim, act_dim, num_tasks, cfg.sac, cfg.tsac, device=device, encoder=encoder)
+    return MTSAC(obs_dim, act_dim, num_tasks, cfg.sac, device=device, encoder=encoder)

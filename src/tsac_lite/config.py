@@ -42,6 +42,8 @@ class SACConfig:
     """Discount factor."""
     tau: float = 0.005
     """Polyak rate of the target critics, applied after every update."""
+    encoder_tau: float = 0.05
+    """Polyak rate of the target encoder (CARE's state and task encoders; mtrl: 0.05)."""
     init_temperature: float = 1.0
     """Initial entropy temperature alpha of every task."""
     target_entropy: float | None = None
@@ -64,8 +66,9 @@ class SACConfig:
             _positive_float(f"sac.{name}", getattr(self, name))
         if not 0.0 <= self.gamma < 1.0:
             raise ConfigError(f"sac.gamma: {self.gamma} must lie in [0, 1)")
-        if not 0.0 < self.tau <= 1.0:
-            raise ConfigError(f"sac.tau: {self.tau} must lie in (0, 1]")
+        for name in ("tau", "encoder_tau"):
+            if not 0.0 < getattr(self, name) <= 1.0:
+                raise ConfigError(f"sac.{name}: {getattr(self, name)} must lie in (0, 1]")
         if not self.log_std_min < self.log_std_max:
             raise ConfigError(f"sac.log_std_min ({self.log_std_min}) must be below "
                               f"sac.log_std_max ({self.log_std_max})")

@@ -82,10 +82,30 @@ class Agent(nn.Module):
 
     metric_names: tuple[str, ...] = ()
 
-    def __init__(self, cfg: SACConfig, device: torch.device | str):
+    def __init__(self, cfg: SACConfig, device: torch.device | str, obs_dim: int, encoder: nn.Module | None = None):
         super().__init__()
         self.cfg, self.device = cfg, torch.device(device)
         self.optimizers: dict[str, torch.optim.Optimizer] = {}
+        self.encoder = IdentityEncoder(obs_dim) if encoder is None else encoder
+        """State/task encoder: its features feed actor(s) and critics. It is trained by the critic loss only; the
+        policies read its output detached (as mtrl's CARE and SAC-AE do). The identity for plain MT-SAC/TSAC."""
+        self.encoder_target = copy.deepcopy(self.encoder).requires_grad_(False)
+
+    def encode(self, b: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Features of s (with gradient, for the critic loss), of s' (for the policy's next action) and of s' under
+        the target encoder (for the target critic)."""
+        f = self.encoder(b.obs)
+        with torch.no_grad():
+            return f, self.encoder(b.next_obs), self.encoder_target(b.next_obs)
+
+    def critic_parameters(self) -> list[torch.Tensor]:
+        """What the critic loss trains: the critic ensemble and the encoder."""
+        return list(self.critic.parameters()) + list(self.encoder.parameters())
+
+    def update_targets(self) -> None:
+        soft_update(self.critic_target, self.critic, self.cfg.tau)
+        if any(True for _ in self.encoder.parameters()):
+            soft_update(self.encoder_target, self.encoder, self.cfg.encoder_tau)
 
     def _adam(self, params: Iterable[torch.Tensor], lr: float) -> torch.optim.Adam:
         return torch.optim.Adam(params, lr=lr, eps=self.cfg.adam_eps)
@@ -122,6 +142,17 @@ class Agent(nn.Module):
             o.load_state_dict(copy.deepcopy(state["optimizers"][k]))
 
 
+class IdentityEncoder(nn.Module):
+    """Features = the observation itself (state and one-hot task id)."""
+
+    def __init__(self, obs_dim: int):
+        super().__init__()
+        self.out_dim = obs_dim
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return obs
+
+
 def make_temperatures(num_tasks: int, init_temperature: float) -> nn.Parameter:
     """One log-temperature per task ("disentangled alphas"), all starting at ``init_temperature``."""
     return nn.Parameter(torch.full((num_tasks,), math.log(init_temperature)))
@@ -134,44 +165,48 @@ class MTSAC(Agent):
     metric_names = ("critic_loss", "actor_loss", "temperature_loss", "q", "entropy", "alpha")
 
     def __init__(self, obs_dim: int, act_dim: int, num_tasks: int, cfg: SACConfig,
-                 device: torch.device | str = "cpu"):
-        super().__init__(cfg, device)
+                 device: torch.device | str = "cpu", encoder: nn.Module | None = None):
+        super().__init__(cfg, device, obs_dim, encoder)
         self.num_tasks, self.act_dim = num_tasks, act_dim
         self.target_entropy = float(-act_dim if cfg.target_entropy is None else cfg.target_entropy)
-        self.actor = SquashedGaussianActor(obs_dim, act_dim, cfg.hidden_sizes, cfg.log_std_min, cfg.log_std_max)
-        self.critic = Critic(obs_dim, act_dim, cfg.hidden_sizes, members=2)
+        feat = self.encoder.out_dim
+        self.actor = SquashedGaussianActor(feat, act_dim, cfg.hidden_sizes, cfg.log_std_min, cfg.log_std_max)
+        self.critic = Critic(feat, act_dim, cfg.hidden_sizes, members=2)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = make_temperatures(num_tasks, cfg.init_temperature)
         self.to(self.device)
         self.optimizers = {"actor": self._adam(self.actor.parameters(), cfg.actor_lr),
-                           "critic": self._adam(self.critic.parameters(), cfg.critic_lr),
+                           "critic": self._adam(self.critic_parameters(), cfg.critic_lr),
                            "alpha": self._adam([self.log_alpha], cfg.alpha_lr)}
 
     def policy(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
-        return self.actor.deterministic(obs) if deterministic else self.actor.sample(obs)[0]
+        f = self.encoder(obs)
+        return self.actor.deterministic(f) if deterministic else self.actor.sample(f)[0]
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
         """One gradient step on critic, actor and temperatures, then the target critic; returns 0-d metrics."""
         cfg, b, opt = self.cfg, batch.to(self.device), self.optimizers
         alpha = self.log_alpha.detach().exp()[b.task]
+        f, f_next, f_next_target = self.encode(b)
 
         with torch.no_grad():
-            next_action, next_log_prob = self.actor.sample(b.next_obs)
-            next_q = self.critic_target(b.next_obs, next_action).min(0).values
+            next_action, next_log_prob = self.actor.sample(f_next)
+            next_q = self.critic_target(f_next_target, next_action).min(0).values
             target = soft_td_target(b.reward * cfg.reward_scale, b.terminal, next_q, next_log_prob, alpha, cfg.gamma)
-        q = self.critic(b.obs, b.action)
+        q = self.critic(f, b.action)
         loss_q = critic_loss(q, target)
-        apply_gradients(opt["critic"], loss_q, list(self.critic.parameters()), cfg.grad_clip)
+        apply_gradients(opt["critic"], loss_q, self.critic_parameters(), cfg.grad_clip)
 
-        action, log_prob = self.actor.sample(b.obs)
-        q_pi = self.critic(b.obs, action).min(0).values
+        f = f.detach()  # the actor loss trains neither the critic nor the encoder
+        action, log_prob = self.actor.sample(f)
+        q_pi = self.critic(f, action).min(0).values
         loss_pi = actor_loss(q_pi, log_prob, alpha)
         apply_gradients(opt["actor"], loss_pi, list(self.actor.parameters()), cfg.grad_clip)
 
         loss_alpha = temperature_loss(self.log_alpha[b.task], log_prob, self.target_entropy)
         apply_gradients(opt["alpha"], loss_alpha, [self.log_alpha])
 
-        soft_update(self.critic_target, self.critic, cfg.tau)
+        self.update_targets()
         return {
             "critic_loss": loss_q.detach(), "actor_loss": loss_pi.detach(), "temperature_loss": loss_alpha.detach(),
             "q": q.detach().mean(), "entropy": -log_prob.detach().mean(), "alpha": alpha.mean(),

@@ -27,7 +27,7 @@ from torch.func import functional_call
 from tsac_lite.config import SACConfig, TSACConfig
 from tsac_lite.editing import EDITING_FUNCTIONS, hinge_distance, l2_distance
 from tsac_lite.lagrangian import LagrangeMultiplier
-from tsac_lite.networks import Critic, SquashedGaussianActor, soft_update, squashed_sample
+from tsac_lite.networks import Critic, SquashedGaussianActor, squashed_sample
 from tsac_lite.replay import Batch
 from tsac_lite.sac import (
     Agent,
@@ -76,17 +76,17 @@ class TSAC(Agent):
                     "batch_reward", "batch_sparse_reward")
 
     def __init__(self, obs_dim: int, act_dim: int, num_tasks: int, cfg: SACConfig, tsac: TSACConfig,
-                 device: torch.device | str = "cpu"):
-        super().__init__(cfg, device)
+                 device: torch.device | str = "cpu", encoder: torch.nn.Module | None = None):
+        super().__init__(cfg, device, obs_dim, encoder)
         self.tsac, self.num_tasks, self.act_dim = tsac, num_tasks, act_dim
         self.edit = EDITING_FUNCTIONS[tsac.editing]
         default_entropy = float(-act_dim if cfg.target_entropy is None else cfg.target_entropy)
         self.sp_target_entropy = default_entropy if tsac.sp_target_entropy is None else tsac.sp_target_entropy
         self.acp_target_entropy = default_entropy if tsac.acp_target_entropy is None else tsac.acp_target_entropy
-        bounds = (cfg.log_std_min, cfg.log_std_max)
-        self.sp = SquashedGaussianActor(obs_dim, act_dim, cfg.hidden_sizes, *bounds)
-        self.acp = SquashedGaussianActor(obs_dim + act_dim, act_dim, cfg.hidden_sizes, *bounds)
-        self.critic = Critic(obs_dim, act_dim, cfg.hidden_sizes, members=4)
+        bounds, feat = (cfg.log_std_min, cfg.log_std_max), self.encoder.out_dim
+        self.sp = SquashedGaussianActor(feat, act_dim, cfg.hidden_sizes, *bounds)
+        self.acp = SquashedGaussianActor(feat + act_dim, act_dim, cfg.hidden_sizes, *bounds)
+        self.critic = Critic(feat, act_dim, cfg.hidden_sizes, members=4)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha_sp = make_temperatures(num_tasks, cfg.init_temperature)
         self.log_alpha_acp = make_temperatures(num_tasks, cfg.init_temperature)
@@ -94,7 +94,7 @@ class TSAC(Agent):
         self.to(self.device)
         self.optimizers = {"sp": self._adam(self.sp.parameters(), cfg.actor_lr),
                            "acp": self._adam(self.acp.parameters(), cfg.actor_lr),
-                           "critic": self._adam(self.critic.parameters(), cfg.critic_lr),
+                           "critic": self._adam(self.critic_parameters(), cfg.critic_lr),
                            "alpha_sp": self._adam([self.log_alpha_sp], cfg.alpha_lr),
                            "alpha_acp": self._adam([self.log_alpha_acp], cfg.alpha_lr)}
         self._rollout_lagrange_gradient = torch.tensor(float("nan"))
@@ -102,7 +102,7 @@ class TSAC(Agent):
     # -- acting -----------------------------------------------------------------------------------------------------
 
     def compose(self, obs: torch.Tensor, deterministic: bool = False) -> Composed:
-        """a_hat ~ pi_phi(. | s), delta ~ pi_psi(. | s, a_hat), a = h(a_hat, delta)."""
+        """a_hat ~ pi_phi(. | s), delta ~ pi_psi(. | s, a_hat), a = h(a_hat, delta); ``obs`` are encoder features."""
         if deterministic:
             a_hat = self.sp.deterministic(obs)
             delta = self.acp.deterministic(torch.cat([obs, a_hat], -1))
@@ -112,7 +112,7 @@ class TSAC(Agent):
         return Composed(a_hat, log_prob_sp, delta, log_prob_acp, self.edit(a_hat, delta))
 
     def policy(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
-        return self.compose(obs, deterministic).action
+        return self.compose(self.encoder(obs), deterministic).action
 
     def observe(self, sparse_reward: np.ndarray) -> None:
         """With ``lambda_data='rollout'``, one lambda step on the latest rollout's sparse rewards (Eq. 12)."""
@@ -122,16 +122,20 @@ class TSAC(Agent):
 
     # -- learning ---------------------------------------------------------------------------------------------------
 
-    def critic_targets(self, b: Batch) -> torch.Tensor:
+    def critic_targets(self, b: Batch, f_next: torch.Tensor | None = None,
+                       f_next_target: torch.Tensor | None = None) -> torch.Tensor:
         """Eq. (7) for both critics, shape (4, B): dense members get y, sparse members y_s.
 
         y = r + gamma (1 - d) (min Q'(s', a') - entropy term), y_s = r_s + gamma (1 - d) min Q_s'(s', a'), with
         a' = h(a_hat', delta') from the composed policy and the entropy term set by ``entropy_in_targets``.
+        ``f_next`` and ``f_next_target`` are the encoder's and target encoder's features of s' (computed if absent).
         """
         cfg = self.cfg
         with torch.no_grad():
-            nxt = self.compose(b.next_obs)
-            next_q = self.critic_target(b.next_obs, nxt.action)
+            if f_next is None:
+                f_next, f_next_target = self.encoder(b.next_obs), self.encoder_target(b.next_obs)
+            nxt = self.compose(f_next)
+            next_q = self.critic_target(f_next_target, nxt.action)
             terms = self.tsac.entropy_in_targets
             entropy = torch.zeros_like(b.reward)
             if terms in ("both", "sp"):
@@ -142,30 +146,33 @@ class TSAC(Agent):
             y_s = td_target(b.sparse_reward, b.terminal, next_q[SPARSE].min(0).values, cfg.gamma)
         return torch.stack([y, y, y_s, y_s])
 
-    def policy_losses(self, b: Batch) -> dict[str, torch.Tensor]:
+    def policy_losses(self, b: Batch, f: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """SP and ACP losses (Eq. 9a, 9b) on a batch, each reaching only its own policy's parameters.
+
+        ``f`` are the encoder's features of s, used detached (computed if absent).
 
         The SP branch runs the ACP with its parameters detached: the gradient flows from Q through delta back into
         a_hat, but never into psi. The ACP branch feeds a detached a_hat: psi is trained with the proposal fixed.
         """
         alpha_sp = self.log_alpha_sp.detach().exp()[b.task]
         alpha_acp = self.log_alpha_acp.detach().exp()[b.task]
+        obs = (self.encoder(b.obs) if f is None else f).detach()
 
-        a_hat, log_prob_sp = self.sp.sample(b.obs)
+        a_hat, log_prob_sp = self.sp.sample(obs)
         frozen_acp = {name: p.detach() for name, p in self.acp.named_parameters()}
-        delta_sp, _ = squashed_sample(*functional_call(self.acp, frozen_acp, (torch.cat([b.obs, a_hat], -1),)))
+        delta_sp, _ = squashed_sample(*functional_call(self.acp, frozen_acp, (torch.cat([obs, a_hat], -1),)))
         a_sp = self.edit(a_hat, delta_sp)
 
         fixed_hat = a_hat.detach()
-        delta, log_prob_acp = self.acp.sample(torch.cat([b.obs, fixed_hat], -1))
+        delta, log_prob_acp = self.acp.sample(torch.cat([obs, fixed_hat], -1))
         a = self.edit(fixed_hat, delta)
 
-        q_sp_edit = self.critic(b.obs, a_sp, DENSE).min(0).values  # the SP branch needs the dense twin only
-        q = self.critic(b.obs, a)
+        q_sp_edit = self.critic(obs, a_sp, DENSE).min(0).values  # the SP branch needs the dense twin only
+        q = self.critic(obs, a)
         q_edit, q_sparse_edit = q[DENSE].min(0).values, q[SPARSE].min(0).values
         if self.tsac.distance == "hinge":
             with torch.no_grad():
-                q_hat = self.critic(b.obs, fixed_hat, DENSE).min(0).values
+                q_hat = self.critic(obs, fixed_hat, DENSE).min(0).values
             distance = hinge_distance(q_hat, q_edit)
             active = (q_hat > q_edit).float().mean()
         else:
@@ -183,18 +190,19 @@ class TSAC(Agent):
         """Algorithm 1's iteration on one mini-batch: critics, lambda (batch mode), SP, ACP, temperatures, targets."""
         cfg, b, opt = self.cfg, batch.to(self.device), self.optimizers
 
-        q = self.critic(b.obs, b.action)
-        target = self.critic_targets(b)
+        f, f_next, f_next_target = self.encode(b)
+        q = self.critic(f, b.action)
+        target = self.critic_targets(b, f_next, f_next_target)
         loss_q = critic_loss(q[DENSE], target[DENSE])
         loss_q_sparse = critic_loss(q[SPARSE], target[SPARSE])
-        apply_gradients(opt["critic"], loss_q + loss_q_sparse, list(self.critic.parameters()), cfg.grad_clip)
+        apply_gradients(opt["critic"], loss_q + loss_q_sparse, self.critic_parameters(), cfg.grad_clip)
 
         if self.tsac.lambda_data == "batch":
             lagrange_grad = self.lagrange.step(b.sparse_reward)
         else:
             lagrange_grad = self._rollout_lagrange_gradient
 
-        losses = self.policy_losses(b)
+        losses = self.policy_losses(b, f)
         sp_params, acp_params = list(self.sp.parameters()), list(self.acp.parameters())
         # Each loss reaches only its own policy (see policy_losses), so one backward pass serves both.
         grads = torch.autograd.grad(losses["sp_loss"] + losses["acp_loss"], sp_params + acp_params)
@@ -212,7 +220,7 @@ class TSAC(Agent):
         apply_gradients(opt["alpha_sp"], loss_alpha_sp, [self.log_alpha_sp])
         apply_gradients(opt["alpha_acp"], loss_alpha_acp, [self.log_alpha_acp])
 
-        soft_update(self.critic_target, self.critic, cfg.tau)
+        self.update_targets()
         d = {k: v.detach() for k, v in losses.items()}
         return {
             "critic_loss": loss_q.detach(), "sparse_critic_loss": loss_q_sparse.detach(),
