@@ -52,12 +52,13 @@ class ReplayBuffer:
         self.num_tasks, self.obs_dim, self.act_dim = num_tasks, obs_dim, act_dim
         self.capacity_per_task = capacity // num_tasks
         shape = (num_tasks, self.capacity_per_task)
-        self.obs = np.zeros(shape + (obs_dim,), np.float32)
-        self.action = np.zeros(shape + (act_dim,), np.float32)
-        self.reward = np.zeros(shape, np.float32)
-        self.sparse_reward = np.zeros(shape, np.float32)
-        self.next_obs = np.zeros(shape + (obs_dim,), np.float32)
-        self.terminal = np.zeros(shape, np.float32)
+        # np.full writes every page now: np.zeros would defer that to page faults inside the env loop.
+        self.obs = np.full(shape + (obs_dim,), 0.0, np.float32)
+        self.action = np.full(shape + (act_dim,), 0.0, np.float32)
+        self.reward = np.full(shape, 0.0, np.float32)
+        self.sparse_reward = np.full(shape, 0.0, np.float32)
+        self.next_obs = np.full(shape + (obs_dim,), 0.0, np.float32)
+        self.terminal = np.full(shape, 0.0, np.float32)
         self.pos = 0
         """Next slot to write, shared by all tasks."""
         self.size = 0

@@ -116,9 +116,20 @@ class Agent(nn.Module):
 
     @torch.inference_mode()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        """Actions for a (N, obs_dim) array of observations: sampled, or the deterministic evaluation action."""
+        """Actions for a (N, obs_dim) array of observations: sampled, or the deterministic evaluation action.
+
+        On the CPU this runs on one thread: a few rows per call gain nothing from more, and on a loaded machine
+        torch's waiting worker threads made a call 40x slower in our measurements (benchmarks/throughput.py).
+        """
         x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
-        return self.policy(x, deterministic).cpu().numpy()
+        threads = torch.get_num_threads()
+        if self.device.type == "cpu" and threads > 1:
+            torch.set_num_threads(1)
+        try:
+            return self.policy(x, deterministic).cpu().numpy()
+        finally:
+            if torch.get_num_threads() != threads:
+                torch.set_num_threads(threads)
 
     def observe(self, sparse_reward: np.ndarray) -> None:
         """Called with the sparse rewards of each rollout step taken by the policy; MT-SAC does not use them."""
