@@ -159,6 +159,13 @@ def main() -> None:
         ratios = ", ".join(f"{n} {rates['mtsac'] / rates[n]:.2f}x" for n in names)
         print(f"{threads:>7} " + " ".join(f"{rates[n]:>22.1f}" for n in names) + f"   {ratios}")
 
+    print("\nPCGrad's per-task gradients, updates/s (1 thread): one backward pass per task vs one vmapped pass")
+    torch.set_num_threads(1)
+    agent = make_agent(TrainConfig(algo="pcgrad"), 49, 4, 10)
+    for method in ("loop", "batched"):
+        agent.gradient_method = method
+        print(f"  {method:8s} {updates_per_second(agent.update, batch, max(3, args.updates // 4), repeats=2):.2f}")
+
 
 if __name__ == "__main__":
     main()

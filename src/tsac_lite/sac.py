@@ -35,26 +35,32 @@ def soft_td_target(reward: torch.Tensor, terminal: torch.Tensor, next_q: torch.T
     return td_target(reward, terminal, next_q - alpha * next_log_prob, gamma)
 
 
-def critic_loss(q: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+def _reduce(values: torch.Tensor, per_sample: bool) -> torch.Tensor:
+    return values if per_sample else values.mean()
+
+
+def critic_loss(q: torch.Tensor, target: torch.Tensor, per_sample: bool = False) -> torch.Tensor:
     """Squared TD error summed over ensemble members, averaged over the batch: sum_k mean_b (Q_k - y)^2.
 
     ``q`` has shape (members, B) and ``target`` (B,) or (members, B); the target carries no gradient.
+    ``per_sample=True`` returns the (B,) terms sum_k (Q_k - y)^2 instead of their mean (for per-task losses).
     """
-    return (q - target.detach()).pow(2).mean(-1).sum()
+    return _reduce((q - target.detach()).pow(2).sum(0), per_sample)
 
 
-def actor_loss(q: torch.Tensor, log_prob: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
+def actor_loss(q: torch.Tensor, log_prob: torch.Tensor, alpha: torch.Tensor, per_sample: bool = False) -> torch.Tensor:
     """Eq. (1) as SAC's policy loss: mean(alpha log pi(a | s) - Q(s, a)), a reparameterised, alpha held fixed."""
-    return (alpha.detach() * log_prob - q).mean()
+    return _reduce(alpha.detach() * log_prob - q, per_sample)
 
 
-def temperature_loss(log_alpha: torch.Tensor, log_prob: torch.Tensor, target_entropy: float) -> torch.Tensor:
+def temperature_loss(log_alpha: torch.Tensor, log_prob: torch.Tensor, target_entropy: float,
+                     per_sample: bool = False) -> torch.Tensor:
     """SAC's automatic temperature: mean(alpha (-log pi - H_target)), the log-density held fixed.
 
     ``log_alpha`` holds each transition's task temperature (indexed by task), so every task gets its own alpha.
     Its gradient lowers alpha when the policy's entropy exceeds the target and raises it when below.
     """
-    return (log_alpha.exp() * (-log_prob.detach() - target_entropy)).mean()
+    return _reduce(log_alpha.exp() * (-log_prob.detach() - target_entropy), per_sample)
 
 
 def apply_gradients(optimizer: torch.optim.Optimizer, loss: torch.Tensor, params: list[torch.Tensor],
@@ -196,7 +202,7 @@ class MTSAC(Agent):
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
         """One gradient step on critic, actor and temperatures, then the target critic; returns 0-d metrics."""
-        cfg, b, opt = self.cfg, batch.to(self.device), self.optimizers
+        cfg, b = self.cfg, batch.to(self.device)
         alpha = self.log_alpha.detach().exp()[b.task]
         f, f_next, f_next_target = self.encode(b)
 
@@ -205,23 +211,31 @@ class MTSAC(Agent):
             next_q = self.critic_target(f_next_target, next_action).min(0).values
             target = soft_td_target(b.reward * cfg.reward_scale, b.terminal, next_q, next_log_prob, alpha, cfg.gamma)
         q = self.critic(f, b.action)
-        loss_q = critic_loss(q, target)
-        apply_gradients(opt["critic"], loss_q, self.critic_parameters(), cfg.grad_clip)
+        loss_q = self.apply_loss("critic", critic_loss(q, target, per_sample=True), b.task, self.critic_parameters())
 
         f = f.detach()  # the actor loss trains neither the critic nor the encoder
         action, log_prob = self.actor.sample(f)
         q_pi = self.critic(f, action).min(0).values
-        loss_pi = actor_loss(q_pi, log_prob, alpha)
-        apply_gradients(opt["actor"], loss_pi, list(self.actor.parameters()), cfg.grad_clip)
+        loss_pi = self.apply_loss("actor", actor_loss(q_pi, log_prob, alpha, per_sample=True), b.task,
+                                  list(self.actor.parameters()))
 
-        loss_alpha = temperature_loss(self.log_alpha[b.task], log_prob, self.target_entropy)
-        apply_gradients(opt["alpha"], loss_alpha, [self.log_alpha])
+        loss_alpha = self.apply_loss("alpha", temperature_loss(self.log_alpha[b.task], log_prob, self.target_entropy,
+                                                               per_sample=True), b.task, [self.log_alpha])
 
         self.update_targets()
         return {
-            "critic_loss": loss_q.detach(), "actor_loss": loss_pi.detach(), "temperature_loss": loss_alpha.detach(),
+            "critic_loss": loss_q, "actor_loss": loss_pi, "temperature_loss": loss_alpha,
             "q": q.detach().mean(), "entropy": -log_prob.detach().mean(), "alpha": alpha.mean(),
         }
+
+    def apply_loss(self, name: str, per_sample: torch.Tensor, task: torch.Tensor,
+                   params: list[torch.Tensor]) -> torch.Tensor:
+        """One step of optimiser ``name`` on the batch mean of ``per_sample``; returns that mean (detached).
+
+        PCGrad overrides this to combine per-task gradients instead."""
+        loss = per_sample.mean()
+        apply_gradients(self.optimizers[name], loss, params, None if name == "alpha" else self.cfg.grad_clip)
+        return loss.detach()
 
     def temperatures(self) -> dict[str, np.ndarray]:
         return {"alpha": self.log_alpha.detach().exp().cpu().numpy()}

@@ -1,0 +1,85 @@
+import pytest
+import torch
+
+from tsac_lite.config import SACConfig
+from tsac_lite.pcgrad import PCGradMTSAC, per_task_gradients, per_task_mean, project_conflicting
+from tsac_lite.sac import MTSAC
+
+
+def test_conflicting_gradients_are_projected_by_hand():
+    g1, g2 = torch.tensor([1.0, 0.0]), torch.tensor([-1.0, 1.0])  # g1 . g2 = -1 < 0
+    out = project_conflicting(torch.stack([g1, g2]))
+    # g1 - (g1.g2)/|g2|^2 g2 = [1, 0] + 0.5 [-1, 1] = [0.5, 0.5]; g2 - (g2.g1)/|g1|^2 g1 = [-1, 1] + [1, 0] = [0, 1]
+    torch.testing.assert_close(out, (torch.tensor([0.5, 0.5]) + torch.tensor([0.0, 1.0])) / 2)
+
+
+def test_non_conflicting_gradients_are_averaged_unchanged():
+    grads = torch.tensor([[1.0, 2.0], [0.5, 0.1], [3.0, 0.0]])
+    torch.testing.assert_close(project_conflicting(grads), grads.mean(0))
+
+
+def test_projection_removes_the_conflict_and_order_is_random():
+    g = torch.tensor([[1.0, 0.0, 0.0], [-1.0, 1.0, 0.0], [-1.0, -1.0, 1.0]])
+    results = {tuple(project_conflicting(g, torch.Generator().manual_seed(s)).round(decimals=5).tolist())
+               for s in range(20)}
+    assert len(results) > 1  # with three mutually conflicting tasks the visiting order matters
+
+
+def test_per_task_mean_and_gradients_agree_across_methods():
+    values = torch.tensor([1.0, 3.0, 10.0, 2.0])
+    torch.testing.assert_close(per_task_mean(values, torch.tensor([0, 0, 1, 2]), 4), torch.tensor([2.0, 10, 2, 0]))
+    w = torch.tensor([1.0, -2.0], requires_grad=True)
+    x = torch.tensor([[1.0, 2.0], [3.0, 1.0], [0.5, 0.5]])
+    task = torch.tensor([0, 1, 1])
+    losses = per_task_mean((x @ w) ** 2, task, 2)
+    expected = torch.stack([2 * (x[0] @ w) * x[0], (2 * (x[1] @ w) * x[1] + 2 * (x[2] @ w) * x[2]) / 2])
+    torch.testing.assert_close(per_task_gradients(losses, [w], "loop"), expected)
+    losses = per_task_mean((x @ w) ** 2, task, 2)
+    torch.testing.assert_close(per_task_gradients(losses, [w], "batched"), expected)
+    with pytest.raises(ValueError, match="'batched', 'loop'"):
+        per_task_gradients(losses, [w], "vmap")
+
+
+def test_with_one_task_pcgrad_is_plain_mtsac():
+    cfg = SACConfig(hidden_sizes=(16,))
+    torch.manual_seed(0)
+    plain = MTSAC(5, 2, 1, cfg)
+    torch.manual_seed(0)
+    surgery = PCGradMTSAC(5, 2, 1, cfg)
+    g = torch.Generator().manual_seed(1)
+    from tsac_lite.replay import Batch
+
+    b = Batch(obs=torch.randn(8, 5, generator=g), action=torch.rand(8, 2, generator=g),
+              reward=torch.rand(8, generator=g), sparse_reward=torch.zeros(8),
+              next_obs=torch.randn(8, 5, generator=g), terminal=torch.zeros(8), task=torch.zeros(8, dtype=torch.long))
+    torch.manual_seed(2)
+    plain.update(b)
+    torch.manual_seed(2)
+    surgery.update(b)
+    for p, q in zip(plain.parameters(), surgery.parameters()):
+        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
+
+
+def test_pcgrad_update_differs_from_mtsac_when_tasks_conflict():
+    """Two tasks with the same states and actions but opposite rewards pull the critic in opposite directions."""
+    from tsac_lite.replay import Batch
+
+    cfg = SACConfig(hidden_sizes=(16,))
+    g = torch.Generator().manual_seed(3)
+    obs, action, nxt = torch.randn(4, 6, generator=g), torch.rand(4, 2, generator=g), torch.randn(4, 6, generator=g)
+    b = Batch(obs=obs.repeat(2, 1), action=action.repeat(2, 1), reward=torch.tensor([10.0] * 4 + [-10.0] * 4),
+              sparse_reward=torch.zeros(8), next_obs=nxt.repeat(2, 1), terminal=torch.ones(8),
+              task=torch.tensor([0] * 4 + [1] * 4))
+    updated = []
+    for cls in (MTSAC, PCGradMTSAC):
+        torch.manual_seed(0)
+        agent = cls(6, 2, 2, cfg)
+        initial = [p.detach().clone() for p in agent.critic.parameters()]
+        torch.manual_seed(2)
+        agent.update(b)
+        updated.append(list(agent.critic.parameters()))
+    assert any(not torch.allclose(p, q) for p, q in zip(*updated))
+    # Terminal transitions: the TD targets are +-10, so the two tasks' critic gradients are exactly anti-parallel;
+    # PCGrad projects each onto the other's normal plane, leaving nothing, and the critic does not move.
+    for p, q in zip(updated[1], initial):
+        torch.testing.assert_close(p, q, rtol=0, atol=1e-7)
