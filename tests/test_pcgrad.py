@@ -70,16 +70,18 @@ def test_pcgrad_update_differs_from_mtsac_when_tasks_conflict():
     b = Batch(obs=obs.repeat(2, 1), action=action.repeat(2, 1), reward=torch.tensor([10.0] * 4 + [-10.0] * 4),
               sparse_reward=torch.zeros(8), next_obs=nxt.repeat(2, 1), terminal=torch.ones(8),
               task=torch.tensor([0] * 4 + [1] * 4))
-    updated = []
+    dots = []
     for cls in (MTSAC, PCGradMTSAC):
         torch.manual_seed(0)
         agent = cls(6, 2, 2, cfg)
-        initial = [p.detach().clone() for p in agent.critic.parameters()]
+        params = list(agent.critic.parameters())
+        # Terminal transitions: each task's critic loss is mean (Q_k(s, a) - r)^2, computed here independently.
+        per_sample = (agent.critic(b.obs, b.action) - b.reward).pow(2).sum(0)
+        task_grads = per_task_gradients(per_task_mean(per_sample, b.task, 2), params, "loop")
+        assert task_grads[0] @ task_grads[1] < 0  # the tasks conflict
         torch.manual_seed(2)
         agent.update(b)
-        updated.append(list(agent.critic.parameters()))
-    assert any(not torch.allclose(p, q) for p, q in zip(*updated))
-    # Terminal transitions: the TD targets are +-10, so the two tasks' critic gradients are exactly anti-parallel;
-    # PCGrad projects each onto the other's normal plane, leaving nothing, and the critic does not move.
-    for p, q in zip(updated[1], initial):
-        torch.testing.assert_close(p, q, rtol=0, atol=1e-7)
+        applied = torch.cat([p.grad.reshape(-1) for p in params])
+        dots.append(task_grads @ applied)
+    assert dots[0].min() < 0  # MT-SAC's mean gradient increases one task's loss to first order
+    assert dots[1].min() >= -1e-6 * dots[1].abs().max()  # PCGrad's does not (two tasks: g . g_i >= 0 for both)
