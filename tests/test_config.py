@@ -15,7 +15,7 @@ from tsac_lite.config import ConfigError, SACConfig, TrainConfig
     (dict(batch_size_per_task=128, buffer_capacity=1000), "a batch of 128 x 10 tasks = 1280 is larger than the buffer"),
     (dict(device="gpu"), "device: 'gpu' is not a torch device"),
     (dict(device="cuda"), "device: 'cuda' asked for CUDA"),
-    (dict(algo="sac2"), "algo: 'sac2' is not one of \\['care', 'mtsac', 'pcgrad', 'tsac', 'tsac-care'\\]"),
+    (dict(algo="sac2"), "algo: 'sac2' is not one of \\['care', 'mtsac', 'pcgrad', 'softmod', 'tsac', 'tsac-care'\\]"),
     (dict(benchmark="MT20"), "benchmark: unknown benchmark 'MT20'; valid: \\['MT10', 'MT50'\\]"),
     (dict(sampling="stratified"), "sampling: 'stratified' is not one of \\['equal', 'uniform'\\]"),
     (dict(max_episode_steps=600, checkpoint_every=600), "max_episode_steps: 600 exceeds Meta-World's limit of 500"),

@@ -10,6 +10,7 @@ from tsac_lite import envs
 from tsac_lite.care import CAREEncoder, task_metadata
 from tsac_lite.pcgrad import PCGradMTSAC
 from tsac_lite.sac import MTSAC, Agent
+from tsac_lite.softmod import SoftModMTSAC
 from tsac_lite.tsac import TSAC
 
 if TYPE_CHECKING:
@@ -19,6 +20,7 @@ ALGORITHMS = {
     "mtsac": "MT-SAC: one actor and twin critics on [state, one-hot], a temperature per task",
     "care": "CARE: MT-SAC on CARE's metadata-driven mixture of state encoders",
     "pcgrad": "PCGrad: MT-SAC with conflicting per-task gradients projected away",
+    "softmod": "Soft Modularization: MT-SAC whose networks route between modules per task",
     "tsac": "TSAC on the plain trunk: shared policy + action correction policy, sparse critic, lambda",
     "tsac-care": "TSAC on CARE's encoder (the paper's main configuration)",
 }
@@ -39,5 +41,5 @@ def make_agent(cfg: TrainConfig, obs_dim: int, act_dim: int, num_tasks: int) -> 
         encoder = CAREEncoder(obs_dim, task_metadata(names))
     if cfg.algo.startswith("tsac"):
         return TSAC(obs_dim, act_dim, num_tasks, cfg.sac, cfg.tsac, device=device, encoder=encoder)
-    cls = PCGradMTSAC if cfg.algo == "pcgrad" else MTSAC
+    cls = {"pcgrad": PCGradMTSAC, "softmod": SoftModMTSAC}.get(cfg.algo, MTSAC)
     return cls(obs_dim, act_dim, num_tasks, cfg.sac, device=device, encoder=encoder)

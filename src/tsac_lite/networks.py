@@ -86,9 +86,10 @@ class SquashedGaussianActor(nn.Module):
     """
 
     def __init__(self, in_dim: int, act_dim: int, hidden_sizes: tuple[int, ...],
-                 log_std_min: float = -20.0, log_std_max: float = 2.0):
+                 log_std_min: float = -20.0, log_std_max: float = 2.0, net: nn.Module | None = None):
         super().__init__()
-        self.net = mlp(in_dim, hidden_sizes, 2 * act_dim)
+        self.net = mlp(in_dim, hidden_sizes, 2 * act_dim) if net is None else net
+        """Maps x to [mean, raw log-std] (2 x act_dim); an MLP unless another trunk (Soft Modularization) is given."""
         self.log_std_min, self.log_std_max = log_std_min, log_std_max
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -187,14 +187,21 @@ class MTSAC(Agent):
         self.num_tasks, self.act_dim = num_tasks, act_dim
         self.target_entropy = float(-act_dim if cfg.target_entropy is None else cfg.target_entropy)
         feat = self.encoder.out_dim
-        self.actor = SquashedGaussianActor(feat, act_dim, cfg.hidden_sizes, cfg.log_std_min, cfg.log_std_max)
-        self.critic = Critic(feat, act_dim, cfg.hidden_sizes, members=2)
+        self.actor = self.make_actor(feat, act_dim)
+        self.critic = self.make_critic(feat, act_dim)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = make_temperatures(num_tasks, cfg.init_temperature)
         self.to(self.device)
         self.optimizers = {"actor": self._adam(self.actor.parameters(), cfg.actor_lr),
                            "critic": self._adam(self.critic_parameters(), cfg.critic_lr),
                            "alpha": self._adam([self.log_alpha], cfg.alpha_lr)}
+
+    def make_actor(self, in_dim: int, act_dim: int) -> SquashedGaussianActor:
+        cfg = self.cfg
+        return SquashedGaussianActor(in_dim, act_dim, cfg.hidden_sizes, cfg.log_std_min, cfg.log_std_max)
+
+    def make_critic(self, in_dim: int, act_dim: int) -> nn.Module:
+        return Critic(in_dim, act_dim, self.cfg.hidden_sizes, members=2)
 
     def policy(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
         f = self.encoder(obs)
