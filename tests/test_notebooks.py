@@ -12,6 +12,7 @@ _SHORT = dict(warmup_steps=20, max_episode_steps=20, eval_every=20, eval_episode
               hidden_sizes=[16, 16])
 TINY = {
     "01_sac_single_task.ipynb": dict(_SHORT, steps=60, video_steps=8),
+    "02_baselines_mt10.ipynb": dict(_SHORT, steps=40, benchmark="reach-v3"),  # MT10 runs of each: test_care etc.
     "03_tsac_mt10.ipynb": dict(_SHORT, steps=40, video_steps=5, video_size=48),
     "04_ablation_editing.ipynb": dict(_SHORT, steps=40, benchmark="reach-v3"),  # MT10 is exercised by 03
 }
