@@ -22,3 +22,11 @@ def tiny_config(**overrides) -> TrainConfig:
 @pytest.fixture
 def tiny():
     return tiny_config
+
+
+def short_cli_run(algo: str, out, benchmark: str = "MT10", steps: int = 20, episode: int = 10) -> list[str]:
+    """Arguments of ``python -m tsac_lite train`` for a run of a few seconds, evaluated once at its end."""
+    return ["train", "--algo", algo, "--benchmark", benchmark, "--steps", str(steps), "--warmup-steps", str(episode),
+            "--max-episode-steps", str(episode), "--checkpoint-every", str(episode), "--eval-every", str(steps),
+            "--eval-episodes", "1", "--batch-size-per-task", "4", "--sac.hidden-sizes", "16", "--out", str(out),
+            "--no-progress"]

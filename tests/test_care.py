@@ -3,7 +3,7 @@ import dataclasses
 import pytest
 import torch
 
-from tsac_lite import cli, envs
+from tsac_lite import envs
 from tsac_lite.agents import make_agent
 from tsac_lite.care import CAREEncoder, task_metadata
 from tsac_lite.config import SACConfig, TrainConfig
@@ -99,14 +99,3 @@ def test_target_encoder_follows_with_encoder_tau():
     agent.update(_batch())
     for k, v in agent.encoder_target.named_parameters():
         torch.testing.assert_close(v, 0.75 * old[k] + 0.25 * dict(agent.encoder.named_parameters())[k].detach())
-
-
-@pytest.mark.parametrize("algo", ["care", "tsac-care"])
-def test_cli_short_run_on_mt10(tmp_path, algo):
-    out = tmp_path / algo
-    args = ["train", "--algo", algo, "--benchmark", "MT10", "--steps", "30", "--warmup-steps", "15",
-            "--max-episode-steps", "15", "--checkpoint-every", "15", "--eval-every", "30", "--eval-episodes", "1",
-            "--batch-size-per-task", "4", "--sac.hidden-sizes", "16", "--out", str(out), "--no-progress"]
-    assert cli.main(args) == 0
-    assert cli.main(["train", "--resume", str(out), "--steps", "45", "--no-progress"]) == 0
-    assert (out / "metrics.csv").read_text().count("\n") == 3  # header and two evaluations

@@ -1,7 +1,6 @@
 import pytest
 import torch
 
-from tsac_lite import cli
 from tsac_lite.agents import make_agent
 from tsac_lite.config import TrainConfig
 from tsac_lite.softmod import SoftModularCritic, SoftModularNet
@@ -57,14 +56,3 @@ def test_softmod_agent_update_runs_and_acts():
     metrics = agent.update(_batch())
     assert torch.isfinite(torch.stack(list(metrics.values()))).all()
     assert agent.act(_obs(10).numpy(), deterministic=True).shape == (20, 4)
-
-
-@pytest.mark.parametrize("algo", ["softmod", "pcgrad"])
-def test_cli_short_run_on_mt10(tmp_path, algo):
-    out = tmp_path / algo
-    args = ["train", "--algo", algo, "--benchmark", "MT10", "--steps", "20", "--warmup-steps", "10",
-            "--max-episode-steps", "10", "--checkpoint-every", "10", "--eval-every", "20", "--eval-episodes", "1",
-            "--batch-size-per-task", "4", "--sac.hidden-sizes", "16", "--out", str(out), "--no-progress"]
-    assert cli.main(args) == 0
-    assert cli.main(["train", "--resume", str(out), "--steps", "30", "--no-progress"]) == 0
-    assert (out / "metrics.csv").read_text().count("\n") == 3

@@ -2,6 +2,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import short_cli_run
 
 from tsac_lite import checkpoint as ckpt_lib
 from tsac_lite import cli, training
@@ -144,3 +145,12 @@ def test_load_run_restores_the_policy_and_buffer(tmp_path, tiny):
     assert run.task_names == ["reach-v3"] and run.config.steps == 40 and run.step == 40
     assert len(run.buffer) == 40
     assert run.agent.act(np.zeros((1, 40), np.float32), deterministic=True).shape == (1, 4)
+
+
+@pytest.mark.parametrize("algo", ["care", "tsac-care", "softmod", "pcgrad"])
+def test_every_other_algorithm_trains_resumes_and_logs_on_mt10(tmp_path, algo):
+    out = tmp_path / algo  # mtsac and tsac: test_killed_run_resumes_exactly
+    assert cli.main(short_cli_run(algo, out, steps=20, episode=10)) == 0
+    assert cli.main(["train", "--resume", str(out), "--steps", "30", "--no-progress"]) == 0
+    rows = ckpt_lib.MetricsLog(out / "metrics.csv").rows()
+    assert [int(r["env_steps"]) for r in rows] == [20, 30] and "eval_success/window-close-v3" in rows[0]
