@@ -1,5 +1,6 @@
 # Two commands on a fresh machine (each does its own set-up):
-#   make demo   train on MT10 at a short horizon; leaves the executed notebook, curves and video in runs/demo/
+#   make demo   train TSAC (and MT-SAC) on MT10 at a short horizon; leaves the executed notebook, curves and
+#               video in runs/demo/ (DEMO_NOTEBOOK=01_sac_single_task for the single-task chapter)
 #   make test   the whole test suite, notebooks included
 PYTHON ?= python3
 VENV := .venv
@@ -31,7 +32,7 @@ setup: system-deps $(STAMP)
 test: setup
 	$(BIN)/python -m pytest -q
 
-DEMO_NOTEBOOK ?= 01_sac_single_task
+DEMO_NOTEBOOK ?= 03_tsac_mt10
 demo: setup
 	mkdir -p runs/demo
 	$(BIN)/papermill notebooks/$(DEMO_NOTEBOOK).ipynb runs/demo/$(DEMO_NOTEBOOK).ipynb \
