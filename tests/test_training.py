@@ -104,6 +104,9 @@ def test_resume_with_a_different_config_is_an_error(tmp_path, tiny):
     rows = ckpt_lib.MetricsLog(tmp_path / "r" / "metrics.csv").rows()
     assert [int(r["env_steps"]) for r in rows] == [50, 60]
     assert json.loads((tmp_path / "r" / "config.json").read_text())["steps"] == 60
+    with pytest.raises(ConfigError, match="steps: 30 is below the 60 steps"):
+        train(tiny(steps=30, warmup_steps=10, checkpoint_every=20, eval_every=50), tmp_path / "r", resume=True)
+    assert json.loads((tmp_path / "r" / "config.json").read_text())["steps"] == 60  # nothing lost
 
 
 def test_cli_trains_and_resumes(tmp_path, capsys):

@@ -121,13 +121,14 @@ def _prepare_run_dir(cfg: TrainConfig | None, out: Path, resume: bool) -> tuple[
         if diff:
             raise ConfigError(f"cannot resume {out} with a different config (only 'steps' may change): "
                               + "; ".join(diff))
-        if cfg.steps != saved.steps:
-            saved.steps = cfg.steps
-            saved.validate()
-            save_json(saved_cfg_path, config_lib.to_dict(saved))
+        saved.steps = cfg.steps
     saved.validate()
     ckpt_path = out / CHECKPOINT_FILE
-    return saved, (load_checkpoint(ckpt_path) if ckpt_path.exists() else None)
+    ckpt = load_checkpoint(ckpt_path) if ckpt_path.exists() else None
+    if ckpt is not None and saved.steps < ckpt["step"]:
+        raise ConfigError(f"steps: {saved.steps} is below the {ckpt['step']} steps {out} has already trained")
+    save_json(saved_cfg_path, config_lib.to_dict(saved))  # a longer horizon is recorded before training on
+    return saved, ckpt
 
 
 def train(cfg: TrainConfig | None, out: str | Path, *, resume: bool = False, progress: bool = True) -> Path:
