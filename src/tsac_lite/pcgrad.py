@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import torch
 
-from tsac_lite.sac import MTSAC
+from tsac_lite.sac import MTSAC, step_optimizer
 
 
 def per_task_mean(values: torch.Tensor, task: torch.Tensor, num_tasks: int) -> torch.Tensor:
@@ -68,12 +68,7 @@ class PCGradMTSAC(MTSAC):
                    params: list[torch.Tensor]) -> torch.Tensor:
         task_losses = per_task_mean(per_sample, task, self.num_tasks)
         grads = per_task_gradients(task_losses, params, self.gradient_method)
-        flat = project_conflicting(grads)
-        offset = 0
-        for p in params:
-            p.grad = flat[offset: offset + p.numel()].view_as(p).clone()
-            offset += p.numel()
-        if name != "alpha" and self.cfg.grad_clip is not None:
-            torch.nn.utils.clip_grad_norm_(params, self.cfg.grad_clip)
-        self.optimizers[name].step()
+        pieces = project_conflicting(grads).split([p.numel() for p in params])
+        step_optimizer(self.optimizers[name], params, [g.view_as(p) for g, p in zip(pieces, params)],
+                       None if name == "alpha" else self.cfg.grad_clip)
         return per_sample.mean().detach()

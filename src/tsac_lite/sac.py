@@ -63,6 +63,16 @@ def temperature_loss(log_alpha: torch.Tensor, log_prob: torch.Tensor, target_ent
     return _reduce(log_alpha.exp() * (-log_prob.detach() - target_entropy), per_sample)
 
 
+def step_optimizer(optimizer: torch.optim.Optimizer, params: list[torch.Tensor], grads: Iterable[torch.Tensor],
+                   grad_clip: float | None = None) -> None:
+    """Set ``params``' gradients to ``grads``, clip their global norm if asked, and take one optimiser step."""
+    for p, g in zip(params, grads):
+        p.grad = g
+    if grad_clip is not None:
+        torch.nn.utils.clip_grad_norm_(params, grad_clip)
+    optimizer.step()
+
+
 def apply_gradients(optimizer: torch.optim.Optimizer, loss: torch.Tensor, params: list[torch.Tensor],
                     grad_clip: float | None = None) -> None:
     """One optimiser step on ``loss`` w.r.t. ``params`` only.
@@ -71,12 +81,7 @@ def apply_gradients(optimizer: torch.optim.Optimizer, loss: torch.Tensor, params
     module (so an actor loss that passes through a critic leaves the critic untouched) and no work is spent on
     gradients that nobody applies.
     """
-    grads = torch.autograd.grad(loss, params)
-    for p, g in zip(params, grads):
-        p.grad = g
-    if grad_clip is not None:
-        torch.nn.utils.clip_grad_norm_(params, grad_clip)
-    optimizer.step()
+    step_optimizer(optimizer, params, torch.autograd.grad(loss, params), grad_clip)
 
 
 class Agent(nn.Module):

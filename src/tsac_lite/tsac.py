@@ -35,6 +35,7 @@ from tsac_lite.sac import (
     apply_gradients,
     critic_loss,
     make_temperatures,
+    step_optimizer,
     td_target,
     temperature_loss,
 )
@@ -206,13 +207,8 @@ class TSAC(Agent):
         sp_params, acp_params = list(self.sp.parameters()), list(self.acp.parameters())
         # Each loss reaches only its own policy (see policy_losses), so one backward pass serves both.
         grads = torch.autograd.grad(losses["sp_loss"] + losses["acp_loss"], sp_params + acp_params)
-        for params, optimizer, g in ((sp_params, opt["sp"], grads[:len(sp_params)]),
-                                     (acp_params, opt["acp"], grads[len(sp_params):])):
-            for p, gp in zip(params, g):
-                p.grad = gp
-            if cfg.grad_clip is not None:
-                torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
-            optimizer.step()
+        step_optimizer(opt["sp"], sp_params, grads[:len(sp_params)], cfg.grad_clip)
+        step_optimizer(opt["acp"], acp_params, grads[len(sp_params):], cfg.grad_clip)
 
         loss_alpha_sp = temperature_loss(self.log_alpha_sp[b.task], losses["log_prob_sp"], self.sp_target_entropy)
         loss_alpha_acp = temperature_loss(self.log_alpha_acp[b.task], losses["log_prob_acp"],
