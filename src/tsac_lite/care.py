@@ -67,12 +67,14 @@ class CAREEncoder(nn.Module):
 
     def attention(self, obs: torch.Tensor) -> torch.Tensor:
         """Softmax weights over the state encoders for each row's task, (B, k); each row sums to 1."""
-        return F.softmax(self.attention_logits(self.task_context(obs)), dim=-1)
+        return self._weights(self.task_context(obs))
+
+    def _weights(self, z: torch.Tensor) -> torch.Tensor:
+        return F.softmax(self.attention_logits(z), dim=-1)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        z_all = self.context(self.metadata)  # (N, context_dim): N tasks, computed once per call
-        z = z_all[self.task_ids(obs)]
-        weights = F.softmax(self.attention_logits(z), dim=-1)  # (B, k)
+        z = self.task_context(obs)  # the context network runs once per call, on the N tasks' metadata
+        weights = self._weights(z)  # (B, k)
         state = obs[:, : self.state_dim]
         representations = torch.stack([enc(state) for enc in self.state_encoders], dim=1)  # (B, k, d)
         mixture = (weights.unsqueeze(-1) * representations).sum(1)
