@@ -93,6 +93,26 @@ def build_parser() -> argparse.ArgumentParser:
     video.add_argument("--camera", default="corner", help="Meta-World camera name")
     video.add_argument("--size", type=int, default=240, help="frame width and height of each task in pixels")
     video.add_argument("--steps", type=int, default=None, help="frames per task (default: one episode)")
+
+    study = sub.add_parser("study", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                           help="run every run of a study (methods x benchmarks x seeds), skipping complete ones "
+                           "and resuming partial ones")
+    study.add_argument("study", help="a built-in study name (see --list) or a study JSON file")
+    study.add_argument("--out", type=Path, default=None, help="study folder (default: runs/study/<name>)")
+    study.add_argument("--steps", type=int, default=None, help="override the study's steps per task (may only grow "
+                       "for runs already trained)")
+    study.add_argument("--workers", type=int, default=None,
+                       help="runs at a time on this machine (default: one per core)")
+    study.add_argument("--device", default=None, help="torch device of every run (cpu, cuda); part of each run's "
+                       "config, so a study resumes on the device it started on")
+    study.add_argument("--ray", action="store_true", help="run on Ray instead: one Ray task per run")
+    study.add_argument("--ray-address", default=None, help="Ray cluster address ('auto', 'ray://host:10001'); "
+                       "default: a local Ray instance")
+    study.add_argument("--cpus-per-run", type=float, default=1.0, help="Ray resources per run")
+    study.add_argument("--gpus-per-run", type=float, default=0.0, help="Ray resources per run")
+    study.add_argument("--list", action="store_true", help="list the built-in studies, or the runs of STUDY and "
+                       "their states, and exit")
+    study.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return parser
 
 
@@ -102,8 +122,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "train":
             return _train(args)
+        if args.command == "study":
+            return _study(args)
         return _video(args)
-    except (ConfigError, FileExistsError, FileNotFoundError, ValueError) as err:
+    except (ConfigError, FileExistsError, FileNotFoundError, ValueError, ImportError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
 
@@ -133,6 +155,35 @@ def _video(args: argparse.Namespace) -> int:
 
     path = film_run(args.run, args.out, camera=args.camera, size=args.size, steps=args.steps)
     print(f"video written to {path}")
+    return 0
+
+
+def _study(args: argparse.Namespace) -> int:
+    from tsac_lite import study as study_lib
+
+    if args.list and args.study == "all":
+        for name, s in study_lib.STUDIES.items():
+            print(f"{name}: {s.description}")
+        return 0
+    study = study_lib.load_study(args.study)
+    if args.steps is not None:
+        study = study.with_steps(args.steps)
+    if args.device is not None:
+        study = dataclasses.replace(study, overrides={**study.overrides, "device": args.device})
+    out = args.out or Path("runs/study") / study.name
+    if args.list:
+        print(f"{study.name}: {study.description}\nfolder: {out}")
+        for spec, state, steps in study_lib.status(study, out):
+            print(f"  {str(spec.path):40s} {state:9s} {steps:>9,d} / {study.steps:,d} steps")
+        return 0
+    if args.ray:
+        results = study_lib.run_ray(study, out, address=args.ray_address, cpus_per_run=args.cpus_per_run,
+                                    gpus_per_run=args.gpus_per_run, progress=not args.no_progress)
+    else:
+        results = study_lib.run_local(study, out, workers=args.workers, progress=not args.no_progress)
+    for r in results:
+        print(f"  {r['run']:40s} {r['status']:20s} {r['steps']:,d} steps")
+    print(f"study {study.name} written to {out}")
     return 0
 
 

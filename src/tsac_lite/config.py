@@ -323,3 +323,24 @@ def differences(a: Any, b: Any, prefix: str = "") -> list[str]:
         elif va != vb:
             out.append(f"{prefix}{f.name}: {va!r} -> {vb!r}")
     return out
+
+
+def with_overrides(cfg: Any, overrides: dict[str, Any]) -> Any:
+    """A copy of ``cfg`` with dotted-path fields replaced by JSON values (``{"sac.tau": 0.01, "steps": 500}``).
+
+    An unknown path raises ConfigError naming the valid fields; the copy is not validated (call ``validate``).
+    """
+    data = to_dict(cfg)
+    for path, value in overrides.items():
+        node, cls = data, type(cfg)
+        *parents, leaf = path.split(".")
+        for name in parents:
+            if not isinstance(node.get(name), dict):
+                raise ConfigError(f"{path}: {name!r} is not a section of {cls.__name__}; sections are "
+                                  f"{sorted(k for k, v in node.items() if isinstance(v, dict))}")
+            node, cls = node[name], _resolved_types(cls)[name]
+        if leaf not in node or isinstance(node[leaf], dict):
+            raise ConfigError(f"{path}: {leaf!r} is not a field of {cls.__name__}; valid fields are "
+                              f"{sorted(k for k, v in node.items() if not isinstance(v, dict))}")
+        node[leaf] = value
+    return from_dict(type(cfg), data)

@@ -1,0 +1,398 @@
+"""Studies: every combination of methods x benchmarks x seeds at one horizon, run on this machine or on Ray.
+
+A :class:`Study` is a JSON-ready description; :func:`plan` expands it into one :class:`RunSpec` per combination, each
+a validated :class:`~tsac_lite.config.TrainConfig` and a run directory ``OUT/<benchmark>/<method>/seed<k>``. Every
+run calls :func:`tsac_lite.training.train` (the function the CLI and the notebooks call), so each is resumable:
+:func:`run_local` and :func:`run_ray` skip runs that are complete, resume partial ones from their last checkpoint and
+start the rest. ``OUT/study.json`` records the study; each run directory gets ``provenance.json`` (commit, machine,
+package versions, the steps each session trained) next to the ``config.json`` and ``metrics.csv`` that training
+writes. :func:`export` copies the small files of a study into ``data/results/``.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import contextlib
+import dataclasses
+import datetime
+import json
+import multiprocessing
+import os
+import platform
+import shutil
+import subprocess
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from tqdm.auto import tqdm
+
+from tsac_lite import config as config_lib
+from tsac_lite.checkpoint import CONFIG_FILE, METRICS_FILE, MetricsLog, load_json, save_json
+from tsac_lite.config import ConfigError, TrainConfig
+
+STUDY_FILE = "study.json"
+PROVENANCE_FILE = "provenance.json"
+LOG_FILE = "train.log"
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+@dataclass
+class Study:
+    """Methods x benchmarks x seeds, each trained for ``steps`` steps per task."""
+
+    name: str
+    """Names the study (and its default output folder, runs/study/<name>)."""
+    methods: dict[str, dict[str, Any]]
+    """Method label -> config overrides for it; at least ``{"algo": ...}``. A list of algorithm names is shorthand."""
+    benchmarks: list[str]
+    """Meta-World benchmarks (MT10, MT50) or single tasks."""
+    seeds: list[int]
+    """One run per seed; the paper uses 4."""
+    steps: int
+    """Steps per task of every run."""
+    overrides: dict[str, Any] = field(default_factory=dict)
+    """Config overrides applied to every run before the method's own (dotted paths: ``"sac.hidden_sizes"``)."""
+    description: str = ""
+    """What the study is for (shown by ``--list`` and kept in study.json)."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.methods, (list, tuple)):
+            self.methods = {m: {"algo": m} for m in self.methods}
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Study:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"study: unknown key(s) {unknown}; valid keys are {sorted(known)}")
+        missing = sorted(k for k in ("name", "methods", "benchmarks", "seeds", "steps") if k not in data)
+        if missing:
+            raise ConfigError(f"study: missing key(s) {missing}")
+        return cls(**data)
+
+    def with_steps(self, steps: int) -> Study:
+        return dataclasses.replace(self, steps=steps)
+
+
+@dataclass
+class RunSpec:
+    """One run of a study: its labels, its full config and its directory relative to the study's folder."""
+
+    method: str
+    benchmark: str
+    seed: int
+    config: TrainConfig
+
+    @property
+    def path(self) -> Path:
+        return Path(self.benchmark) / self.method / f"seed{self.seed}"
+
+
+def plan(study: Study) -> list[RunSpec]:
+    """Every run of the study, each config built and validated (a bad override fails here, before any training)."""
+    if not study.methods or not study.benchmarks or not study.seeds:
+        raise ConfigError(f"study {study.name!r}: methods, benchmarks and seeds must each name at least one")
+    for label in study.methods:
+        if not label or "/" in label or label.startswith("."):
+            raise ConfigError(f"study {study.name!r}: method label {label!r} must be a plain folder name")
+    specs = []
+    for method, method_overrides in study.methods.items():
+        if "algo" not in method_overrides:
+            raise ConfigError(f"study {study.name!r}: method {method!r} must set 'algo'")
+    for benchmark in study.benchmarks:
+        for seed in study.seeds:  # seed-major order: a study cut short still has every method at its first seeds
+            for method, method_overrides in study.methods.items():
+                overrides = {**study.overrides, **method_overrides, "benchmark": benchmark, "seed": seed,
+                             "steps": study.steps}
+                cfg = config_lib.with_overrides(TrainConfig(), overrides)
+                try:
+                    cfg.validate()
+                except ConfigError as err:
+                    raise ConfigError(f"study {study.name!r}, {method} on {benchmark} seed {seed}: {err}") from None
+                specs.append(RunSpec(method, benchmark, seed, cfg))
+    return specs
+
+
+def run_state(run_dir: Path, cfg: TrainConfig) -> str:
+    """'complete', 'partial' (resumable) or 'new'. A run directory holding another config raises ConfigError."""
+    if not (run_dir / CONFIG_FILE).exists():
+        return "new"
+    saved = config_lib.from_dict(TrainConfig, load_json(run_dir / CONFIG_FILE))
+    diff = [d for d in config_lib.differences(saved, cfg) if not d.startswith("steps:")]
+    if diff:
+        raise ConfigError(f"{run_dir} holds a run with another config than the study asks for: {'; '.join(diff)}")
+    return "complete" if trained_steps(run_dir) >= cfg.steps else "partial"
+
+
+def trained_steps(run_dir: Path) -> int:
+    """Steps per task of the last evaluation written to ``run_dir/metrics.csv`` (0 if none)."""
+    rows = MetricsLog(Path(run_dir) / METRICS_FILE).rows()
+    return int(rows[-1]["env_steps"]) if rows else 0
+
+
+def provenance() -> dict[str, Any]:
+    """Where a run is made: the commit (and whether the tree had changes), the machine and package versions."""
+    from importlib import metadata
+
+    def git(*args: str) -> str | None:
+        try:
+            result = subprocess.run(["git", *args], cwd=REPO_ROOT, capture_output=True, text=True, timeout=10)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return result.stdout.strip() if result.returncode == 0 else None
+
+    status = git("status", "--porcelain", "--untracked-files=no")
+    packages = {}
+    for name in ("tsac_lite", "torch", "metaworld", "mujoco", "gymnasium", "numpy"):
+        with contextlib.suppress(metadata.PackageNotFoundError):
+            packages[name] = metadata.version(name)
+    return {"commit": git("rev-parse", "HEAD"), "dirty": bool(status) if status is not None else None,
+            "host": platform.node(), "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {_cpu_model()}",
+            "python": platform.python_version(), "packages": packages}
+
+
+def _cpu_model() -> str:
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    return platform.processor() or "unknown CPU"
+
+
+def execute(spec: RunSpec, out: str | Path, *, progress: bool = True, torch_threads: int | None = None) -> dict:
+    """Run (or resume, or skip) one run of a study; return its summary. This is what a worker or a Ray task calls."""
+    run_dir = Path(out) / spec.path
+    state = run_state(run_dir, spec.config)
+    if state == "complete":
+        return _summary(spec, run_dir, "skipped (complete)")
+    if torch_threads:
+        import torch
+
+        torch.set_num_threads(torch_threads)
+    from tsac_lite.training import train
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    record = {**provenance(), "started": _now(), "from_step": trained_steps(run_dir)}
+    history = load_json(run_dir / PROVENANCE_FILE)["sessions"] if (run_dir / PROVENANCE_FILE).exists() else []
+    save_json(run_dir / PROVENANCE_FILE, {"sessions": [*history, record]})
+    train(spec.config, run_dir, resume=state == "partial", progress=progress)
+    record.update(finished=_now(), to_step=trained_steps(run_dir))
+    save_json(run_dir / PROVENANCE_FILE, {"sessions": [*history, record]})
+    return _summary(spec, run_dir, "resumed" if state == "partial" else "trained")
+
+
+def _summary(spec: RunSpec, run_dir: Path, what: str) -> dict:
+    return {"run": str(spec.path), "status": what, "steps": trained_steps(run_dir)}
+
+
+def _now() -> str:
+    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+
+
+def _write_study(study: Study, out: Path) -> None:
+    """Record the study in OUT/study.json; a folder holding another study (other than a longer horizon) is refused."""
+    path = out / STUDY_FILE
+    if path.exists():
+        saved = load_json(path)
+        mismatched = sorted(k for k in saved if k != "steps" and saved[k] != study.to_dict().get(k))
+        if mismatched:
+            raise ConfigError(f"{out} holds study {saved.get('name')!r}, which differs in {mismatched}; "
+                              "use another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    save_json(path, study.to_dict())
+
+
+def status(study: Study, out: str | Path) -> list[tuple[RunSpec, str, int]]:
+    """Each run of the study with its state and the steps it has trained so far."""
+    out = Path(out)
+    return [(s, run_state(out / s.path, s.config), trained_steps(out / s.path)) for s in plan(study)]
+
+
+class StudyError(RuntimeError):
+    """Some runs of a study failed; the others finished. The message names each failure and its log."""
+
+
+def run_local(study: Study, out: str | Path, *, workers: int | None = None, progress: bool = True) -> list[dict]:
+    """Run the study on this machine, ``workers`` runs at a time (default: one per core), each on its own process.
+
+    With one worker the runs go one after another in this process, with their own progress bars. With more, each
+    run's progress bar goes to its ``train.log`` and this process shows the steps of the whole study.
+    """
+    out = Path(out)
+    specs = plan(study)
+    _write_study(study, out)
+    workers = workers or os.cpu_count() or 1
+    if workers < 1:
+        raise ValueError(f"workers={workers} must be >= 1")
+    if workers == 1:
+        return [execute(s, out, progress=progress) for s in specs]
+    results = [_summary(s, out / s.path, "skipped (complete)") for s in specs
+               if run_state(out / s.path, s.config) == "complete"]
+    todo = [s for s in specs if run_state(out / s.path, s.config) != "complete"]
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    failures = []
+    context = multiprocessing.get_context("spawn")  # a fresh interpreter per worker: no forked torch or MuJoCo state
+    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+        futures = {pool.submit(_execute_logged, s, str(out), threads): s for s in todo}
+        with _StudyBar(study, specs, out, progress) as bar:
+            pending = set(futures)
+            while pending:
+                done, pending = concurrent.futures.wait(pending, timeout=5.0)
+                for future in done:
+                    spec = futures[future]
+                    try:
+                        results.append(future.result())
+                    except Exception as err:  # a failed run must not stop the others
+                        failures.append(f"{spec.path}: {type(err).__name__}: {err} (log: {out / spec.path / LOG_FILE})")
+                bar.refresh()
+    if failures:
+        raise StudyError(f"{len(failures)} of {len(specs)} runs failed:\n" + "\n".join(failures))
+    return results
+
+
+def _execute_logged(spec: RunSpec, out: str, torch_threads: int) -> dict:
+    """execute() with stdout and stderr (the progress bar) appended to the run's train.log."""
+    run_dir = Path(out) / spec.path
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with (run_dir / LOG_FILE).open("a") as log, contextlib.redirect_stderr(log), contextlib.redirect_stdout(log):
+        try:
+            return execute(spec, out, progress=True, torch_threads=torch_threads)
+        except Exception:
+            import traceback
+
+            traceback.print_exc()
+            raise
+
+
+class _StudyBar:
+    """A progress bar over the steps of every run of a study, read from their metrics.csv files."""
+
+    def __init__(self, study: Study, specs: list[RunSpec], out: Path, enabled: bool):
+        self.specs, self.out = specs, out
+        self.bar = tqdm(total=study.steps * len(specs), disable=not enabled, unit="step", dynamic_ncols=True,
+                        desc=f"study {study.name} ({len(specs)} runs)")
+
+    def __enter__(self) -> _StudyBar:
+        self.refresh()
+        return self
+
+    def refresh(self) -> None:
+        self.bar.n = sum(min(trained_steps(self.out / s.path), s.config.steps) for s in self.specs)
+        self.bar.refresh()
+
+    def __exit__(self, *exc) -> None:
+        self.refresh()
+        self.bar.close()
+
+
+def run_ray(study: Study, out: str | Path, *, address: str | None = None, cpus_per_run: float = 1.0,
+            gpus_per_run: float = 0.0, progress: bool = True) -> list[dict]:
+    """Run the study on Ray: one Ray task per run, each calling :func:`execute`.
+
+    ``address=None`` starts a local Ray instance; ``"auto"`` or ``"ray://host:10001"`` joins a cluster, whose nodes
+    must all see ``out`` (shared storage) and have tsac_lite installed. Ray schedules the runs by the resources each
+    asks for (``cpus_per_run``, ``gpus_per_run``); a run that fails is reported after the others have finished.
+    """
+    try:
+        import ray
+    except ImportError:
+        raise ImportError("run_ray needs Ray: pip install 'ray[default]' (or use run_local)") from None
+    out = Path(out).resolve()
+    specs = plan(study)
+    _write_study(study, out)
+    started_here = not ray.is_initialized()
+    if started_here:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False,
+                 runtime_env={"env_vars": {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}})
+    try:
+        task = ray.remote(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=0)(_execute_logged)
+        threads = max(1, int(cpus_per_run))
+        refs = {task.remote(s, str(out), threads): s for s in specs}
+        results, failures = [], []
+        with _StudyBar(study, specs, out, progress) as bar:
+            pending = list(refs)
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1, timeout=5.0)
+                for ref in done:
+                    try:
+                        results.append(ray.get(ref))
+                    except Exception as err:
+                        spec = refs[ref]
+                        failures.append(f"{spec.path}: {err} (log: {out / spec.path / LOG_FILE})")
+                bar.refresh()
+    finally:
+        if started_here:
+            ray.shutdown()
+    if failures:
+        raise StudyError(f"{len(failures)} of {len(specs)} runs failed:\n" + "\n".join(failures))
+    return results
+
+
+def load_study(spec: str | Path) -> Study:
+    """A study by name (one of :data:`STUDIES`) or from a JSON file."""
+    if str(spec) in STUDIES:
+        return STUDIES[str(spec)]
+    path = Path(spec)
+    if not path.exists():
+        raise ConfigError(f"study {str(spec)!r} is neither a built-in study {sorted(STUDIES)} nor a JSON file")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise ConfigError(f"{path} is not valid JSON: {err}") from None
+    return Study.from_dict(data)
+
+
+def export(out: str | Path, dest: str | Path) -> Path:
+    """Copy a study's small files (study.json, and each run's config, provenance and metrics) to ``dest``.
+
+    Checkpoints stay behind. The copy is what data/results/ holds and what ``results.load_curves`` reads.
+    """
+    out, dest = Path(out), Path(dest)
+    if not (out / STUDY_FILE).exists():
+        raise FileNotFoundError(f"{out / STUDY_FILE} does not exist: {out} is not a study folder")
+    dest.mkdir(parents=True, exist_ok=True)
+    shutil.copy2(out / STUDY_FILE, dest / STUDY_FILE)
+    for config_path in sorted(out.glob(f"*/*/seed*/{CONFIG_FILE}")):
+        run_dir = config_path.parent
+        target = dest / run_dir.relative_to(out)
+        target.mkdir(parents=True, exist_ok=True)
+        for name in (CONFIG_FILE, PROVENANCE_FILE, METRICS_FILE):
+            if (run_dir / name).exists():
+                shutil.copy2(run_dir / name, target / name)
+    return dest
+
+
+PAPER_METHODS = {"tsac": {"algo": "tsac"}, "care": {"algo": "care"}, "mtsac": {"algo": "mtsac"},
+                 "softmod": {"algo": "softmod"}, "pcgrad": {"algo": "pcgrad"}}
+CPU_SCALE = {"max_episode_steps": 150, "warmup_steps": 1_500, "batch_size_per_task": 64,
+             "sac.hidden_sizes": [256, 256, 256], "eval_every": 1_500, "eval_episodes": 5, "checkpoint_every": 1_500}
+"""The reduced settings of the CPU study (and the notebooks' CPU defaults); the paper's are TrainConfig's defaults."""
+
+STUDIES: dict[str, Study] = {
+    "paper-short": Study(
+        "paper-short", PAPER_METHODS, ["MT10", "MT50"], [1, 2, 3, 4], 150_000,
+        overrides={"eval_every": 5_000, "checkpoint_every": 5_000},
+        description="Table I and Fig. 4 (short horizon): five methods on MT10 and MT50, 4 seeds, 150k steps per task"),
+    "paper-long": Study(
+        "paper-long", PAPER_METHODS, ["MT10", "MT50"], [1, 2, 3, 4], 1_000_000,
+        overrides={"eval_every": 10_000, "checkpoint_every": 10_000},
+        description="Tables II and III and Fig. 4 (long horizon): five methods on MT10 and MT50, 4 seeds, 1M steps"),
+    "paper-editing": Study(
+        "paper-editing",
+        {name: {"algo": "tsac", "tsac.editing": name} for name in ("sp_dominated", "acp_dominated", "equal",
+                                                                   "softclip")},
+        ["MT10"], [1, 2, 3, 4], 1_000_000,
+        overrides={"eval_every": 10_000, "checkpoint_every": 10_000},
+        description="Fig. 6: TSAC with each editing function on MT10, 4 seeds, 1M steps"),
+    "cpu-mt10": Study(
+        "cpu-mt10", {"tsac": {"algo": "tsac"}, "mtsac": {"algo": "mtsac"}}, ["MT10"], [1, 2, 3], 20_000,
+        overrides=CPU_SCALE,
+        description="The reduced-horizon comparison in data/results/cpu-mt10: TSAC and MT-SAC on MT10, 3 seeds, "
+                    "CPU-scale settings (150-step episodes, 256x3 networks, 64 transitions per task per batch)"),
+}
+"""Built-in studies: ``python -m tsac_lite study NAME``."""
+
