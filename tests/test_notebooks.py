@@ -6,7 +6,10 @@ import nbformat
 import papermill
 import pytest
 
+from tsac_lite.checkpoint import MetricsLog
+
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
+DATA = NOTEBOOKS.parent / "data"
 
 _SHORT = dict(warmup_steps=20, max_episode_steps=20, eval_every=20, eval_episodes=1, batch_size_per_task=8,
               hidden_sizes=[16, 16])
@@ -15,6 +18,9 @@ TINY = {
     "02_baselines_mt10.ipynb": dict(_SHORT, steps=40, benchmark="reach-v3"),  # MT10 runs of each: test_care etc.
     "03_tsac_mt10.ipynb": dict(_SHORT, steps=40, video_steps=5, video_size=48),
     "04_ablation_editing.ipynb": dict(_SHORT, steps=40, benchmark="reach-v3"),  # MT10 is exercised by 03
+    "05_mt50.ipynb": dict({k: v for k, v in _SHORT.items() if k != "batch_size_per_task"}, steps=40, seeds=[1],
+                          batch_size_per_task=2, workers=2, film=False),  # film_run is exercised by 01 and 03
+    "06_results.ipynb": dict(reps=50),  # plus the folders test_results_notebook makes
 }
 """Parameters that make each notebook finish in seconds to a minute (the notebooks' defaults are the real runs)."""
 
@@ -29,9 +35,27 @@ def test_every_notebook_has_a_tiny_parameter_set_and_no_outputs():
         assert len(tagged) == 1, f"{name} needs exactly one cell tagged 'parameters'"
 
 
-@pytest.mark.parametrize("name", sorted(TINY))
+@pytest.mark.parametrize("name", sorted(set(TINY) - {"06_results.ipynb"}))
 def test_notebook_executes(tmp_path, name):
     params = dict(TINY[name], out_dir=str(tmp_path / "run"))
     papermill.execute_notebook(str(NOTEBOOKS / name), str(tmp_path / name), parameters=params, cwd=str(tmp_path),
                                progress_bar=False, kernel_name="python3")
     assert list((tmp_path / "run").rglob("metrics.csv")), "the notebook trained nothing"
+
+
+def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
+    """06 reads the committed reduced-horizon study, and a study folder at the paper's horizon (a synthetic one)."""
+    paper_horizon = tmp_path / "paper-short"
+    for seed, success in ((1, 0.5), (2, 0.3)):
+        log = MetricsLog(paper_horizon / "MT10" / "tsac" / f"seed{seed}" / "metrics.csv")
+        log.path.parent.mkdir(parents=True)
+        for step in (75_000, 150_000):
+            log.append({"env_steps": step, "eval_success": success, "eval_success/reach-v3": success})
+    name = "06_results.ipynb"
+    params = dict(TINY[name], results_dir=str(DATA / "results" / "cpu-mt10"), runs_dir=str(paper_horizon), window=1)
+    papermill.execute_notebook(str(NOTEBOOKS / name), str(tmp_path / name), parameters=params, cwd=str(tmp_path),
+                               progress_bar=False, kernel_name="python3")
+    text = "".join(o.get("text", "") for c in nbformat.read(tmp_path / name, as_version=4).cells
+                   for o in c.get("outputs", []))
+    assert "0.390 ± 0.115  0.400 ± 0.100" in text  # Table I, TSAC on MT10: the paper's cell, then ours
+    assert "P(TSAC > MT-SAC)" in text and "differences from the paper's settings" in text

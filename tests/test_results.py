@@ -4,6 +4,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tsac_lite import results
+from tsac_lite.checkpoint import MetricsLog
 from tsac_lite.results import at_step, best, mean_and_stderr, paper_results, smooth
 
 PAPER = Path(__file__).resolve().parents[2] / "shared" / "paper" / "tsac.tex"
@@ -55,3 +57,93 @@ def test_paper_results_match_the_tables_in_the_latex_source():
         else:
             column = {"0.8M": 0, "1M": 1, "best": 2}[r["checkpoint"]]
         assert row[column] == (float(r["mean"]), float(r["stderr"])), r
+
+
+def _write_run(folder, benchmark, method, seed, steps, success, tasks=("reach-v3", "push-v3")):
+    """A metrics.csv as training writes it: per-task columns and their mean."""
+    log = MetricsLog(folder / benchmark / method / f"seed{seed}" / "metrics.csv")
+    log.path.parent.mkdir(parents=True)
+    for step, per_task in zip(steps, success):
+        row = {"env_steps": step, "eval_success": float(np.mean(per_task))}
+        row.update({f"eval_success/{t}": float(s) for t, s in zip(tasks, per_task)})
+        log.append(row)
+
+
+def test_load_curves_cuts_seeds_to_their_common_evaluations(tmp_path):
+    _write_run(tmp_path, "MT10", "tsac", 1, [10, 20, 30], [(0, 1), (1, 1), (1, 0)])
+    _write_run(tmp_path, "MT10", "tsac", 2, [10, 20], [(0, 0), (0, 1)])  # still training
+    _write_run(tmp_path, "MT10", "mtsac", 1, [10], [(1, 0)])
+    curves = results.load_curves(tmp_path)
+    assert set(curves) == {("tsac", "MT10"), ("mtsac", "MT10")}
+    c = curves["tsac", "MT10"]
+    assert c.seeds == [1, 2] and c.label == "TSAC" and c.tasks == ["reach-v3", "push-v3"]
+    np.testing.assert_array_equal(c.steps, [10, 20])
+    np.testing.assert_allclose(c.success, [[0.5, 1.0], [0.0, 0.5]])
+    np.testing.assert_allclose(c.per_task[:, 1, :], [[1, 1], [0, 1]])  # (seed, evaluation, task)
+    np.testing.assert_allclose(results.task_success(c), [[1, 1], [0, 1]])
+    np.testing.assert_allclose(results.task_success(c, step=15), [[0, 1], [0, 0]])
+    _write_run(tmp_path, "MT10", "care", 1, [10, 20], [(0, 0), (0, 0)])
+    _write_run(tmp_path, "MT10", "care", 2, [15, 20], [(0, 0), (0, 0)])
+    with pytest.raises(ValueError, match="seed 2 was evaluated at other steps"):
+        results.load_curves(tmp_path)
+    with pytest.raises(FileNotFoundError, match="no <benchmark>/<method>/seed<k>/metrics.csv"):
+        results.load_curves(tmp_path / "empty")
+
+
+def test_table_reads_smoothed_means_at_the_papers_checkpoints_by_hand(tmp_path):
+    steps = [50_000, 100_000, 150_000, 200_000]
+    _write_run(tmp_path, "MT10", "tsac", 1, steps, [(0.0, 0.0), (0.2, 0.2), (0.6, 0.6), (0.4, 0.4)])
+    _write_run(tmp_path, "MT10", "tsac", 2, steps, [(0.2, 0.2), (0.4, 0.4), (0.2, 0.2), (0.8, 0.8)])
+    curves = results.load_curves(tmp_path)
+    rows = {r["checkpoint"]: r for r in results.table(curves, ("150k", "0.8M", "final", "best", 120_000), window=2)}
+    # window 2: seed 1 -> 0, 0.1, 0.4, 0.5; seed 2 -> 0.2, 0.3, 0.3, 0.5; mean 0.1, 0.2, 0.35, 0.5
+    assert rows["150k"]["mean"] == pytest.approx(0.35) and rows["150k"]["step"] == 150_000
+    assert rows["150k"]["stderr"] == pytest.approx(np.std([0.4, 0.3], ddof=1) / np.sqrt(2))
+    assert rows["120000"]["mean"] == pytest.approx(0.2) and rows["120000"]["step"] == 100_000
+    assert rows["final"]["mean"] == pytest.approx(0.5) and rows["final"]["stderr"] == pytest.approx(0.0)
+    assert rows["best"]["mean"] == pytest.approx(0.5) and rows["best"]["step"] == 200_000
+    assert not rows["0.8M"]["reached"] and np.isnan(rows["0.8M"]["mean"])
+    assert rows["150k"]["method"] == "TSAC" and rows["150k"]["seeds"] == 2
+    # Beside the paper: our TSAC MT10 150k cell is filled, every other cell of Table I is not.
+    beside = results.beside_paper(curves, "I", window=2)
+    filled = [r for r in beside if not np.isnan(r["ours_mean"])]
+    assert [(r["method"], r["benchmark"]) for r in filled] == [("TSAC", "MT10")]
+    assert filled[0]["ours_mean"] == pytest.approx(0.35) and filled[0]["paper_mean"] == 0.39
+    assert filled[0]["ours_seeds"] == 2 and len(beside) == 10
+    text = results.format_table(filled, {"method": "m", "paper_mean": "paper", "ours_mean": "ours"})
+    assert "0.390 ± 0.115" in text and "0.350 ± 0.050" in text
+    # A 200k run fills no cell of Table II: not 0.8M, not 1M, and not "best", whose horizon is 1M.
+    assert all(np.isnan(r["ours_mean"]) for r in results.beside_paper(curves, "II", window=2))
+    with pytest.raises(ValueError, match="table 'IV' is not in"):
+        results.beside_paper({}, "IV")
+
+
+def test_best_beside_the_paper_stops_at_the_tables_horizon(tmp_path):
+    steps = [500_000, 800_000, 1_000_000, 1_200_000]
+    _write_run(tmp_path, "MT10", "mtsac", 1, steps, [(0.2, 0.2), (0.6, 0.6), (0.4, 0.4), (1.0, 1.0)])
+    rows = {r["checkpoint"]: r for r in results.beside_paper(results.load_curves(tmp_path), "II", window=1)
+            if r["method"] == "MT-SAC"}
+    assert rows["0.8M"]["ours_mean"] == pytest.approx(0.6) and rows["1M"]["ours_mean"] == pytest.approx(0.4)
+    assert rows["best"]["ours_mean"] == pytest.approx(0.6)  # not the 1.0 reached after 1M
+
+
+def test_aggregate_metrics_and_probability_of_improvement_by_hand(tmp_path):
+    tasks = ("a-v3", "b-v3", "c-v3", "d-v3")
+    _write_run(tmp_path, "MT10", "tsac", 1, [10], [(0.0, 0.1, 0.2, 0.3)], tasks)
+    _write_run(tmp_path, "MT10", "tsac", 2, [10], [(0.4, 0.5, 0.6, 1.0)], tasks)
+    _write_run(tmp_path, "MT10", "mtsac", 1, [10], [(0.0, 0.0, 0.0, 0.0)], tasks)
+    _write_run(tmp_path, "MT10", "mtsac", 2, [10], [(0.0, 0.0, 0.0, 0.0)], tasks)
+    curves = results.load_curves(tmp_path)
+    rows = {(r["method"], r["metric"]): r for r in results.aggregate_metrics(curves, reps=200)}
+    # 8 scores sorted: 0 .1 .2 .3 .4 .5 .6 1; the IQM is the mean of the middle four, the median (.3 + .4) / 2
+    assert rows["TSAC", "IQM"]["value"] == pytest.approx(0.35)
+    assert rows["TSAC", "mean"]["value"] == pytest.approx(3.1 / 8)
+    assert rows["TSAC", "median"]["value"] == pytest.approx(0.35)
+    for r in rows.values():
+        assert r["low"] <= r["value"] <= r["high"] and (r["runs"], r["tasks"]) == (2, 4)
+    assert rows["MT-SAC", "mean"]["high"] == 0.0
+    better = results.probability_of_improvement(curves["tsac", "MT10"], curves["mtsac", "MT10"], reps=200)
+    # TSAC's score beats MT-SAC's on every task but "a", where seed 1 ties (0 vs 0, counted 1/2): (4 - 1/4) / 4
+    assert better["value"] == pytest.approx((3 + 0.75) / 4)
+    worse = results.probability_of_improvement(curves["mtsac", "MT10"], curves["tsac", "MT10"], reps=200)
+    assert worse["value"] == pytest.approx(1 - better["value"])

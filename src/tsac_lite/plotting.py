@@ -8,6 +8,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
+from tsac_lite import results
 from tsac_lite.checkpoint import load_metrics
 
 _PANELS = (
@@ -96,16 +97,105 @@ def plot_success(runs: Mapping[str, str | Path | list[str | Path]], ax: plt.Axes
         curves = [load_metrics(d) for d in dirs]
         length = min(len(c["env_steps"]) for c in curves)
         x = curves[0]["env_steps"][:length]
-        y = np.array([c[column][:length] for c in curves])
-        mean = y.mean(0)
-        (line,) = ax.plot(x, mean, marker="o", ms=3, label=f"{label} (n={len(dirs)})" if len(dirs) > 1 else label)
-        if len(dirs) > 1:
-            se = y.std(0, ddof=1) / np.sqrt(len(dirs))
-            ax.fill_between(x, mean - se, mean + se, color=line.get_color(), alpha=0.2)
+        _mean_band(ax, x, np.array([c[column][:length] for c in curves]), label)
     ax.set(xlabel="steps per task", ylabel=column.replace("_", " "), ylim=(-0.03, 1.03))
     ax.grid(alpha=0.3)
     ax.legend()
     return ax
+
+
+def _mean_band(ax: plt.Axes, x: np.ndarray, y: np.ndarray, label: str, **kwargs) -> None:
+    """The mean over rows of ``y`` as a line, the standard error as a band (with more than one row)."""
+    mean, stderr = results.mean_and_stderr(y)
+    n = len(y)
+    (line,) = ax.plot(x, mean, marker="o", ms=3, label=f"{label} (n={n})" if n > 1 else label, **kwargs)
+    if n > 1:
+        ax.fill_between(x, mean - stderr, mean + stderr, color=line.get_color(), alpha=0.2)
+
+
+def plot_curves(curves: Mapping[tuple[str, str], results.Curves], window: int = 5,
+                title: str | None = None) -> plt.Figure:
+    """Fig. 4 of the paper for a study: one panel per benchmark, success smoothed (trailing mean over ``window``
+    evaluations) with the mean over seeds and its standard error, one line per method."""
+    benchmarks = list(dict.fromkeys(b for _, b in curves))
+    fig, axes = plt.subplots(1, len(benchmarks), figsize=(6 * len(benchmarks), 4), squeeze=False,
+                             constrained_layout=True)
+    for ax, benchmark in zip(axes[0], benchmarks):
+        for (_, b), c in curves.items():
+            if b == benchmark:
+                _mean_band(ax, c.steps, results.smooth(c.success, window), c.label)
+        ax.set(title=benchmark, xlabel="steps per task", ylabel=f"success (smoothed over {window} evaluations)",
+               ylim=(-0.03, 1.03))
+        ax.grid(alpha=0.3)
+        ax.legend()
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def plot_task_success(curves: Mapping[tuple[str, str], results.Curves], benchmark: str,
+                      step: int | None = None) -> plt.Figure:
+    """Per-task success (mean over seeds) of every method on ``benchmark`` at ``step`` (default: the last
+    evaluation of each), as an annotated heatmap: methods down, tasks across."""
+    group = [c for (_, b), c in curves.items() if b == benchmark]
+    if not group:
+        raise ValueError(f"no runs on {benchmark!r}; benchmarks are {sorted({b for _, b in curves})}")
+    tasks = group[0].tasks
+    grid = np.array([results.task_success(c, step).mean(0) for c in group])
+    width = max(6.0, 0.45 * len(tasks) + 2)
+    fig, ax = plt.subplots(figsize=(width, 0.5 * len(group) + 1.8), constrained_layout=True)
+    image = ax.imshow(grid, vmin=0, vmax=1, cmap="viridis", aspect="auto")
+    ax.set_yticks(range(len(group)), [f"{c.label} (n={len(c.seeds)})" for c in group])
+    ax.set_xticks(range(len(tasks)), [t.removesuffix("-v3") for t in tasks], rotation=60, ha="right",
+                  fontsize=8 if len(tasks) <= 10 else 5)
+    if len(tasks) <= 20:
+        for i, j in np.ndindex(grid.shape):
+            ax.text(j, i, f"{grid[i, j]:.2f}", ha="center", va="center", fontsize=7,
+                    color="black" if grid[i, j] > 0.6 else "white")
+    at = "the last evaluation" if step is None else f"step {step:,}"
+    ax.set_title(f"{benchmark}: success per task at {at} (mean over seeds)")
+    fig.colorbar(image, ax=ax, shrink=0.8)
+    return fig
+
+
+def plot_beside_paper(rows: list[dict], title: str = "") -> plt.Figure:
+    """Grouped bars of a :func:`results.beside_paper` table: the paper's mean ± standard error and ours, per cell.
+
+    A cell we have not run shows only the paper's bar."""
+    cells = [f"{r['method']}\n{r['benchmark']} {r['checkpoint']}" for r in rows]
+    x = np.arange(len(rows))
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.7 * len(rows) + 1), 3.8), constrained_layout=True)
+    ax.bar(x - 0.2, [r["paper_mean"] for r in rows], 0.4, yerr=[r["paper_stderr"] for r in rows], capsize=3,
+           label="paper (4 seeds)", color="0.65")
+    ours = np.array([r["ours_mean"] for r in rows])
+    ax.bar(x + 0.2, np.nan_to_num(ours), 0.4, yerr=np.nan_to_num([r["ours_stderr"] for r in rows]), capsize=3,
+           label="ours", color="tab:blue")
+    for i in np.flatnonzero(np.isnan(ours)):
+        ax.text(x[i] + 0.2, 0.02, "not run", rotation=90, ha="center", va="bottom", fontsize=7, color="tab:blue")
+    ax.set_xticks(x, cells, fontsize=7)
+    ax.set(ylabel="success rate", ylim=(0, 1), title=title)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend()
+    return fig
+
+
+def plot_aggregates(rows: list[dict], title: str = "") -> plt.Figure:
+    """Aggregate metrics (:func:`results.aggregate_metrics`) as points with their 95% bootstrap intervals."""
+    metrics = list(dict.fromkeys(r["metric"] for r in rows))
+    groups = list(dict.fromkeys(f"{r['method']} ({r['benchmark']})" for r in rows))
+    fig, axes = plt.subplots(1, len(metrics), figsize=(3.2 * len(metrics), 0.45 * len(groups) + 1.5),
+                             squeeze=False, sharey=True, constrained_layout=True)
+    for ax, metric in zip(axes[0], metrics):
+        for i, group in enumerate(groups):
+            for r in rows:
+                if r["metric"] == metric and f"{r['method']} ({r['benchmark']})" == group:
+                    ax.errorbar(r["value"], i, xerr=[[r["value"] - r["low"]], [r["high"] - r["value"]]], fmt="o",
+                                capsize=4, color=f"C{i}")
+        ax.set(title=metric, xlabel="success rate", xlim=(-0.02, 1.02))
+        ax.set_yticks(range(len(groups)), groups)
+        ax.grid(axis="x", alpha=0.3)
+    fig.suptitle(title or "Aggregate success with 95% stratified-bootstrap intervals (rliable)")
+    return fig
 
 
 def plot_columns(run_dir: str | Path, columns: Mapping[str, str], ncols: int = 3) -> plt.Figure:

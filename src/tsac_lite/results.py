@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tsac_lite.checkpoint import load_metrics
+
 PAPER_RESULTS = Path(__file__).resolve().parents[2] / "data" / "paper_results.csv"
 
 
@@ -69,3 +71,186 @@ def paper_results(path: str | Path = PAPER_RESULTS) -> list[dict[str, str]]:
     """The published numbers of Tables I-III, one dict per cell (see data/paper_results.csv)."""
     with Path(path).open(newline="") as f:
         return list(csv.DictReader(f))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Studies: curves over seeds, the paper's tables, per-task success and aggregate metrics with confidence intervals.
+
+PAPER_LABELS = {"tsac": "TSAC", "care": "CARE", "mtsac": "MT-SAC", "softmod": "Soft-Mod", "pcgrad": "PCGrad"}
+"""Our algorithm names -> the paper's method names (as in paper_results.csv)."""
+CHECKPOINT_STEPS = {"150k": 150_000, "0.8M": 800_000, "1M": 1_000_000}
+"""The paper's table columns, in steps per task ("best" is the fourth)."""
+
+
+@dataclass
+class Curves:
+    """One method on one benchmark over seeds, on the evaluation steps every seed has reached."""
+
+    method: str
+    benchmark: str
+    seeds: list[int]
+    steps: np.ndarray
+    """(E,) steps per task of the evaluations."""
+    success: np.ndarray
+    """(S, E) mean success over tasks, one row per seed."""
+    tasks: list[str]
+    per_task: np.ndarray
+    """(S, E, T) success of each task."""
+
+    @property
+    def label(self) -> str:
+        return PAPER_LABELS.get(self.method, self.method)
+
+
+def load_curves(folder: str | Path) -> dict[tuple[str, str], Curves]:
+    """The runs of a study folder (or its export in data/results/), keyed by (method, benchmark).
+
+    Reads ``<benchmark>/<method>/seed<k>/metrics.csv``. Seeds are cut to the evaluations they all have, so a run
+    still training shortens its group's curve rather than averaging unequal horizons.
+    """
+    folder = Path(folder)
+    groups: dict[tuple[str, str], list[tuple[int, dict[str, np.ndarray]]]] = {}
+    for metrics_path in sorted(folder.glob("*/*/seed*/metrics.csv")):
+        run_dir = metrics_path.parent
+        benchmark, method, seed = run_dir.parent.parent.name, run_dir.parent.name, int(run_dir.name[4:])
+        groups.setdefault((method, benchmark), []).append((seed, load_metrics(run_dir)))
+    if not groups:
+        raise FileNotFoundError(f"no <benchmark>/<method>/seed<k>/metrics.csv under {folder}")
+    out = {}
+    for key, runs in groups.items():
+        runs.sort(key=lambda r: r[0])
+        length = min(len(m["env_steps"]) for _, m in runs)
+        steps = runs[0][1]["env_steps"][:length].astype(int)
+        for seed, m in runs:
+            if not np.array_equal(m["env_steps"][:length].astype(int), steps):
+                raise ValueError(f"{key[0]} on {key[1]}: seed {seed} was evaluated at other steps than seed "
+                                 f"{runs[0][0]}; runs of one group must share eval_every")
+        tasks = [k.removeprefix("eval_success/") for k in runs[0][1] if k.startswith("eval_success/")]
+        per_task = np.array([[m[f"eval_success/{t}"][:length] for t in tasks] for _, m in runs]).transpose(0, 2, 1)
+        success = np.array([m["eval_success"][:length] for _, m in runs])
+        out[key] = Curves(key[0], key[1], [s for s, _ in runs], steps, success, tasks, per_task)
+    return out
+
+
+def table(curves: dict[tuple[str, str], Curves], checkpoints=("150k", "0.8M", "1M", "best"),
+          window: int = 5) -> list[dict]:
+    """One row per (method, benchmark, checkpoint): the mean and standard error over seeds of the smoothed success.
+
+    A checkpoint is a paper column name, a step count, or ``"final"`` (the last evaluation every seed has).
+    Checkpoints past a group's last evaluation get ``mean = stderr = nan`` and ``reached = False``.
+    """
+    rows = []
+    for c in curves.values():
+        smoothed = smooth(c.success, window)
+        for checkpoint in checkpoints:
+            if checkpoint == "best":
+                s, reached = best(c.steps, smoothed), True
+            else:
+                step = int(c.steps[-1]) if checkpoint == "final" else CHECKPOINT_STEPS.get(checkpoint, checkpoint)
+                reached = int(step) <= int(c.steps[-1])
+                s = at_step(c.steps, smoothed, int(step)) if reached else Summary(np.nan, np.nan, int(c.steps[-1]))
+            rows.append({"method": c.label, "benchmark": c.benchmark, "checkpoint": str(checkpoint), "mean": s.mean,
+                         "stderr": s.stderr, "step": s.step, "seeds": len(c.seeds), "reached": reached})
+    return rows
+
+
+def beside_paper(curves: dict[tuple[str, str], Curves], table_id: str, window: int = 5,
+                 path: str | Path = PAPER_RESULTS) -> list[dict]:
+    """The paper's Table ``table_id`` (I, II or III) cell by cell, with our number for the same cell where we have it.
+
+    Our cell is the same method on the same benchmark, read as :func:`table` reads it, and only where our runs
+    reached the cell's checkpoint; "best" is the best of the curve up to the table's horizon (its last checkpoint,
+    1M for Tables II and III), so a run shorter than the horizon, or a later part of a longer one, never fills it.
+    A cell we have not run (or not reached) has ``ours_mean = nan``.
+    """
+    published = [r for r in paper_results(path) if r["table"] == table_id]
+    if not published:
+        raise ValueError(f"table {table_id!r} is not in {path}; tables are "
+                         f"{sorted({r['table'] for r in paper_results(path)})}")
+    horizon = max(CHECKPOINT_STEPS[r["checkpoint"]] for r in published if r["checkpoint"] in CHECKPOINT_STEPS)
+    by_label = {(c.label, c.benchmark): c for c in curves.values()}
+    rows = []
+    for p in published:
+        c = by_label.get((p["method"], p["benchmark"]))
+        mine, seeds = Summary(np.nan, np.nan, 0), 0
+        if c is not None and int(c.steps[-1]) >= horizon:
+            smoothed = smooth(c.success, window)
+            if p["checkpoint"] == "best":
+                upto = int(np.searchsorted(c.steps, horizon, side="right"))
+                mine = best(c.steps[:upto], smoothed[:, :upto])
+            else:
+                mine = at_step(c.steps, smoothed, CHECKPOINT_STEPS[p["checkpoint"]])
+            seeds = len(c.seeds)
+        rows.append({"method": p["method"], "benchmark": p["benchmark"], "checkpoint": p["checkpoint"],
+                     "paper_mean": float(p["mean"]), "paper_stderr": float(p["stderr"]),
+                     "ours_mean": mine.mean, "ours_stderr": mine.stderr, "ours_seeds": seeds})
+    return rows
+
+
+def format_table(rows: list[dict], columns: dict[str, str]) -> str:
+    """A plain-text table of ``rows`` with ``columns`` ({key: header}); ``x_mean`` with ``x_stderr`` prints as
+    'mean ± se' under the header given for ``x_mean``, and NaN (not run, or not reached) as '—'."""
+    def cell(row: dict, key: str) -> str:
+        value = row[key]
+        if key.endswith("_mean") or key == "mean":
+            err = row[key.removesuffix("mean") + "stderr"]
+            return "—" if np.isnan(value) else f"{value:.3f} ± {err:.3f}"
+        if isinstance(value, float):
+            return "—" if np.isnan(value) else f"{value:.3f}"
+        return f"{value:,}" if isinstance(value, int) and not isinstance(value, bool) else str(value)
+
+    body = [[cell(r, k) for k in columns] for r in rows]
+    widths = [max(len(h), *(len(b[i]) for b in body)) if body else len(h) for i, h in enumerate(columns.values())]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(columns.values(), widths))]
+    lines.append("  ".join("-" * w for w in widths))
+    lines += ["  ".join(c.ljust(w) for c, w in zip(b, widths)) for b in body]
+    return "\n".join(lines)
+
+
+def task_success(c: Curves, step: int | None = None) -> np.ndarray:
+    """(S, T) per-task success of each seed at the last evaluation at or before ``step`` (default: the last)."""
+    index = len(c.steps) - 1 if step is None else int(np.searchsorted(c.steps, step, side="right") - 1)
+    if index < 0:
+        raise ValueError(f"no evaluation at or before step {step} (first at {c.steps[0]})")
+    return c.per_task[:, index, :]
+
+
+def aggregate_metrics(curves: dict[tuple[str, str], Curves], step: int | None = None, reps: int = 2000,
+                      seed: int = 0) -> list[dict]:
+    """IQM, mean and median success over runs x tasks, with 95% stratified-bootstrap confidence intervals (rliable).
+
+    Scores are each seed's per-task success at ``step`` (default: each group's last common evaluation).
+    """
+    from rliable import library as rly
+    from rliable import metrics as rly_metrics
+
+    names = ("IQM", "mean", "median")
+
+    def aggregates(scores: np.ndarray) -> np.ndarray:
+        return np.array([rly_metrics.aggregate_iqm(scores), rly_metrics.aggregate_mean(scores),
+                         rly_metrics.aggregate_median(scores)])
+
+    scores = {f"{c.label}|{b}": task_success(c, step) for (_, b), c in curves.items()}
+    np.random.seed(seed)  # rliable's bootstrap draws from numpy's global generator
+    point, interval = rly.get_interval_estimates(scores, aggregates, reps=reps)
+    rows = []
+    for key in scores:
+        method, benchmark = key.split("|")
+        for i, name in enumerate(names):
+            rows.append({"method": method, "benchmark": benchmark, "metric": name, "value": float(point[key][i]),
+                         "low": float(interval[key][0, i]), "high": float(interval[key][1, i]),
+                         "runs": scores[key].shape[0], "tasks": scores[key].shape[1]})
+    return rows
+
+
+def probability_of_improvement(x: Curves, y: Curves, step: int | None = None, reps: int = 2000,
+                               seed: int = 0) -> dict:
+    """P(X > Y) over tasks (rliable's probability of improvement) with its 95% bootstrap interval."""
+    from rliable import library as rly
+    from rliable import metrics as rly_metrics
+
+    pair = {"x,y": (task_success(x, step), task_success(y, step))}
+    np.random.seed(seed)
+    point, interval = rly.get_interval_estimates(pair, rly_metrics.probability_of_improvement, reps=reps)
+    return {"x": x.label, "y": y.label, "value": float(np.ravel(point["x,y"])[0]),
+            "low": float(np.ravel(interval["x,y"])[0]), "high": float(np.ravel(interval["x,y"])[1])}

@@ -305,6 +305,9 @@ def run_ray(study: Study, out: str | Path, *, address: str | None = None, cpus_p
     specs = plan(study)
     _write_study(study, out)
     started_here = not ray.is_initialized()
+    if started_here and address is None:
+        # Ray nices its workers (15) by default: on a busy machine a training run would then get almost no CPU.
+        os.environ.setdefault("RAY_worker_niceness", "0")
     if started_here:
         ray.init(address=address, include_dashboard=False, log_to_driver=False,
                  runtime_env={"env_vars": {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}})
@@ -396,3 +399,33 @@ STUDIES: dict[str, Study] = {
 }
 """Built-in studies: ``python -m tsac_lite study NAME``."""
 
+
+
+def provenance_table(folder: str | Path) -> list[dict]:
+    """One row per run of a study folder (or its export): commit(s), machine, sessions and steps trained."""
+    rows = []
+    for config_path in sorted(Path(folder).glob(f"*/*/seed*/{CONFIG_FILE}")):
+        run_dir = config_path.parent
+        sessions = load_json(run_dir / PROVENANCE_FILE)["sessions"] if (run_dir / PROVENANCE_FILE).exists() else []
+        commits = sorted({(s["commit"] or "unknown")[:10] + ("+changes" if s.get("dirty") else "") for s in sessions})
+        rows.append({"run": str(run_dir.relative_to(folder)), "steps": trained_steps(run_dir),
+                     "sessions": len(sessions), "commit": ", ".join(commits) or "unknown",
+                     "machine": ", ".join(sorted({s["machine"] for s in sessions})) or "unknown",
+                     "started": sessions[0]["started"] if sessions else "", "finished":
+                     sessions[-1].get("finished", "running or killed") if sessions else ""})
+    return rows
+
+
+def read_study(folder: str | Path) -> Study:
+    """The study recorded in a study folder (or its export)."""
+    path = Path(folder) / STUDY_FILE
+    if not path.exists():
+        raise FileNotFoundError(f"{path} does not exist: {folder} is not a study folder")
+    return Study.from_dict(load_json(path))
+
+
+def reduced_settings(folder: str | Path) -> list[str]:
+    """How a study's runs differ from the paper's settings (TrainConfig's defaults), beyond method, task and seed."""
+    spec = plan(read_study(folder))[0]
+    ignore = ("algo:", "benchmark:", "seed:")
+    return [d for d in config_lib.differences(TrainConfig(), spec.config) if not d.startswith(ignore)]

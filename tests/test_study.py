@@ -1,0 +1,154 @@
+"""Studies: planning, a two-run study on this machine and its resume, export, provenance, the CLI and Ray."""
+
+import json
+
+import pytest
+
+from tsac_lite import cli, results
+from tsac_lite import study as study_lib
+from tsac_lite.config import ConfigError, TrainConfig, with_overrides
+
+TINY = {"warmup_steps": 20, "max_episode_steps": 20, "eval_every": 20, "checkpoint_every": 20, "eval_episodes": 1,
+        "batch_size_per_task": 4, "buffer_capacity": 1_000, "sac.hidden_sizes": [16, 16]}
+
+
+def tiny_study(steps=40, **kwargs):
+    fields = dict(name="tiny", methods=["mtsac", "tsac"], benchmarks=["reach-v3"], seeds=[1], steps=steps,
+                  overrides=TINY)
+    fields.update(kwargs)
+    return study_lib.Study(**fields)
+
+
+def test_with_overrides_replaces_nested_fields_and_names_bad_paths():
+    cfg = with_overrides(TrainConfig(), {"steps": 7, "sac.hidden_sizes": [8, 8], "tsac.editing": "equal"})
+    assert (cfg.steps, cfg.sac.hidden_sizes, cfg.tsac.editing) == (7, (8, 8), "equal")
+    assert TrainConfig().steps != 7  # the original is untouched
+    with pytest.raises(ConfigError, match="'stepz' is not a field of TrainConfig.*'steps'"):
+        with_overrides(TrainConfig(), {"stepz": 1})
+    with pytest.raises(ConfigError, match="'tau2' is not a field of SACConfig"):
+        with_overrides(TrainConfig(), {"sac.tau2": 1})
+    with pytest.raises(ConfigError, match="'soc' is not a section of TrainConfig"):
+        with_overrides(TrainConfig(), {"soc.tau": 1})
+
+
+def test_plan_expands_every_combination_seed_major_with_overrides_in_order():
+    study = study_lib.Study("s", {"a": {"algo": "mtsac"}, "b": {"algo": "tsac", "sac.tau": 0.01}},
+                            ["reach-v3", "push-v3"], [1, 2], 100, overrides={**TINY, "sac.tau": 0.02})
+    specs = study_lib.plan(study)
+    assert [(s.benchmark, s.seed, s.method) for s in specs] == [
+        (b, seed, m) for b in ("reach-v3", "push-v3") for seed in (1, 2) for m in ("a", "b")]
+    by = {(s.benchmark, s.seed, s.method): s for s in specs}
+    assert by["push-v3", 2, "b"].config.sac.tau == 0.01  # the method's override wins over the study's
+    assert by["push-v3", 2, "a"].config.sac.tau == 0.02
+    assert by["push-v3", 2, "a"].config.seed == 2 and by["push-v3", 2, "a"].config.steps == 100
+    assert str(by["push-v3", 2, "b"].path) == "push-v3/b/seed2"
+    assert study_lib.Study("s", ["tsac"], ["MT10"], [1], 10).methods == {"tsac": {"algo": "tsac"}}
+
+
+def test_plan_rejects_bad_studies_before_training(tmp_path):
+    with pytest.raises(ConfigError, match="tsac on reach-v3 seed 1: warmup_steps"):
+        study_lib.plan(tiny_study(methods=["tsac"], steps=10))  # warm-up (20) longer than the run
+    with pytest.raises(ConfigError, match="method 'x' must set 'algo'"):
+        study_lib.plan(tiny_study(methods={"x": {"seed": 3}}))
+    with pytest.raises(ConfigError, match="algo: 'sac2' is not one of"):
+        study_lib.plan(tiny_study(methods=["sac2"]))
+    with pytest.raises(ConfigError, match="must each name at least one"):
+        study_lib.plan(tiny_study(seeds=[]))
+    with pytest.raises(ConfigError, match="unknown key\\(s\\) \\['seed'\\]"):
+        study_lib.Study.from_dict({"name": "x", "methods": ["tsac"], "benchmarks": ["MT10"], "seed": [1], "steps": 1})
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(ConfigError, match="not valid JSON"):
+        study_lib.load_study(bad)
+    with pytest.raises(ConfigError, match="neither a built-in study .*'cpu-mt10'"):
+        study_lib.load_study("no-such-study")
+
+
+def test_builtin_studies_plan_and_match_the_paper():
+    for name, study in study_lib.STUDIES.items():
+        assert study_lib.plan(study), name
+    short, long = study_lib.STUDIES["paper-short"], study_lib.STUDIES["paper-long"]
+    assert (short.steps, long.steps) == (150_000, 1_000_000)
+    assert len(short.seeds) == len(long.seeds) == 4  # "the mean over 4 runs" (Fig. 4 caption)
+    assert set(short.methods) == set(results.PAPER_LABELS)
+    assert study_lib.plan(short)[0].config.sac.hidden_sizes == TrainConfig().sac.hidden_sizes
+
+
+def test_local_study_runs_skips_resumes_and_exports(tmp_path):
+    out = tmp_path / "study"
+    first = study_lib.run_local(tiny_study(), out, workers=2, progress=False)
+    assert sorted((r["run"], r["status"], r["steps"]) for r in first) == [
+        ("reach-v3/mtsac/seed1", "trained", 40), ("reach-v3/tsac/seed1", "trained", 40)]
+    assert json.loads((out / "study.json").read_text())["name"] == "tiny"
+    again = study_lib.run_local(tiny_study(), out, workers=2, progress=False)
+    assert {r["status"] for r in again} == {"skipped (complete)"}
+    # A longer horizon resumes every run from its checkpoint; one worker runs them in this process.
+    longer = study_lib.run_local(tiny_study(steps=60), out, workers=1, progress=False)
+    assert {(r["status"], r["steps"]) for r in longer} == {("resumed", 60)}
+    sessions = json.loads((out / "reach-v3/tsac/seed1/provenance.json").read_text())["sessions"]
+    assert [(s["from_step"], s["to_step"]) for s in sessions] == [(0, 40), (40, 60)]
+    assert sessions[0]["packages"]["torch"] and "CPUs" in sessions[0]["machine"]
+    assert [r["state"] for r in _states(tiny_study(steps=60), out)] == ["complete", "complete"]
+    # The export holds the small files only, and reads back as the same curves.
+    dest = study_lib.export(out, tmp_path / "export")
+    assert not list(dest.rglob("checkpoint.pt")) and len(list(dest.rglob("metrics.csv"))) == 2
+    a, b = results.load_curves(out), results.load_curves(dest)
+    assert a.keys() == b.keys() and all((a[k].success == b[k].success).all() for k in a)
+    assert [r["steps"] for r in study_lib.provenance_table(dest)] == [60, 60]
+    assert "max_episode_steps: 500 -> 20" in study_lib.reduced_settings(dest)
+
+
+def _states(study, out):
+    return [{"run": str(s.path), "state": state} for s, state, _ in study_lib.status(study, out)]
+
+
+def test_study_folder_refuses_another_config_or_study(tmp_path):
+    out = tmp_path / "study"
+    study_lib.run_local(tiny_study(methods=["mtsac"]), out, workers=1, progress=False)
+    changed = tiny_study(methods=["mtsac"], overrides={**TINY, "sac.tau": 0.5})
+    with pytest.raises(ConfigError, match="holds study 'tiny', which differs in \\['overrides'\\]"):
+        study_lib.run_local(changed, out, workers=1, progress=False)
+    with pytest.raises(ConfigError, match="holds study 'tiny', which differs in \\['benchmarks'\\]"):
+        study_lib.run_local(tiny_study(methods=["mtsac"], benchmarks=["push-v3"]), out, workers=1, progress=False)
+    # Each run folder is checked too (a study.json edited by hand, or a run copied in from elsewhere).
+    with pytest.raises(ConfigError, match="another config than the study asks for: sac.tau: 0.005 -> 0.5"):
+        study_lib.run_state(out / "reach-v3/mtsac/seed1", study_lib.plan(changed)[0].config)
+
+
+def test_failed_run_is_reported_and_the_others_finish(tmp_path):
+    out = tmp_path / "study"
+    # A corrupt checkpoint in one run's folder: that run fails on resume, the other trains.
+    study = tiny_study()
+    bad = out / "reach-v3/tsac/seed1"
+    bad.mkdir(parents=True)
+    (bad / "config.json").write_text(json.dumps(study_lib.config_lib.to_dict(study_lib.plan(study)[1].config)))
+    (bad / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(study_lib.StudyError, match="1 of 2 runs failed:\nreach-v3/tsac/seed1: .*train.log"):
+        study_lib.run_local(study, out, workers=2, progress=False)
+    assert study_lib.trained_steps(out / "reach-v3/mtsac/seed1") == 40
+    assert "Traceback" in (bad / "train.log").read_text()
+
+
+def test_cli_study_lists_runs_and_runs_a_json_study(tmp_path, capsys):
+    spec = tmp_path / "s.json"
+    spec.write_text(json.dumps(tiny_study(methods=["mtsac"]).to_dict()))
+    out = tmp_path / "out"
+    assert cli.main(["study", str(spec), "--out", str(out), "--list"]) == 0
+    assert "reach-v3/mtsac/seed1" in capsys.readouterr().out and not out.exists()
+    assert cli.main(["study", str(spec), "--out", str(out), "--workers", "1", "--no-progress"]) == 0
+    assert "trained" in capsys.readouterr().out
+    assert cli.main(["study", str(spec), "--out", str(out), "--list"]) == 0
+    assert "complete" in capsys.readouterr().out
+    assert cli.main(["study", "all", "--list"]) == 0
+    assert "paper-long" in capsys.readouterr().out
+    assert cli.main(["study", "nope"]) == 2
+    assert "neither a built-in study" in capsys.readouterr().err
+    assert cli.main(["study", "paper-short", "--device", "tpu", "--list"]) == 2
+    assert "device: 'tpu'" in capsys.readouterr().err
+
+
+def test_ray_runs_the_same_study_on_a_local_instance(tmp_path):
+    out = tmp_path / "ray"
+    done = study_lib.run_ray(tiny_study(methods=["mtsac"]), out, progress=False)
+    assert [(r["run"], r["status"], r["steps"]) for r in done] == [("reach-v3/mtsac/seed1", "trained", 40)]
+    assert study_lib.trained_steps(out / "reach-v3/mtsac/seed1") == 40
