@@ -9,7 +9,6 @@ import pytest
 from tsac_lite.checkpoint import MetricsLog
 
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
-DATA = NOTEBOOKS.parent / "data"
 
 _SHORT = dict(warmup_steps=20, max_episode_steps=20, eval_every=20, eval_episodes=1, batch_size_per_task=8,
               hidden_sizes=[16, 16])
@@ -52,10 +51,11 @@ def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
         for step in (75_000, 150_000):
             log.append({"env_steps": step, "eval_success": success, "eval_success/reach-v3": success})
     name = "06_results.ipynb"
-    params = dict(TINY[name], results_dir=str(DATA / "results" / "cpu-mt10"), runs_dir=str(paper_horizon), window=1)
+    params = dict(TINY[name], runs_dir=str(paper_horizon), window=1)  # results_dir: the committed data/results
     papermill.execute_notebook(str(NOTEBOOKS / name), str(tmp_path / name), parameters=params, cwd=str(tmp_path),
                                progress_bar=False, kernel_name="python3")
     text = "".join(o.get("text", "") for c in nbformat.read(tmp_path / name, as_version=4).cells
                    for o in c.get("outputs", []))
     assert "0.390 ± 0.115  0.400 ± 0.100" in text  # Table I, TSAC on MT10: the paper's cell, then ours
-    assert "P(TSAC > MT-SAC)" in text and "differences from the paper's settings" in text
+    assert "P(TSAC > MT-SAC) at step 20,000" in text and "max_episode_steps: 500 -> 150" in text
+    assert "has no study.json: check by hand" in text

@@ -147,3 +147,23 @@ def test_aggregate_metrics_and_probability_of_improvement_by_hand(tmp_path):
     assert better["value"] == pytest.approx((3 + 0.75) / 4)
     worse = results.probability_of_improvement(curves["mtsac", "MT10"], curves["tsac", "MT10"], reps=200)
     assert worse["value"] == pytest.approx(1 - better["value"])
+
+
+def test_aggregates_compare_groups_at_their_common_step_and_cells_need_an_exact_evaluation(tmp_path):
+    tasks = ("a-v3", "b-v3")
+    _write_run(tmp_path, "MT10", "tsac", 1, [10, 20], [(0.0, 0.0), (1.0, 1.0)], tasks)
+    _write_run(tmp_path, "MT10", "mtsac", 1, [10], [(0.5, 0.5)], tasks)  # still at step 10
+    curves = results.load_curves(tmp_path)
+    rows = {(r["method"], r["metric"]): r for r in results.aggregate_metrics(curves, reps=50)}
+    assert rows["TSAC", "mean"]["value"] == 0.0 and rows["TSAC", "mean"]["step"] == 10  # not TSAC's 1.0 at 20
+    p = results.probability_of_improvement(curves["tsac", "MT10"], curves["mtsac", "MT10"], reps=50)
+    assert (p["step"], p["value"]) == (10, 0.0)
+    _write_run(tmp_path / "other", "MT10", "care", 1, [10], [(0.5,)], ("c-v3",))
+    with pytest.raises(ValueError, match="different tasks"):
+        results.probability_of_improvement(curves["tsac", "MT10"], results.load_curves(tmp_path / "other")["care",
+                                                                                                           "MT10"])
+    # Evaluated at 140k and 160k but not at 150k: Table I's cell stays empty rather than borrow a neighbour.
+    _write_run(tmp_path / "off", "MT10", "tsac", 1, [140_000, 160_000], [(0.5, 0.5), (0.5, 0.5)], tasks)
+    cell = [r for r in results.beside_paper(results.load_curves(tmp_path / "off"), "I", window=1)
+            if (r["method"], r["benchmark"]) == ("TSAC", "MT10")][0]
+    assert np.isnan(cell["ours_mean"]) and cell["ours_seeds"] == 0

@@ -36,7 +36,7 @@ def test_plan_expands_every_combination_seed_major_with_overrides_in_order():
                             ["reach-v3", "push-v3"], [1, 2], 100, overrides={**TINY, "sac.tau": 0.02})
     specs = study_lib.plan(study)
     assert [(s.benchmark, s.seed, s.method) for s in specs] == [
-        (b, seed, m) for b in ("reach-v3", "push-v3") for seed in (1, 2) for m in ("a", "b")]
+        (b, seed, m) for seed in (1, 2) for b in ("reach-v3", "push-v3") for m in ("a", "b")]
     by = {(s.benchmark, s.seed, s.method): s for s in specs}
     assert by["push-v3", 2, "b"].config.sac.tau == 0.01  # the method's override wins over the study's
     assert by["push-v3", 2, "a"].config.sac.tau == 0.02
@@ -108,21 +108,27 @@ def test_study_folder_refuses_another_config_or_study(tmp_path):
     changed = tiny_study(methods=["mtsac"], overrides={**TINY, "sac.tau": 0.5})
     with pytest.raises(ConfigError, match="holds study 'tiny', which differs in \\['overrides'\\]"):
         study_lib.run_local(changed, out, workers=1, progress=False)
-    with pytest.raises(ConfigError, match="holds study 'tiny', which differs in \\['benchmarks'\\]"):
+    with pytest.raises(ConfigError, match="differs in .*benchmarks \\(dropped \\['reach-v3'\\]\\)"):
         study_lib.run_local(tiny_study(methods=["mtsac"], benchmarks=["push-v3"]), out, workers=1, progress=False)
     # Each run folder is checked too (a study.json edited by hand, or a run copied in from elsewhere).
     with pytest.raises(ConfigError, match="another config than the study asks for: sac.tau: 0.005 -> 0.5"):
         study_lib.run_state(out / "reach-v3/mtsac/seed1", study_lib.plan(changed)[0].config)
 
 
+def _corrupt_run(study, out, index):
+    """A run folder with the study's config and a corrupt checkpoint: that run fails when it resumes."""
+    spec = study_lib.plan(study)[index]
+    bad = out / spec.path
+    bad.mkdir(parents=True)
+    (bad / "config.json").write_text(json.dumps(study_lib.config_lib.to_dict(spec.config)))
+    (bad / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    return bad
+
+
 def test_failed_run_is_reported_and_the_others_finish(tmp_path):
     out = tmp_path / "study"
-    # A corrupt checkpoint in one run's folder: that run fails on resume, the other trains.
     study = tiny_study()
-    bad = out / "reach-v3/tsac/seed1"
-    bad.mkdir(parents=True)
-    (bad / "config.json").write_text(json.dumps(study_lib.config_lib.to_dict(study_lib.plan(study)[1].config)))
-    (bad / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    bad = _corrupt_run(study, out, index=1)
     with pytest.raises(study_lib.StudyError, match="1 of 2 runs failed:\nreach-v3/tsac/seed1: .*train.log"):
         study_lib.run_local(study, out, workers=2, progress=False)
     assert study_lib.trained_steps(out / "reach-v3/mtsac/seed1") == 40
@@ -139,7 +145,7 @@ def test_cli_study_lists_runs_and_runs_a_json_study(tmp_path, capsys):
     assert "trained" in capsys.readouterr().out
     assert cli.main(["study", str(spec), "--out", str(out), "--list"]) == 0
     assert "complete" in capsys.readouterr().out
-    assert cli.main(["study", "all", "--list"]) == 0
+    assert cli.main(["study", "--list"]) == 0
     assert "paper-long" in capsys.readouterr().out
     assert cli.main(["study", "nope"]) == 2
     assert "neither a built-in study" in capsys.readouterr().err
@@ -152,3 +158,43 @@ def test_ray_runs_the_same_study_on_a_local_instance(tmp_path):
     done = study_lib.run_ray(tiny_study(methods=["mtsac"]), out, progress=False)
     assert [(r["run"], r["status"], r["steps"]) for r in done] == [("reach-v3/mtsac/seed1", "trained", 40)]
     assert study_lib.trained_steps(out / "reach-v3/mtsac/seed1") == 40
+
+
+def test_a_study_may_grow_but_not_shrink(tmp_path):
+    out = tmp_path / "study"
+    base = tiny_study(methods=["mtsac"], seeds=(1,), overrides={**TINY, "sac.hidden_sizes": (16, 16)})
+    study_lib.run_local(base, out, workers=1, progress=False)
+    # Tuples and lists are the same study; a new description, a second seed and a second benchmark only add runs.
+    grown = tiny_study(methods=["mtsac"], seeds=[1, 2], benchmarks=["reach-v3", "push-v3"], description="more")
+    assert [state for _, state, _ in study_lib.status(grown, out)] == ["complete", "new", "new", "new"]
+    study_lib._write_study(grown, out)
+    with pytest.raises(ConfigError, match="steps may only grow"):
+        study_lib._write_study(tiny_study(methods=["mtsac"], seeds=[1, 2], benchmarks=["reach-v3", "push-v3"],
+                                          steps=20), out)
+    with pytest.raises(ConfigError, match="seeds \\(dropped \\['2'\\]\\)"):
+        study_lib._write_study(tiny_study(methods=["mtsac"], benchmarks=["reach-v3", "push-v3"]), out)
+
+
+def test_exclude_leaves_pairs_out():
+    study = tiny_study(benchmarks=["reach-v3", "push-v3"], exclude=[["tsac", "push-v3"]])
+    assert [(s.method, s.benchmark) for s in study_lib.plan(study)] == [
+        ("mtsac", "reach-v3"), ("tsac", "reach-v3"), ("mtsac", "push-v3")]
+    long = study_lib.plan(study_lib.STUDIES["paper-long"])
+    assert ("pcgrad", "MT50") not in {(s.method, s.benchmark) for s in long} and len(long) == 4 * (5 + 4)
+    with pytest.raises(ConfigError, match="exclude entry \\['sac', 'MT10'\\]"):
+        study_lib.plan(tiny_study(exclude=[["sac", "MT10"]]))
+
+
+def test_one_worker_reports_failures_after_finishing_the_others(tmp_path, capsys):
+    out = tmp_path / "study"
+    study = tiny_study()
+    _corrupt_run(study, out, index=0)  # mtsac comes first: tsac must still train
+    with pytest.raises(study_lib.StudyError, match="1 of 2 runs failed:\nreach-v3/mtsac/seed1: "):
+        study_lib.run_local(study, out, workers=1, progress=False)
+    assert study_lib.trained_steps(out / "reach-v3/tsac/seed1") == 40
+    spec = tmp_path / "s.json"
+    spec.write_text(json.dumps(study.to_dict()))
+    assert cli.main(["study", str(spec), "--out", str(out), "--workers", "1", "--no-progress"]) == 1
+    assert "1 of 2 runs failed" in capsys.readouterr().err
+    assert cli.main(["study", str(spec), "--out", str(out), "--export", str(tmp_path / "exported")]) == 0
+    assert (tmp_path / "exported" / "reach-v3/tsac/seed1/metrics.csv").exists()

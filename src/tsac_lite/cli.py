@@ -16,6 +16,7 @@ from typing import Any
 
 from tsac_lite import config as config_lib
 from tsac_lite.config import ConfigError, TrainConfig
+from tsac_lite.study import StudyError
 
 
 def _parse_value(hint: Any, text: str) -> Any:
@@ -97,7 +98,8 @@ def build_parser() -> argparse.ArgumentParser:
     study = sub.add_parser("study", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
                            help="run every run of a study (methods x benchmarks x seeds), skipping complete ones "
                            "and resuming partial ones")
-    study.add_argument("study", help="a built-in study name (see --list) or a study JSON file")
+    study.add_argument("study", nargs="?", default=None,
+                       help="a built-in study name or a study JSON file (none: --list lists the built-in studies)")
     study.add_argument("--out", type=Path, default=None, help="study folder (default: runs/study/<name>)")
     study.add_argument("--steps", type=int, default=None, help="override the study's steps per task (may only grow "
                        "for runs already trained)")
@@ -112,6 +114,9 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--gpus-per-run", type=float, default=0.0, help="Ray resources per run")
     study.add_argument("--list", action="store_true", help="list the built-in studies, or the runs of STUDY and "
                        "their states, and exit")
+    study.add_argument("--export", type=Path, default=None, metavar="DEST",
+                       help="copy the study's small files (study.json; each run's config, provenance, metrics) to "
+                       "DEST, as data/results/ holds them, and exit")
     study.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return parser
 
@@ -128,6 +133,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, FileExistsError, FileNotFoundError, ValueError, ImportError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except StudyError as err:  # some runs failed, the others finished
+        print(f"error: {err}", file=sys.stderr)
+        return 1
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -161,7 +169,9 @@ def _video(args: argparse.Namespace) -> int:
 def _study(args: argparse.Namespace) -> int:
     from tsac_lite import study as study_lib
 
-    if args.list and args.study == "all":
+    if args.study is None:
+        if not args.list:
+            raise ValueError(f"name a study (one of {sorted(study_lib.STUDIES)}, or a JSON file), or pass --list")
         for name, s in study_lib.STUDIES.items():
             print(f"{name}: {s.description}")
         return 0
@@ -171,6 +181,9 @@ def _study(args: argparse.Namespace) -> int:
     if args.device is not None:
         study = dataclasses.replace(study, overrides={**study.overrides, "device": args.device})
     out = args.out or Path("runs/study") / study.name
+    if args.export is not None:
+        print(f"exported {out} to {study_lib.export(out, args.export)}")
+        return 0
     if args.list:
         print(f"{study.name}: {study.description}\nfolder: {out}")
         for spec, state, steps in study_lib.status(study, out):

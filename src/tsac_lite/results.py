@@ -16,7 +16,9 @@ import numpy as np
 
 from tsac_lite.checkpoint import load_metrics
 
-PAPER_RESULTS = Path(__file__).resolve().parents[2] / "data" / "paper_results.csv"
+DATA_DIR = Path(__file__).resolve().parents[2] / "data"
+"""The repository's data/ (the package is installed editable, so it is found from the source tree)."""
+PAPER_RESULTS = DATA_DIR / "paper_results.csv"
 
 
 def smooth(values: np.ndarray, window: int = 5) -> np.ndarray:
@@ -158,10 +160,11 @@ def beside_paper(curves: dict[tuple[str, str], Curves], table_id: str, window: i
                  path: str | Path = PAPER_RESULTS) -> list[dict]:
     """The paper's Table ``table_id`` (I, II or III) cell by cell, with our number for the same cell where we have it.
 
-    Our cell is the same method on the same benchmark, read as :func:`table` reads it, and only where our runs
-    reached the cell's checkpoint; "best" is the best of the curve up to the table's horizon (its last checkpoint,
-    1M for Tables II and III), so a run shorter than the horizon, or a later part of a longer one, never fills it.
-    A cell we have not run (or not reached) has ``ours_mean = nan``.
+    Our cell is the same method on the same benchmark, read from the smoothed curves as :func:`table` reads them,
+    and only where our runs reached the table's horizon (its last checkpoint: 150k for Table I, 1M for Tables II and
+    III) and were evaluated exactly at the cell's checkpoint; "best" is the best of the curve up to that horizon, so
+    neither a shorter run nor the later part of a longer one fills a cell. A cell we have not run (or not reached)
+    has ``ours_mean = nan``; ``ours_step`` is the evaluation our number was read at.
     """
     published = [r for r in paper_results(path) if r["table"] == table_id]
     if not published:
@@ -178,12 +181,13 @@ def beside_paper(curves: dict[tuple[str, str], Curves], table_id: str, window: i
             if p["checkpoint"] == "best":
                 upto = int(np.searchsorted(c.steps, horizon, side="right"))
                 mine = best(c.steps[:upto], smoothed[:, :upto])
-            else:
+            elif CHECKPOINT_STEPS[p["checkpoint"]] in c.steps:
                 mine = at_step(c.steps, smoothed, CHECKPOINT_STEPS[p["checkpoint"]])
-            seeds = len(c.seeds)
+            seeds = len(c.seeds) if not np.isnan(mine.mean) else 0
         rows.append({"method": p["method"], "benchmark": p["benchmark"], "checkpoint": p["checkpoint"],
                      "paper_mean": float(p["mean"]), "paper_stderr": float(p["stderr"]),
-                     "ours_mean": mine.mean, "ours_stderr": mine.stderr, "ours_seeds": seeds})
+                     "ours_mean": mine.mean, "ours_stderr": mine.stderr, "ours_seeds": seeds,
+                     "ours_step": mine.step})
     return rows
 
 
@@ -219,7 +223,8 @@ def aggregate_metrics(curves: dict[tuple[str, str], Curves], step: int | None = 
                       seed: int = 0) -> list[dict]:
     """IQM, mean and median success over runs x tasks, with 95% stratified-bootstrap confidence intervals (rliable).
 
-    Scores are each seed's per-task success at ``step`` (default: each group's last common evaluation).
+    Scores are each seed's per-task success (unsmoothed) at the last evaluation at or before ``step``; the default
+    is the last evaluation that every group has reached, so groups are compared at one horizon.
     """
     from rliable import library as rly
     from rliable import metrics as rly_metrics
@@ -230,6 +235,7 @@ def aggregate_metrics(curves: dict[tuple[str, str], Curves], step: int | None = 
         return np.array([rly_metrics.aggregate_iqm(scores), rly_metrics.aggregate_mean(scores),
                          rly_metrics.aggregate_median(scores)])
 
+    step = common_step(curves.values()) if step is None else step
     scores = {f"{c.label}|{b}": task_success(c, step) for (_, b), c in curves.items()}
     np.random.seed(seed)  # rliable's bootstrap draws from numpy's global generator
     point, interval = rly.get_interval_estimates(scores, aggregates, reps=reps)
@@ -239,18 +245,27 @@ def aggregate_metrics(curves: dict[tuple[str, str], Curves], step: int | None = 
         for i, name in enumerate(names):
             rows.append({"method": method, "benchmark": benchmark, "metric": name, "value": float(point[key][i]),
                          "low": float(interval[key][0, i]), "high": float(interval[key][1, i]),
-                         "runs": scores[key].shape[0], "tasks": scores[key].shape[1]})
+                         "runs": scores[key].shape[0], "tasks": scores[key].shape[1], "step": step})
     return rows
+
+
+def common_step(curves) -> int:
+    """The last evaluation step that every group of ``curves`` has reached."""
+    return min(int(c.steps[-1]) for c in curves)
 
 
 def probability_of_improvement(x: Curves, y: Curves, step: int | None = None, reps: int = 2000,
                                seed: int = 0) -> dict:
-    """P(X > Y) over tasks (rliable's probability of improvement) with its 95% bootstrap interval."""
+    """P(X > Y) over tasks (rliable's probability of improvement) with its 95% bootstrap interval, both read at
+    ``step`` (default: the last evaluation both have reached)."""
     from rliable import library as rly
     from rliable import metrics as rly_metrics
 
+    if x.tasks != y.tasks:
+        raise ValueError(f"{x.label} on {x.benchmark} and {y.label} on {y.benchmark} have different tasks")
+    step = common_step([x, y]) if step is None else step
     pair = {"x,y": (task_success(x, step), task_success(y, step))}
     np.random.seed(seed)
     point, interval = rly.get_interval_estimates(pair, rly_metrics.probability_of_improvement, reps=reps)
-    return {"x": x.label, "y": y.label, "value": float(np.ravel(point["x,y"])[0]),
+    return {"x": x.label, "y": y.label, "step": step, "value": float(np.ravel(point["x,y"])[0]),
             "low": float(np.ravel(interval["x,y"])[0]), "high": float(np.ravel(interval["x,y"])[1])}

@@ -55,13 +55,16 @@ class Study:
     """Config overrides applied to every run before the method's own (dotted paths: ``"sac.hidden_sizes"``)."""
     description: str = ""
     """What the study is for (shown by ``--list`` and kept in study.json)."""
+    exclude: list[list[str]] = field(default_factory=list)
+    """[method, benchmark] pairs left out (the paper runs no PCGrad on MT50 at the long horizon)."""
 
     def __post_init__(self) -> None:
         if isinstance(self.methods, (list, tuple)):
             self.methods = {m: {"algo": m} for m in self.methods}
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """JSON-ready, as study.json holds it (tuples become lists)."""
+        return json.loads(json.dumps(dataclasses.asdict(self)))
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Study:
@@ -103,9 +106,16 @@ def plan(study: Study) -> list[RunSpec]:
     for method, method_overrides in study.methods.items():
         if "algo" not in method_overrides:
             raise ConfigError(f"study {study.name!r}: method {method!r} must set 'algo'")
-    for benchmark in study.benchmarks:
-        for seed in study.seeds:  # seed-major order: a study cut short still has every method at its first seeds
+    excluded = {tuple(pair) for pair in study.exclude}
+    for pair in excluded:
+        if len(pair) != 2 or pair[0] not in study.methods or pair[1] not in study.benchmarks:
+            raise ConfigError(f"study {study.name!r}: exclude entry {list(pair)} must be [method, benchmark] of "
+                              f"this study")
+    for seed in study.seeds:  # seed-major order: a study cut short has every method and benchmark at its first seeds
+        for benchmark in study.benchmarks:
             for method, method_overrides in study.methods.items():
+                if (method, benchmark) in excluded:
+                    continue
                 overrides = {**study.overrides, **method_overrides, "benchmark": benchmark, "seed": seed,
                              "steps": study.steps}
                 cfg = config_lib.with_overrides(TrainConfig(), overrides)
@@ -194,16 +204,25 @@ def _now() -> str:
 
 
 def _write_study(study: Study, out: Path) -> None:
-    """Record the study in OUT/study.json; a folder holding another study (other than a longer horizon) is refused."""
+    """Record the study in OUT/study.json. A folder's study may grow (a longer horizon, more seeds, methods or
+    benchmarks, a new description); any other change is refused, so every run in the folder stays one of its runs."""
     path = out / STUDY_FILE
+    new = study.to_dict()
     if path.exists():
         saved = load_json(path)
-        mismatched = sorted(k for k in saved if k != "steps" and saved[k] != study.to_dict().get(k))
-        if mismatched:
-            raise ConfigError(f"{out} holds study {saved.get('name')!r}, which differs in {mismatched}; "
+        changed = sorted(k for k in ("name", "overrides") if saved.get(k) != new[k])
+        changed += [f"methods[{m!r}]" for m, o in saved.get("methods", {}).items() if new["methods"].get(m) != o]
+        changed += [f"{k} (dropped {sorted(set(map(str, saved.get(k, []))) - set(map(str, new[k])))})"
+                    for k in ("benchmarks", "seeds") if not set(map(str, saved.get(k, []))) <= set(map(str, new[k]))]
+        if not {tuple(p) for p in new["exclude"]} <= {tuple(p) for p in saved.get("exclude", [])}:
+            changed.append("exclude")
+        if new["steps"] < saved.get("steps", 0):
+            changed.append(f"steps ({saved['steps']:,} -> {new['steps']:,}: steps may only grow)")
+        if changed:
+            raise ConfigError(f"{out} holds study {saved.get('name')!r}, which differs in {changed}; "
                               "use another --out")
     out.mkdir(parents=True, exist_ok=True)
-    save_json(path, study.to_dict())
+    save_json(path, new)
 
 
 def status(study: Study, out: str | Path) -> list[tuple[RunSpec, str, int]]:
@@ -228,15 +247,23 @@ def run_local(study: Study, out: str | Path, *, workers: int | None = None, prog
     workers = workers or os.cpu_count() or 1
     if workers < 1:
         raise ValueError(f"workers={workers} must be >= 1")
+    results, failures = [], []
     if workers == 1:
-        return [execute(s, out, progress=progress) for s in specs]
+        for spec in specs:
+            try:
+                results.append(execute(spec, out, progress=progress))
+            except Exception as err:  # a failed run must not stop the others
+                failures.append(f"{spec.path}: {type(err).__name__}: {err}")
+        if failures:
+            raise StudyError(f"{len(failures)} of {len(specs)} runs failed:\n" + "\n".join(failures))
+        return results
     results = [_summary(s, out / s.path, "skipped (complete)") for s in specs
                if run_state(out / s.path, s.config) == "complete"]
     todo = [s for s in specs if run_state(out / s.path, s.config) != "complete"]
     threads = max(1, (os.cpu_count() or 1) // workers)
-    failures = []
     context = multiprocessing.get_context("spawn")  # a fresh interpreter per worker: no forked torch or MuJoCo state
-    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+    pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=context)
+    try:
         futures = {pool.submit(_execute_logged, s, str(out), threads): s for s in todo}
         with _StudyBar(study, specs, out, progress) as bar:
             pending = set(futures)
@@ -246,9 +273,21 @@ def run_local(study: Study, out: str | Path, *, workers: int | None = None, prog
                     spec = futures[future]
                     try:
                         results.append(future.result())
+                    except concurrent.futures.process.BrokenProcessPool:
+                        failures.append(f"{spec.path}: a worker process died (out of memory, or a crash in native "
+                                        "code); the study resumes from the last checkpoints when run again")
                     except Exception as err:  # a failed run must not stop the others
                         failures.append(f"{spec.path}: {type(err).__name__}: {err} (log: {out / spec.path / LOG_FILE})")
                 bar.refresh()
+    except BaseException:
+        # Interrupted (Ctrl-C, a notebook's stop button): stop the workers now rather than finish every queued run.
+        # Each run resumes from its last checkpoint next time.
+        processes = list(getattr(pool, "_processes", {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for process in processes:
+            process.terminate()
+        raise
+    pool.shutdown()
     if failures:
         raise StudyError(f"{len(failures)} of {len(specs)} runs failed:\n" + "\n".join(failures))
     return results
@@ -258,6 +297,7 @@ def _execute_logged(spec: RunSpec, out: str, torch_threads: int) -> dict:
     """execute() with stdout and stderr (the progress bar) appended to the run's train.log."""
     run_dir = Path(out) / spec.path
     run_dir.mkdir(parents=True, exist_ok=True)
+    os.environ.setdefault("TQDM_MININTERVAL", "30")  # a progress line every 30 s, not 10 a second, in the log file
     with (run_dir / LOG_FILE).open("a") as log, contextlib.redirect_stderr(log), contextlib.redirect_stdout(log):
         try:
             return execute(spec, out, progress=True, torch_threads=torch_threads)
@@ -373,7 +413,8 @@ PAPER_METHODS = {"tsac": {"algo": "tsac"}, "care": {"algo": "care"}, "mtsac": {"
                  "softmod": {"algo": "softmod"}, "pcgrad": {"algo": "pcgrad"}}
 CPU_SCALE = {"max_episode_steps": 150, "warmup_steps": 1_500, "batch_size_per_task": 64,
              "sac.hidden_sizes": [256, 256, 256], "eval_every": 1_500, "eval_episodes": 5, "checkpoint_every": 1_500}
-"""The reduced settings of the CPU study (and the notebooks' CPU defaults); the paper's are TrainConfig's defaults."""
+"""The reduced settings of the CPU study (networks, batch and episodes as notebook 03's CPU defaults); the paper's
+settings are TrainConfig's defaults."""
 
 STUDIES: dict[str, Study] = {
     "paper-short": Study(
@@ -382,8 +423,9 @@ STUDIES: dict[str, Study] = {
         description="Table I and Fig. 4 (short horizon): five methods on MT10 and MT50, 4 seeds, 150k steps per task"),
     "paper-long": Study(
         "paper-long", PAPER_METHODS, ["MT10", "MT50"], [1, 2, 3, 4], 1_000_000,
-        overrides={"eval_every": 10_000, "checkpoint_every": 10_000},
-        description="Tables II and III and Fig. 4 (long horizon): five methods on MT10 and MT50, 4 seeds, 1M steps"),
+        overrides={"eval_every": 10_000, "checkpoint_every": 10_000}, exclude=[["pcgrad", "MT50"]],
+        description="Tables II and III and Fig. 4 (long horizon): five methods on MT10 and MT50 (no PCGrad on MT50, "
+                    "as in the paper), 4 seeds, 1M steps"),
     "paper-editing": Study(
         "paper-editing",
         {name: {"algo": "tsac", "tsac.editing": name} for name in ("sp_dominated", "acp_dominated", "equal",
@@ -425,7 +467,8 @@ def read_study(folder: str | Path) -> Study:
 
 
 def reduced_settings(folder: str | Path) -> list[str]:
-    """How a study's runs differ from the paper's settings (TrainConfig's defaults), beyond method, task and seed."""
+    """How a study's runs differ from the paper's settings (TrainConfig's defaults), beyond method, task, seed,
+    horizon (``steps``, which the paper varies itself), device and checkpoint cadence."""
     spec = plan(read_study(folder))[0]
-    ignore = ("algo:", "benchmark:", "seed:")
+    ignore = ("algo:", "benchmark:", "seed:", "steps:", "device:", "torch_threads:", "checkpoint_every:")
     return [d for d in config_lib.differences(TrainConfig(), spec.config) if not d.startswith(ignore)]
