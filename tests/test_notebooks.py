@@ -17,8 +17,10 @@ TINY = {
     "02_baselines_mt10.ipynb": dict(_SHORT, steps=40, benchmark="reach-v3"),  # MT10 runs of each: test_care etc.
     "03_tsac_mt10.ipynb": dict(_SHORT, steps=40, video_steps=5, video_size=48),
     "04_ablation_editing.ipynb": dict(_SHORT, steps=40, benchmark="reach-v3"),  # MT10 is exercised by 03
+    # One TSAC run in the kernel: an MT50 build costs ~30 s; MT-SAC on MT50 is checked by
+    # benchmarks/all_algorithms.py, the pool of workers by test_study, film_run by 01 and 03.
     "05_mt50.ipynb": dict({k: v for k, v in _SHORT.items() if k != "batch_size_per_task"}, steps=40, seeds=[1],
-                          batch_size_per_task=2, workers=2, film=False),  # film_run is exercised by 01 and 03
+                          batch_size_per_task=2, methods=["tsac"], workers=1, film=False),
     "06_results.ipynb": dict(reps=50),  # plus the folders test_results_notebook makes
 }
 """Parameters that make each notebook finish in seconds to a minute (the notebooks' defaults are the real runs)."""
