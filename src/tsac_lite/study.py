@@ -186,6 +186,7 @@ def execute(spec: RunSpec, out: str | Path, *, progress: bool = True, torch_thre
     from tsac_lite.training import train
 
     run_dir.mkdir(parents=True, exist_ok=True)
+    # from_step: the last evaluation on record; a resume restarts from the last checkpoint, which may be earlier.
     record = {**provenance(), "started": _now(), "from_step": trained_steps(run_dir)}
     history = load_json(run_dir / PROVENANCE_FILE)["sessions"] if (run_dir / PROVENANCE_FILE).exists() else []
     save_json(run_dir / PROVENANCE_FILE, {"sessions": [*history, record]})
