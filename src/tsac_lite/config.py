@@ -313,6 +313,11 @@ def field_docs(cls: type) -> dict[str, str]:
     return docs
 
 
+def resume_differences(saved: Any, cfg: Any) -> list[str]:
+    """What stops ``cfg`` from continuing a run made with ``saved``: every difference but ``steps``."""
+    return [d for d in differences(saved, cfg) if not d.startswith("steps:")]
+
+
 def differences(a: Any, b: Any, prefix: str = "") -> list[str]:
     """Field paths where two configs of the same class differ, as 'name: a -> b'."""
     out = []

@@ -52,12 +52,19 @@ class Summary:
     """The evaluation step the numbers were read at."""
 
 
+def _index_at(steps: np.ndarray, step: int) -> int:
+    """Index of the last evaluation at or before ``step``; a ValueError if there is none."""
+    steps = np.asarray(steps)
+    index = int(np.searchsorted(steps, step, side="right")) - 1
+    if index < 0:
+        raise ValueError(f"no evaluation at or before step {step} (first at {steps[0]})")
+    return index
+
+
 def at_step(steps: np.ndarray, curves: np.ndarray, step: int) -> Summary:
     """Mean and standard error over seeds at the last evaluation at or before ``step``."""
     steps = np.asarray(steps)
-    index = np.searchsorted(steps, step, side="right") - 1
-    if index < 0:
-        raise ValueError(f"no evaluation at or before step {step} (first at {steps[0]})")
+    index = _index_at(steps, step)
     mean, stderr = mean_and_stderr(np.asarray(curves)[:, index])
     return Summary(float(mean), float(stderr), int(steps[index]))
 
@@ -213,10 +220,7 @@ def format_table(rows: list[dict], columns: dict[str, str]) -> str:
 
 def task_success(c: Curves, step: int | None = None) -> np.ndarray:
     """(S, T) per-task success of each seed at the last evaluation at or before ``step`` (default: the last)."""
-    index = len(c.steps) - 1 if step is None else int(np.searchsorted(c.steps, step, side="right") - 1)
-    if index < 0:
-        raise ValueError(f"no evaluation at or before step {step} (first at {c.steps[0]})")
-    return c.per_task[:, index, :]
+    return c.per_task[:, len(c.steps) - 1 if step is None else _index_at(c.steps, step), :]
 
 
 def aggregate_metrics(curves: dict[tuple[str, str], Curves], step: int | None = None, reps: int = 2000,

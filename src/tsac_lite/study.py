@@ -132,7 +132,7 @@ def run_state(run_dir: Path, cfg: TrainConfig) -> str:
     if not (run_dir / CONFIG_FILE).exists():
         return "new"
     saved = config_lib.from_dict(TrainConfig, load_json(run_dir / CONFIG_FILE))
-    diff = [d for d in config_lib.differences(saved, cfg) if not d.startswith("steps:")]
+    diff = config_lib.resume_differences(saved, cfg)
     if diff:
         raise ConfigError(f"{run_dir} holds a run with another config than the study asks for: {'; '.join(diff)}")
     return "complete" if trained_steps(run_dir) >= cfg.steps else "partial"
@@ -236,6 +236,11 @@ class StudyError(RuntimeError):
     """Some runs of a study failed; the others finished. The message names each failure and its log."""
 
 
+def _raise_failures(failures: list[str], runs: int) -> None:
+    if failures:
+        raise StudyError(f"{len(failures)} of {runs} runs failed:\n" + "\n".join(failures))
+
+
 def run_local(study: Study, out: str | Path, *, workers: int | None = None, progress: bool = True) -> list[dict]:
     """Run the study on this machine, ``workers`` runs at a time (default: one per core), each on its own process.
 
@@ -255,12 +260,11 @@ def run_local(study: Study, out: str | Path, *, workers: int | None = None, prog
                 results.append(execute(spec, out, progress=progress))
             except Exception as err:  # a failed run must not stop the others
                 failures.append(f"{spec.path}: {type(err).__name__}: {err}")
-        if failures:
-            raise StudyError(f"{len(failures)} of {len(specs)} runs failed:\n" + "\n".join(failures))
+        _raise_failures(failures, len(specs))
         return results
-    results = [_summary(s, out / s.path, "skipped (complete)") for s in specs
-               if run_state(out / s.path, s.config) == "complete"]
-    todo = [s for s in specs if run_state(out / s.path, s.config) != "complete"]
+    complete = {str(s.path) for s in specs if run_state(out / s.path, s.config) == "complete"}
+    results = [_summary(s, out / s.path, "skipped (complete)") for s in specs if str(s.path) in complete]
+    todo = [s for s in specs if str(s.path) not in complete]
     threads = max(1, (os.cpu_count() or 1) // workers)
     context = multiprocessing.get_context("spawn")  # a fresh interpreter per worker: no forked torch or MuJoCo state
     pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=context)
@@ -289,8 +293,7 @@ def run_local(study: Study, out: str | Path, *, workers: int | None = None, prog
             process.terminate()
         raise
     pool.shutdown()
-    if failures:
-        raise StudyError(f"{len(failures)} of {len(specs)} runs failed:\n" + "\n".join(failures))
+    _raise_failures(failures, len(specs))
     return results
 
 
@@ -371,8 +374,7 @@ def run_ray(study: Study, out: str | Path, *, address: str | None = None, cpus_p
     finally:
         if started_here:
             ray.shutdown()
-    if failures:
-        raise StudyError(f"{len(failures)} of {len(specs)} runs failed:\n" + "\n".join(failures))
+    _raise_failures(failures, len(specs))
     return results
 
 

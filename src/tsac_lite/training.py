@@ -117,7 +117,7 @@ def _prepare_run_dir(cfg: TrainConfig | None, out: Path, resume: bool) -> tuple[
         raise FileNotFoundError(f"cannot resume: {saved_cfg_path} does not exist")
     saved = config_lib.from_dict(TrainConfig, load_json(saved_cfg_path))
     if cfg is not None:
-        diff = [d for d in config_lib.differences(saved, cfg) if not d.startswith("steps:")]
+        diff = config_lib.resume_differences(saved, cfg)
         if diff:
             raise ConfigError(f"cannot resume {out} with a different config (only 'steps' may change): "
                               + "; ".join(diff))
