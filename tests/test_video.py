@@ -1,3 +1,7 @@
+import os
+import subprocess
+import sys
+
 import mediapy
 import numpy as np
 
@@ -13,9 +17,6 @@ def test_rollout_frames_and_mp4_round_trip(tmp_path):
     assert grid.shape == (6, 96, 96, 3)  # 3 tasks -> 2 x 2 grid, the empty cell black
     assert grid[:, 48:, 48:].max() == 0
     path = write_video(tmp_path / "v.mp4", grid, fps=10)
-    import imageio_ffmpeg
-
-    mediapy.set_ffmpeg(imageio_ffmpeg.get_ffmpeg_exe())
     back = mediapy.read_video(path)
     assert back.shape == (6, 96, 96, 3)
 
@@ -31,3 +32,13 @@ def test_tile_places_tasks_row_by_row():
         frames[:, i] = i + 1
     grid = tile(frames, columns=2)
     assert grid[0, 0, 0, 0] == 1 and grid[0, 0, 2, 0] == 2 and grid[0, 2, 0, 0] == 3 and grid[0, 2, 2, 0] == 4
+
+
+def test_a_fresh_process_reads_our_mp4_after_importing_the_package(tmp_path):
+    """Importing tsac_lite.video is enough for mediapy.read_video, with no ffmpeg on PATH and nothing written first."""
+    path = write_video(tmp_path / "v.mp4", np.full((3, 16, 16, 3), 200, np.uint8), fps=10)
+    code = f"import tsac_lite.video, mediapy; print(mediapy.read_video({str(path)!r}).shape)"
+    env = dict(os.environ, PATH=os.path.dirname(sys.executable))
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "(3, 16, 16, 3)", proc.stdout

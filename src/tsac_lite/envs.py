@@ -11,14 +11,17 @@ RNG state of every task can be saved just before a reset and restored for an exa
 
 from __future__ import annotations
 
+import atexit
 import os
 import warnings
+import weakref
 from dataclasses import dataclass
 from functools import partial
 from typing import Any
 
 import gymnasium as gym
 import metaworld
+import mujoco
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
@@ -92,7 +95,8 @@ class MultiTaskEnv:
     """A Meta-World benchmark as a gymnasium vector env, one sub-env per task, in benchmark order.
 
     ``render`` options create each env with ``render_mode='rgb_array'`` and the fast software-rendering settings
-    (no shadows, no multisampling); frames come back the right way up.
+    (no shadows, no multisampling); ``frames()`` renders every task through its own offscreen renderer (its own GL
+    context) and gives frames back the right way up.
     """
 
     def __init__(
@@ -120,9 +124,13 @@ class MultiTaskEnv:
             raise ValueError(f"camera={camera!r} is not one of {list(CAMERAS)}")
         if render and vector_strategy != "sync":
             raise ValueError("rendering needs vector_strategy='sync' (frames are read in this process)")
+        if render and not all(isinstance(v, (int, np.integer)) and v >= 1 for v in (width, height)):
+            raise ValueError(f"width={width!r} and height={height!r} must be positive integers")
         self.benchmark = benchmark
         self.max_episode_steps = max_episode_steps
         self.camera = camera
+        self.width, self.height = width, height
+        self.rendering = render
         kwargs: dict[str, Any] = dict(
             seed=seed, use_one_hot=True, max_episode_steps=max_episode_steps,
             reward_function_version=reward_version, terminate_on_success=terminate_on_success,
@@ -145,6 +153,11 @@ class MultiTaskEnv:
                 quality = env.unwrapped.model.vis.quality
                 quality.shadowsize = 0
                 quality.offsamples = 0
+            self._renderers: list[_TaskRenderer | None] = [None] * len(self.vec.envs)  # type: ignore[attr-defined]
+            # Frees the renderers when this env is garbage collected; at interpreter exit _close_render_envs does.
+            self._free_renderers = weakref.finalize(self, _close_renderers, self._renderers)
+            self._free_renderers.atexit = False
+            _OPEN_RENDER_ENVS.add(self)
         space = self.vec.single_action_space
         if not (np.all(space.low == -1.0) and np.all(space.high == 1.0)):
             raise ValueError(f"expected actions in [-1, 1], got {space}")
@@ -170,11 +183,31 @@ class MultiTaskEnv:
         )
 
     def frames(self) -> np.ndarray:
-        """The current RGB frame of every task, shape (N, H, W, 3), the right way up."""
-        frames = np.stack(self.vec.call("render"))
+        """The current RGB frame of every task, shape (N, H, W, 3), the right way up.
+
+        Each task renders its own model and data through its own renderer, so a frame never depends on what was
+        rendered before it. Raises a RuntimeError if the env was built without ``render`` or is closed.
+        """
+        if not self.rendering:
+            raise RuntimeError("frames() needs an env built with render=True")
+        if self.vec.closed:
+            raise RuntimeError("frames() of a closed MultiTaskEnv")
+        out = np.empty((self.num_tasks, self.height, self.width, 3), dtype=np.uint8)
+        for i, env in enumerate(self.vec.envs):  # type: ignore[attr-defined]
+            out[i] = self._renderer(i, env.unwrapped.model).render(env.unwrapped.data)
         if self.camera in _UPSIDE_DOWN_CAMERAS:
-            frames = frames[:, ::-1, ::-1]  # these cameras come out rotated by 180 degrees
-        return np.ascontiguousarray(frames)
+            out = np.ascontiguousarray(out[:, ::-1, ::-1])  # these cameras come out rotated by 180 degrees
+        return out
+
+    def _renderer(self, i: int, model: mujoco.MjModel) -> _TaskRenderer:
+        """Task ``i``'s renderer, created on first use (and again should its env hold a new model)."""
+        renderer = self._renderers[i]
+        if renderer is None or renderer.model is not model:
+            if renderer is not None:
+                renderer.close()
+            renderer = self._renderers[i] = _TaskRenderer(model, self.width, self.height, self.camera)
+            _close_render_envs_at_exit()
+        return renderer
 
     def rng_state(self) -> list:
         """The RNG state of every task (task sampling, goals, spaces); restore it before a reset to replay it."""
@@ -184,6 +217,10 @@ class MultiTaskEnv:
         self.vec.call("load_checkpoint", list(state))
 
     def close(self) -> None:
+        """Free the renderers (if any) and close every task's env; closing twice does nothing more."""
+        if self.rendering:
+            self._free_renderers()
+            _OPEN_RENDER_ENVS.discard(self)
         self.vec.close()
 
     def __enter__(self) -> MultiTaskEnv:
@@ -191,6 +228,96 @@ class MultiTaskEnv:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class _TaskRenderer:
+    """Offscreen renderer of one task's MuJoCo model with one named camera: its own GL context, MuJoCo render
+    context and scene, so it draws the right picture whatever else rendered in this process in between."""
+
+    def __init__(self, model: mujoco.MjModel, width: int, height: int, camera: str):
+        camera_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+        if camera_id < 0:
+            raise ValueError(f"camera={camera!r} is not a camera of this model")
+        self.model = model
+        width, height = int(width), int(height)
+        # The render context's offscreen buffer takes its size from these; it must hold a whole frame.
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+        self.gl = _gl_context_class()(width, height)
+        self.gl.make_current()
+        self.context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self.context)
+        self.scene = mujoco.MjvScene(model, maxgeom=1000)
+        self.option = mujoco.MjvOption()
+        self.camera = mujoco.MjvCamera()
+        self.camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self.camera.fixedcamid = camera_id
+        self.viewport = mujoco.MjrRect(0, 0, width, height)
+        self.pixels = np.empty((height, width, 3), dtype=np.uint8)
+
+    def render(self, data: mujoco.MjData) -> np.ndarray:
+        """The camera's RGB picture of ``data``, shape (H, W, 3), rows top to bottom (a view of a reused buffer)."""
+        if self.gl is None:
+            raise RuntimeError("render() of a closed renderer")
+        self.gl.make_current()
+        mujoco.mjv_updateScene(self.model, data, self.option, None, self.camera, mujoco.mjtCatBit.mjCAT_ALL,
+                               self.scene)
+        mujoco.mjr_render(self.viewport, self.scene, self.context)
+        mujoco.mjr_readPixels(self.pixels, None, self.viewport, self.context)
+        return self.pixels[::-1]  # OpenGL reads rows bottom to top
+
+    def close(self) -> None:
+        """Free the render context inside its own GL context, then the GL context; closing twice does nothing."""
+        if self.gl is None:
+            return
+        self.gl.make_current()
+        self.context.free()
+        self.gl.free()
+        self.gl = None
+
+
+def _gl_context_class() -> type:
+    """MuJoCo's GL context class for the ``MUJOCO_GL`` back-end ('egl' unless set), read when a renderer is made."""
+    backend = os.environ.setdefault("MUJOCO_GL", "egl").lower()
+    if backend == "egl":
+        from mujoco.egl import GLContext
+    elif backend == "osmesa":
+        from mujoco.osmesa import GLContext
+    elif backend == "glfw":
+        from mujoco.glfw import GLContext
+    else:
+        raise RuntimeError(f"MUJOCO_GL={backend!r} is not one of ['egl', 'osmesa', 'glfw']")
+    return GLContext
+
+
+def _close_renderers(renderers: list[_TaskRenderer | None]) -> None:
+    """Close and forget every renderer in ``renderers``."""
+    for i, renderer in enumerate(renderers):
+        if renderer is not None:
+            renderer.close()
+            renderers[i] = None
+
+
+_OPEN_RENDER_ENVS: weakref.WeakSet[MultiTaskEnv] = weakref.WeakSet()
+_exit_hook_registered = False
+
+
+def _close_render_envs() -> None:
+    """Close every render env still open."""
+    for env in list(_OPEN_RENDER_ENVS):
+        env.close()
+
+
+def _close_render_envs_at_exit() -> None:
+    """Have the open render envs closed at interpreter exit, before the GL back-end's own exit handler runs.
+
+    Exit handlers run last registered first, and MuJoCo's EGL back-end registers its display's end when its first
+    context is made; registering after a renderer exists puts this handler ahead of it.
+    """
+    global _exit_hook_registered
+    if not _exit_hook_registered:
+        atexit.register(_close_render_envs)
+        _exit_hook_registered = True
 
 
 def record_episode(agent, env: MultiTaskEnv, deterministic: bool = True) -> dict[str, np.ndarray]:

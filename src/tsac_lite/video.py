@@ -1,7 +1,9 @@
 """Offscreen rollout videos: film a policy on every task of a benchmark and write an mp4 grid with mediapy.
 
 Rendering uses ``MUJOCO_GL`` (``egl`` by default; set it before MuJoCo first renders) with Meta-World's shadows
-and multisampling turned off, about 8x faster in software rendering (environment.md).
+and multisampling turned off, about 8x faster in software rendering (environment.md). Importing this module points
+mediapy at imageio-ffmpeg's ffmpeg binary, so ``mediapy.read_video`` and ``mediapy.write_video`` work without an
+ffmpeg on ``PATH``.
 """
 
 from __future__ import annotations
@@ -14,6 +16,20 @@ import numpy as np
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from tsac_lite.envs import MultiTaskEnv  # noqa: E402
+
+
+def use_bundled_ffmpeg() -> None:
+    """Point mediapy at imageio-ffmpeg's ffmpeg binary (found once per process); raise a RuntimeError if it has none."""
+    import imageio_ffmpeg
+    import mediapy
+
+    mediapy.set_ffmpeg(imageio_ffmpeg.get_ffmpeg_exe())
+
+
+try:
+    use_bundled_ffmpeg()
+except RuntimeError:  # no binary for this platform: mediapy keeps looking for ffmpeg on PATH
+    pass
 
 
 def rollout_frames(agent, benchmark: str, seed: int, *, steps: int | None = None, camera: str = "corner",
@@ -69,10 +85,9 @@ def _label_strip(text: str, width: int, background: np.ndarray) -> np.ndarray:
 
 def write_video(path: str | Path, frames: np.ndarray, fps: int = 30) -> Path:
     """Write (T, H, W, 3) uint8 frames as an H.264 mp4 with mediapy and imageio-ffmpeg's ffmpeg binary."""
-    import imageio_ffmpeg
     import mediapy
 
-    mediapy.set_ffmpeg(imageio_ffmpeg.get_ffmpeg_exe())
+    use_bundled_ffmpeg()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     mediapy.write_video(path, frames, fps=fps)
