@@ -1,9 +1,16 @@
+import dataclasses
+import math
+
 import pytest
 import torch
+import torch.nn.functional as F
 
+from tsac_lite import config as config_lib
 from tsac_lite.agents import make_agent
-from tsac_lite.config import TrainConfig
-from tsac_lite.softmod import SoftModularCritic, SoftModularNet
+from tsac_lite.config import ConfigError, SoftModConfig, TrainConfig
+from tsac_lite.precision import OutputLinear
+from tsac_lite.sac import MTSAC
+from tsac_lite.softmod import SoftModularCritic, SoftModularNet, loss_weights
 
 
 def _obs(num_tasks, per_task=2, state_dim=39, seed=0):
@@ -45,7 +52,8 @@ def test_critic_interface_and_gradients_reach_routing_and_task_embedding():
     assert q.shape == (2, 20) and critic(obs, act, slice(0, 1)).shape == (1, 20)
     q.sum().backward()
     net = critic.nets[0]
-    for module in (net.task_embedding, net.routing_logits[0], net.module_layers[1], net.base):
+    for module in (net.task_embedding, net.routing_logits[0], net.module_layers[1], net.base, net.output_logits,
+                   net.routing_feedback[0]):
         assert module.weight.grad is not None and module.weight.grad.abs().sum() > 0
 
 
@@ -56,3 +64,141 @@ def test_softmod_agent_update_runs_and_acts():
     metrics = agent.update(_batch())
     assert torch.isfinite(torch.stack(list(metrics.values()))).all()
     assert agent.act(_obs(10).numpy(), deterministic=True).shape == (20, 4)
+
+
+SMALL = SoftModConfig(width=16, embed=8)
+
+
+def _agent(softmod=SMALL, **changes):
+    return make_agent(TrainConfig(algo="softmod", benchmark="MT10", softmod=softmod, **changes), 49, 4, 10)
+
+
+def test_last_layer_is_combined_by_learned_weights_that_get_gradient():
+    torch.manual_seed(0)
+    net = SoftModularNet(49, 3, 10, task_start=39, width=16, embed=8)
+    obs = _obs(10)
+    weights, last = net.route(obs)
+    assert last.shape == (20, 4) and (last > 0).all()
+    torch.testing.assert_close(last.sum(-1), torch.ones(20))
+    assert not torch.allclose(last[0], last[2])  # tasks 0 and 1 weigh the last modules differently
+    torch.testing.assert_close(net.output_weights(obs), last)
+    # By hand: the modules' outputs are mixed before their ReLU; the head reads ReLU(sum_i last_i m_i).
+    base_in, _ = net.split(obs)
+    m = net.module_layers[0](F.relu(net.base(base_in)))
+    m = net.module_layers[1](F.relu(torch.einsum("bts,sbw->tbw", weights[0], m)))
+    torch.testing.assert_close(net(obs), net.head(F.relu(torch.einsum("bs,sbw->bw", last, m))))
+    net(obs).pow(2).sum().backward()
+    for layer in (net.output_logits, net.routing_hidden[1], net.routing_feedback[0]):
+        assert layer.weight.grad is not None and layer.weight.grad.abs().sum() > 0
+    assert isinstance(net.head, OutputLinear)
+
+
+def test_without_learned_output_weights_the_last_layer_is_averaged():
+    torch.manual_seed(0)
+    net = SoftModularNet(49, 3, 10, task_start=39, width=16, embed=8, learned_output_weights=False)
+    assert net.output_logits is None and len(net.routing_hidden) == 1 and len(net.routing_feedback) == 0
+    obs = _obs(10)
+    (w,), last = net.route(obs)
+    assert last is None
+    torch.testing.assert_close(net.output_weights(obs), torch.full((20, 4), 0.25))
+    base_in, _ = net.split(obs)
+    m = net.module_layers[0](F.relu(net.base(base_in)))
+    m = net.module_layers[1](F.relu(torch.einsum("bts,sbw->tbw", w, m)))
+    torch.testing.assert_close(net(obs), net.head(F.relu(m.mean(0))))
+
+
+def test_loss_weights_by_hand_and_without_gradient():
+    log_alpha = torch.tensor([math.log(0.5), 0.0, math.log(2.0)], requires_grad=True)
+    w = loss_weights(log_alpha)
+    # softmax(-log alpha) = (1/alpha) / sum(1/alpha) = (2, 1, 0.5) / 3.5, times T = 3
+    torch.testing.assert_close(w, torch.tensor([6 / 3.5, 3 / 3.5, 1.5 / 3.5]))
+    assert not w.requires_grad and w.grad_fn is None
+    torch.testing.assert_close(w.mean(), torch.tensor(1.0))
+
+
+def test_reweighting_scales_actor_and_critic_terms_only_and_carries_no_gradient(monkeypatch):
+    torch.manual_seed(0)
+    agent = _agent()
+    with torch.no_grad():
+        agent.log_alpha.copy_(torch.linspace(-1.0, 1.0, 10))
+    seen = {}
+
+    def record(self, name, per_sample, task, params):
+        seen[name] = per_sample
+        return per_sample.mean().detach()
+
+    monkeypatch.setattr(MTSAC, "apply_loss", record)  # what SoftModMTSAC hands to MT-SAC's optimiser step
+    task = torch.arange(10).repeat_interleave(2)
+    terms = torch.rand(20, requires_grad=True)
+    by_hand = 10 * torch.softmax(-torch.linspace(-1.0, 1.0, 10), 0)[task]
+    for name in ("critic", "actor"):
+        got = agent.apply_loss(name, terms, task, [])
+        torch.testing.assert_close(seen[name], by_hand * terms)
+        torch.testing.assert_close(got, (by_hand * terms).mean())
+        # The weights are constants: the weighted terms reach the loss terms, never the temperatures.
+        assert torch.autograd.grad(seen[name].sum(), agent.log_alpha, allow_unused=True) == (None,)
+        torch.testing.assert_close(torch.autograd.grad(seen[name].sum(), terms)[0], by_hand)
+    agent.apply_loss("alpha", terms, task, [])
+    assert seen["alpha"] is terms  # the temperature loss is not reweighted
+    agent.softmod = dataclasses.replace(SMALL, temperature_reweight=False)
+    agent.apply_loss("critic", terms, task, [])
+    assert seen["critic"] is terms
+
+
+def test_reweighting_is_neutral_while_all_temperatures_are_equal():
+    from test_care import _batch
+
+    metrics = {}
+    for reweight in (True, False):
+        torch.manual_seed(0)
+        agent = _agent(dataclasses.replace(SMALL, temperature_reweight=reweight))
+        metrics[reweight] = agent.update(_batch())
+    for k in metrics[True]:
+        torch.testing.assert_close(metrics[True][k], metrics[False][k])
+
+
+def test_sizes_come_from_the_config():
+    cfg = SoftModConfig(modules=3, layers=3, width=16, embed=8)
+    agent = _agent(cfg)
+    for net in (agent.actor.net, *agent.critic.nets):
+        assert [tuple(m.weight.shape) for m in net.module_layers] == [(3, 16, 16)] * 3
+        assert len(net.routing_logits) == 2 and len(net.routing_hidden) == 3 and len(net.routing_feedback) == 2
+        assert (net.output_logits.in_features, net.output_logits.out_features) == (8, 3)
+        assert net.task_embedding.out_features == 8
+    assert agent.softmod == cfg
+    default = SoftModConfig()
+    assert (default.modules, default.layers, default.width, default.embed) == (4, 2, 400, 50)
+    assert default.learned_output_weights and default.temperature_reweight
+
+
+@pytest.mark.parametrize("changes, message", [
+    (dict(layers=1), "softmod.layers: 1 must be at least 2"),
+    (dict(modules=0), "softmod.modules: 0 must be positive"),
+    (dict(width=1.5), "softmod.width: 1.5 must be an int"),
+    (dict(temperature_reweight="on"), "softmod.temperature_reweight: 'on' must be true or false"),
+    (dict(learned_output_weights=None), "softmod.learned_output_weights: None must be true or false"),
+])
+def test_bad_softmod_values_are_named(changes, message):
+    with pytest.raises(ConfigError, match=message):
+        TrainConfig(algo="softmod", softmod=SoftModConfig(**changes)).validate()
+
+
+def test_softmod_config_is_documented_and_round_trips():
+    docs = config_lib.field_docs(SoftModConfig)
+    assert set(docs) == {f.name for f in dataclasses.fields(SoftModConfig)} and all(len(d) > 10 for d in docs.values())
+    cfg = TrainConfig(algo="softmod", softmod=SoftModConfig(layers=3, temperature_reweight=False))
+    assert config_lib.from_dict(TrainConfig, config_lib.to_dict(cfg)) == cfg
+
+
+def test_reweighting_changes_the_update_once_temperatures_differ():
+    from test_care import _batch
+
+    params = {}
+    for reweight in (True, False):
+        torch.manual_seed(0)
+        agent = _agent(dataclasses.replace(SMALL, temperature_reweight=reweight))
+        with torch.no_grad():
+            agent.log_alpha.copy_(torch.linspace(-1.0, 1.0, 10))
+        agent.update(_batch())
+        params[reweight] = [p.detach().clone() for p in agent.critic.parameters()]
+    assert any(not torch.equal(a, b) for a, b in zip(params[True], params[False]))

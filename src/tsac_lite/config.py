@@ -136,6 +136,89 @@ class TSACConfig:
 
 
 @dataclass
+class CAREConfig:
+    """CARE's encoder (Sodhani et al., 2021), sized as its reference code mtrl ran it on Meta-World.
+
+    mtrl counts layers differently in different places; every size here is a list of hidden widths, each followed by
+    a ReLU, so that the depth reads directly off the config.
+    """
+
+    num_encoders: int = 4
+    """k, the number of state encoders the attention mixes (mtrl's CARE runs: 4)."""
+    encoder_hidden: tuple[int, ...] = (50,)
+    """Hidden widths of each state encoder, state -> ... -> representation_dim (mtrl: one layer of 50)."""
+    representation_dim: int = 50
+    """Output width of each state encoder, so of the mixture (mtrl's encoder_feature_dim: 50)."""
+    metadata_relu: bool = True
+    """Pass the frozen metadata embedding through a ReLU before the context encoder, as mtrl does."""
+    context_hidden: tuple[int, ...] = (100, 50, 50, 50)
+    """Hidden widths of the context encoder, metadata -> ... -> context_dim (mtrl: a projection to 100 and 50, then
+    its task-encoder trunk of two 50-wide hidden layers)."""
+    context_dim: int = 50
+    """Width of the task context z, fed to the attention and concatenated to the mixture (mtrl: 50)."""
+    attention_hidden: tuple[int, ...] = (50, 50)
+    """Hidden widths of the attention network, z -> ... -> k logits (mtrl: two layers of 50)."""
+    attention_temperature: float = 1.0
+    """Softmax temperature of the attention weights, softmax(logits / temperature) (mtrl: 1)."""
+
+    def validate(self) -> CAREConfig:
+        """Raise :class:`ConfigError` on the first invalid field; return self."""
+        for name in ("num_encoders", "representation_dim", "context_dim"):
+            _positive_int(f"care.{name}", getattr(self, name))
+        for name in ("encoder_hidden", "context_hidden", "attention_hidden"):
+            _widths(f"care.{name}", getattr(self, name))
+        _bool("care.metadata_relu", self.metadata_relu)
+        _positive_float("care.attention_temperature", self.attention_temperature)
+        return self
+
+
+@dataclass
+class SoftModConfig:
+    """Soft Modularization (Yang et al., 2020): network sizes, the learned combination of the last layer's modules and
+    the per-task loss reweighting of the authors' code."""
+
+    modules: int = 4
+    """Modules per layer (mtrl: 4; the authors' Meta-World configs use 2 or 4)."""
+    layers: int = 2
+    """Module layers, at least 2: routing runs between consecutive layers (mtrl: 2; the authors' configs: 2 or 4)."""
+    width: int = 400
+    """Width of the base layer and of every module (mtrl: 400)."""
+    embed: int = 50
+    """Width of the state and task embeddings and of the routing network's hidden layers (our choice; mtrl's routing
+    is 400 wide, the authors' 256)."""
+    learned_output_weights: bool = True
+    """Combine the last layer's modules with per-sample softmax weights from one more routing step, as the authors'
+    code does; False averages them (mtrl)."""
+    temperature_reweight: bool = True
+    """Weight each task's actor and critic loss terms by T softmax(-log alpha)_task, detached, so tasks with a low
+    temperature count more: the authors' temp_reweight, on in every one of their Meta-World configs."""
+
+    def validate(self) -> SoftModConfig:
+        """Raise :class:`ConfigError` on the first invalid field; return self."""
+        for name in ("modules", "width", "embed"):
+            _positive_int(f"softmod.{name}", getattr(self, name))
+        _int("softmod.layers", self.layers)
+        if self.layers < 2:
+            raise ConfigError(f"softmod.layers: {self.layers} must be at least 2 (routing runs between two layers)")
+        for name in ("learned_output_weights", "temperature_reweight"):
+            _bool(f"softmod.{name}", getattr(self, name))
+        return self
+
+
+def _widths(name: str, value: Any) -> None:
+    """A ConfigError unless ``value`` is a (possibly empty) sequence of positive ints."""
+    if not isinstance(value, (tuple, list)) or not all(isinstance(w, int) and not isinstance(w, bool) and w > 0
+                                                        for w in value):
+        raise ConfigError(f"{name}: {value!r} must be a sequence of positive ints (hidden widths; may be empty)")
+
+
+def _bool(name: str, value: Any) -> None:
+    """A ConfigError unless ``value`` is True or False."""
+    if not isinstance(value, bool):
+        raise ConfigError(f"{name}: {value!r} must be true or false")
+
+
+@dataclass
 class TrainConfig:
     """One training run: benchmark, horizon, data collection, evaluation and checkpoints."""
 
@@ -177,6 +260,10 @@ class TrainConfig:
     """Soft Actor-Critic settings shared by every algorithm."""
     tsac: TSACConfig = field(default_factory=TSACConfig)
     """TSAC's own settings (used by the 'tsac' algorithms only)."""
+    care: CAREConfig = field(default_factory=CAREConfig)
+    """CARE's encoder sizes (used by 'care' and 'tsac-care' only)."""
+    softmod: SoftModConfig = field(default_factory=SoftModConfig)
+    """Soft Modularization's network and loss reweighting (used by 'softmod' only)."""
 
     def validate(self) -> TrainConfig:
         """Raise :class:`ConfigError` on the first invalid field; return self when all are valid."""
@@ -220,6 +307,8 @@ class TrainConfig:
         check_device(self.device)
         self.sac.validate()
         self.tsac.validate()
+        self.care.validate()
+        self.softmod.validate()
         return self
 
 

@@ -4,10 +4,22 @@ The base network embeds the state, then passes it through ``layers`` layers of `
 consecutive layers a routing network decides, for every sample, how much each module of the next layer takes from
 each module of the previous one: softmax weights over source modules, computed from the elementwise product of a
 state embedding and a learned task embedding (the one-hot id through a linear map); from the second routing step on,
-the previous step's weights are fed back in. The last layer's modules are averaged into the output head.
+the previous step's weights are fed back in. As in the authors' code, a module's input is the ReLU of the weighted
+sum of the previous modules' outputs (the outputs are mixed before their activation).
 
-Sizes as mtrl: 4 modules per layer, 2 module layers of width 400, 50-d state and task embeddings. Actor and both
-critics are soft-modular networks; MT-SAC's losses, temperatures and training loop are unchanged.
+Two details follow the authors' code rather than mtrl's re-implementation (``SoftModConfig``, both on by default):
+
+* the last layer's modules are combined by learned weights: one more routing step yields, per sample, a softmax over
+  the last layer's modules, and the head reads the ReLU of their weighted sum (mtrl averages them instead);
+* each task's actor and critic loss terms are weighted by T softmax(-log alpha)_task, the temperatures detached: the
+  weights average 1 over the tasks and are larger for tasks with a lower temperature. The temperature loss is not
+  reweighted. Ours reads the temperatures of the update's start, like the rest of MT-SAC's update; the authors' code
+  steps the temperatures first and reads the stepped values.
+
+Sizes (``SoftModConfig``): 4 modules per layer and 2 module layers of width 400, as mtrl; 50-d state and task
+embeddings and routing layers (our choice: mtrl's routing network is 400 wide, the authors' 256). The authors' own
+Meta-World configs use 2 layers of 2 modules of 256 or 4 layers of 4 modules of 128, on a 400-400 base. Actor and both
+critics are soft-modular networks; the rest of MT-SAC's losses and loop is unchanged.
 """
 
 from __future__ import annotations
@@ -16,7 +28,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from tsac_lite.config import SoftModConfig
 from tsac_lite.networks import EnsembleLinear, SquashedGaussianActor
+from tsac_lite.precision import OutputLinear
 from tsac_lite.sac import MTSAC
 
 
@@ -24,47 +38,73 @@ class SoftModularNet(nn.Module):
     """x -> y, where x holds a one-hot task id in columns [task_start, task_start + num_tasks)."""
 
     def __init__(self, in_dim: int, out_dim: int, num_tasks: int, task_start: int, modules: int = 4,
-                 layers: int = 2, width: int = 400, embed: int = 50):
+                 layers: int = 2, width: int = 400, embed: int = 50, learned_output_weights: bool = True):
         super().__init__()
         if layers < 2:
             raise ValueError(f"layers={layers}: routing needs at least two module layers")
         self.num_tasks, self.task_start, self.modules_per_layer = num_tasks, task_start, modules
+        self.learned_output_weights = learned_output_weights
+        """Whether the last layer's modules are combined by routed weights (True) or averaged."""
         base_in = in_dim - num_tasks
+        steps = layers - 1 + int(learned_output_weights)  # routing steps: between layers, then onto the head
         self.state_embedding = nn.Linear(base_in, embed)
         self.task_embedding = nn.Linear(num_tasks, embed, bias=False)
         self.base = nn.Linear(base_in, width)
         self.module_layers = nn.ModuleList(EnsembleLinear(modules, width, width) for _ in range(layers))
-        self.routing_hidden = nn.ModuleList(nn.Linear(embed, embed) for _ in range(layers - 1))
+        self.routing_hidden = nn.ModuleList(nn.Linear(embed, embed) for _ in range(steps))
         self.routing_logits = nn.ModuleList(nn.Linear(embed, modules * modules) for _ in range(layers - 1))
-        self.routing_feedback = nn.ModuleList(nn.Linear(modules * modules, embed) for _ in range(layers - 2))
-        self.head = nn.Linear(width, out_dim)
+        self.routing_feedback = nn.ModuleList(nn.Linear(modules * modules, embed) for _ in range(steps - 1))
+        self.output_logits = nn.Linear(embed, modules) if learned_output_weights else None
+        """The last routing step's logits: one per module of the last layer (None when they are averaged)."""
+        self.head = OutputLinear(width, out_dim)
 
     def split(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(input without the one-hot, the one-hot)."""
         a, b = self.task_start, self.task_start + self.num_tasks
         return torch.cat([x[:, :a], x[:, b:]], dim=-1), x[:, a:b]
 
-    def routing(self, x: torch.Tensor) -> list[torch.Tensor]:
-        """Per sample, one (modules x modules) matrix per routing step: row j = weights of the next layer's module j
-        over the previous layer's modules (each row sums to 1)."""
+    def route(self, x: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor | None]:
+        """Per sample, the routing between layers and the weights of the last layer's modules.
+
+        The first is one (modules x modules) matrix per step, row j = weights of the next layer's module j over the
+        previous layer's modules; the second is (B, modules), or None when the last layer is averaged. Every row of
+        weights sums to 1.
+        """
         base_in, onehot = self.split(x)
         m = self.modules_per_layer
-        u = F.relu(self.state_embedding(base_in)) * self.task_embedding(onehot)
-        weights, g = [], u
-        for step, (hidden, logits) in enumerate(zip(self.routing_hidden, self.routing_logits)):
+        g = F.relu(self.state_embedding(base_in)) * self.task_embedding(onehot)
+        weights: list[torch.Tensor] = []
+        last = None
+        for step, hidden in enumerate(self.routing_hidden):
             if step > 0:
                 g = g * self.routing_feedback[step - 1](weights[-1].flatten(1))
             g = F.relu(hidden(g))
-            weights.append(F.softmax(logits(g).view(-1, m, m), dim=-1))
-        return weights
+            if step < len(self.routing_logits):
+                weights.append(F.softmax(self.routing_logits[step](g).view(-1, m, m), dim=-1))
+            else:
+                last = F.softmax(self.output_logits(g), dim=-1)
+        return weights, last
+
+    def routing(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """The (B, modules, modules) routing matrices between consecutive layers (see :meth:`route`)."""
+        return self.route(x)[0]
+
+    def output_weights(self, x: torch.Tensor) -> torch.Tensor:
+        """The (B, modules) weights of the last layer's modules: routed, or uniform when they are averaged."""
+        last = self.route(x)[1]
+        if last is None:
+            return torch.full((x.shape[0], self.modules_per_layer), 1.0 / self.modules_per_layer, device=x.device)
+        return last
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         base_in, _ = self.split(x)
-        outs = F.relu(self.module_layers[0](F.relu(self.base(base_in))))  # (modules, B, width)
-        for layer, w in zip(self.module_layers[1:], self.routing(x)):
-            mixed = torch.einsum("bts,sbw->tbw", w, outs)  # module t of the next layer mixes the previous modules
-            outs = F.relu(layer(mixed))
-        return self.head(outs.mean(0))
+        weights, last = self.route(x)
+        outs = self.module_layers[0](F.relu(self.base(base_in)))  # (modules, B, width), before activation
+        for layer, w in zip(self.module_layers[1:], weights):
+            # module t of the next layer reads the ReLU of its weighted sum of the previous modules' outputs
+            outs = layer(F.relu(torch.einsum("bts,sbw->tbw", w, outs)))
+        combined = outs.mean(0) if last is None else (last.t().unsqueeze(-1) * outs).sum(0)
+        return self.head(F.relu(combined))
 
 
 class SoftModularCritic(nn.Module):
@@ -81,13 +121,40 @@ class SoftModularCritic(nn.Module):
         return torch.stack([net(x) for net in self.nets[members]]).squeeze(-1)
 
 
+def loss_weights(log_alpha: torch.Tensor) -> torch.Tensor:
+    """T softmax(-log alpha) over the T tasks, detached: the per-task weights of the authors' temp_reweight.
+
+    They average 1 over the tasks; a task with a lower temperature gets a larger weight.
+    """
+    return log_alpha.shape[0] * F.softmax(-log_alpha.detach(), dim=0)
+
+
 class SoftModMTSAC(MTSAC):
     """MT-SAC whose actor and twin critics are soft-modular networks routed by the task."""
 
+    def __init__(self, *args, softmod: SoftModConfig | None = None, **kwargs):
+        self.softmod = SoftModConfig() if softmod is None else softmod
+        """Sizes, the last layer's combination and the loss reweighting (MT-SAC's constructor builds the networks,
+        so this is set first)."""
+        super().__init__(*args, **kwargs)
+
+    def _net_kwargs(self) -> dict:
+        s = self.softmod
+        return dict(modules=s.modules, layers=s.layers, width=s.width, embed=s.embed,
+                    learned_output_weights=s.learned_output_weights)
+
     def make_actor(self, in_dim: int, act_dim: int) -> SquashedGaussianActor:
         cfg = self.cfg
-        net = SoftModularNet(in_dim, 2 * act_dim, self.num_tasks, in_dim - self.num_tasks)
+        net = SoftModularNet(in_dim, 2 * act_dim, self.num_tasks, in_dim - self.num_tasks, **self._net_kwargs())
         return SquashedGaussianActor(in_dim, act_dim, cfg.hidden_sizes, cfg.log_std_min, cfg.log_std_max, net=net)
 
     def make_critic(self, in_dim: int, act_dim: int) -> nn.Module:
-        return SoftModularCritic(in_dim, act_dim, self.num_tasks)
+        return SoftModularCritic(in_dim, act_dim, self.num_tasks, **self._net_kwargs())
+
+    def apply_loss(self, name: str, per_sample: torch.Tensor, task: torch.Tensor,
+                   params: list[torch.Tensor]) -> torch.Tensor:
+        """MT-SAC's step, on actor and critic terms weighted by :func:`loss_weights` of their task (when
+        ``temperature_reweight``); the returned loss is the weighted one, as the authors' code logs it."""
+        if self.softmod.temperature_reweight and name in ("actor", "critic"):
+            per_sample = loss_weights(self.log_alpha)[task] * per_sample
+        return super().apply_loss(name, per_sample, task, params)
