@@ -1,33 +1,44 @@
-"""Throughput on MT10 at the default config, all figures from one run of this script.
+"""Throughput on MT10, every figure from one run of this script, so that its ratios compare like with like.
 
-1. raw vector-env steps/s with random actions (no learning, no buffer);
-2. the training loop's collection steps/s (policy acting, buffer writes; updates switched off);
-3. updates/s of every algorithm's update at batch 1280 (128 per task), 1 and 2 torch threads, beside a plain
-   eager MT-SAC reference update written here (two critics as two separate modules, one backward per loss through
-   everything, as mtrl does), and each algorithm's cost relative to our MT-SAC in the same run.
+1. raw vector-env steps/s with random actions, and the training loop's collection steps/s (policy acting, buffer
+   writes, no updates);
+2. acting: one ``agent.act`` call on 10 rows, fp32 against bf16 autocast;
+3. updates/s at batch 1280 (128 per task, 3 x 400 networks) of every algorithm and of a plain eager MT-SAC reference
+   written here (mtrl's style: two critic modules, per-tensor Adam, fp32), for fp32 and bf16, 1 and 2 threads;
+4. the whole loop (acting, env steps, buffer, updates) of mtsac, care and tsac-care at the paper's settings on MT10
+   (3 x 400, 128 per task, 500-step episodes), 2 threads, and the hours a 150k-step run would take at that rate;
+5. sharing the two cores: one run on 2 threads against two runs at once on 1 thread each (the machine's total
+   steps/s both ways), and two runs at once at the default threads against a lone run.
 
-    python benchmarks/throughput.py [--env-steps 1500] [--updates 40] [--skip-env]
+    python benchmarks/throughput.py [--env-steps 1500] [--updates 15] [--loop-steps 150] [--skip-env] [--skip-loop]
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
+import multiprocessing as mp
+import os
 import shutil
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
+import tsac_lite  # noqa: F401, I001  (first: it sets the OpenMP wait policy before torch loads)
 from tsac_lite.agents import ALGORITHMS, make_agent
 from tsac_lite.checkpoint import load_metrics
 from tsac_lite.config import TrainConfig
 from tsac_lite.envs import MultiTaskEnv
-from tsac_lite.networks import mlp
+from tsac_lite.precision import PRECISIONS, supports_bf16
 from tsac_lite.replay import Batch
+
+PAPER_LOOP_ALGOS = ("mtsac", "care", "tsac-care")
 
 
 def raw_env_rate(steps: int) -> float:
@@ -42,13 +53,15 @@ def raw_env_rate(steps: int) -> float:
         return steps / (time.perf_counter() - start)
 
 
-def collection_rate(steps: int) -> float:
-    """The real loop with updates off: a utd ratio so small that no update is ever due; the first steps are the
-    warm-up (random actions), the rest use the policy. Evaluation time is not counted in steps_per_second."""
+def loop_rate(cfg: TrainConfig, measured_steps: int) -> float:
+    """Steps/s of the real training loop after a warm-up of the same length: the loop's own figure for the steps
+    between the evaluation at the end of the warm-up and the last one (evaluation time not counted)."""
     out = Path(tempfile.mkdtemp()) / "run"
     try:
-        cfg = TrainConfig(benchmark="MT10", steps=steps + 10, warmup_steps=10, utd_ratio=1e-12,
-                          eval_every=steps + 10, eval_episodes=1, checkpoint_every=500 * (steps // 500 + 1))
+        total = 2 * measured_steps
+        cfg = dataclasses.replace(cfg, steps=total, warmup_steps=measured_steps, eval_every=measured_steps,
+                                  eval_episodes=1,
+                                  checkpoint_every=cfg.max_episode_steps * (1 + total // cfg.max_episode_steps))
         from tsac_lite.training import train
 
         train(cfg, out, progress=False)
@@ -57,17 +70,42 @@ def collection_rate(steps: int) -> float:
         shutil.rmtree(out.parent)
 
 
+def collection_rate(steps: int) -> float:
+    """The loop with updates off (a utd ratio so small that no update is ever due), the policy acting."""
+    return loop_rate(TrainConfig(benchmark="MT10", utd_ratio=1e-12), steps)
+
+
+def _loop_worker(algo: str, threads: int, steps: int, precision: str) -> float:
+    torch.set_num_threads(threads)
+    return loop_rate(paper_config(algo, threads, precision), steps)
+
+
+def paper_config(algo: str, threads: int = 0, precision: str = "fp32") -> TrainConfig:
+    """The paper's (mtrl's) settings: 3 x 400, 128 per task, 500-step episodes (the warm-up is shortened by
+    ``loop_rate``: the rate after it does not depend on its length)."""
+    return TrainConfig(algo=algo, benchmark="MT10", torch_threads=threads, precision=precision)
+
+
+def concurrent_rates(jobs: list[tuple[str, int, int, str]]) -> list[float]:
+    """Start every job (algo, threads, steps, precision) at once, each in its own process; their steps/s."""
+    with ProcessPoolExecutor(len(jobs), mp_context=mp.get_context("spawn")) as pool:
+        return list(pool.map(_loop_worker, *zip(*jobs)))
+
+
 class ReferenceSAC:
-    """A plain eager MT-SAC update in mtrl's style, for comparison only."""
+    """A plain eager MT-SAC update in mtrl's style (fp32, two critic modules, per-tensor Adam), for comparison."""
 
     def __init__(self, obs_dim, act_dim, num_tasks, hidden=(400, 400, 400)):
+        from tsac_lite.networks import mlp
+
         self.actor = mlp(obs_dim, hidden, 2 * act_dim)
         self.q1, self.q2 = mlp(obs_dim + act_dim, hidden, 1), mlp(obs_dim + act_dim, hidden, 1)
         self.q1_t, self.q2_t = copy.deepcopy(self.q1), copy.deepcopy(self.q2)
         self.log_alpha = torch.zeros(num_tasks, requires_grad=True)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=3e-4)
-        self.critic_opt = torch.optim.Adam(list(self.q1.parameters()) + list(self.q2.parameters()), lr=3e-4)
-        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=3e-4)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=3e-4, foreach=False)
+        self.critic_opt = torch.optim.Adam(list(self.q1.parameters()) + list(self.q2.parameters()), lr=3e-4,
+                                           foreach=False)
+        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=3e-4, foreach=False)
         self.target_entropy = -act_dim
 
     def sample(self, obs):
@@ -110,61 +148,125 @@ class ReferenceSAC:
 
 def synthetic_batch(n=1280, obs_dim=49, act_dim=4, num_tasks=10) -> Batch:
     g = torch.Generator().manual_seed(0)
-    return Batch(obs=torch.randn(n, obs_dim, generator=g), action=torch.rand(n, act_dim, generator=g) * 2 - 1,
-                 reward=torch.rand(n, generator=g) * 10, sparse_reward=torch.zeros(n),
-                 next_obs=torch.randn(n, obs_dim, generator=g), terminal=torch.zeros(n),
+    obs = torch.randn(n, obs_dim, generator=g)
+    obs[:, -num_tasks:] = F.one_hot(torch.arange(num_tasks).repeat_interleave(n // num_tasks), num_tasks)
+    return Batch(obs=obs, action=torch.rand(n, act_dim, generator=g) * 2 - 1,
+                 reward=torch.rand(n, generator=g) * 10, sparse_reward=(torch.rand(n, generator=g) < 0.1).float(),
+                 next_obs=obs + 0.01 * torch.randn(n, obs_dim, generator=g), terminal=torch.zeros(n),
                  task=torch.arange(num_tasks).repeat_interleave(n // num_tasks))
 
 
-def updates_per_second(update, batch: Batch, n: int, repeats: int = 3) -> float:
-    """Best of ``repeats`` timings of ``n`` updates (after 5 warm-up updates)."""
-    for _ in range(5):
-        update(batch)
+def rate(fn, n: int, *args, repeats: int = 3, warmup: int = 3) -> float:
+    """Best of ``repeats`` timings of ``n`` calls ``fn(*args)``, in calls per second (after ``warmup`` calls)."""
+    for _ in range(warmup):
+        fn(*args)
     best = 0.0
     for _ in range(repeats):
         start = time.perf_counter()
         for _ in range(n):
-            update(batch)
+            fn(*args)
         best = max(best, n / (time.perf_counter() - start))
     return best
+
+
+def acting_rates() -> dict[str, float]:
+    """act() calls/s on 10 rows for each algorithm at fp32 and under bf16 autocast (1 thread, as act runs)."""
+    obs = synthetic_batch(10).obs.numpy()
+    out = {}
+    for algo in ("mtsac", "tsac-care"):
+        agent = make_agent(TrainConfig(algo=algo), 49, 4, 10)
+        out[f"{algo} fp32"] = rate(agent.act, 300, obs)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            out[f"{algo} bf16"] = rate(agent.act, 300, obs)
+    return out
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--env-steps", type=int, default=1500)
-    p.add_argument("--updates", type=int, default=40)
-    p.add_argument("--skip-env", action="store_true", help="only time the updates")
+    p.add_argument("--updates", type=int, default=15)
+    p.add_argument("--loop-steps", type=int, default=150, help="loop steps timed after warm-up, per run")
+    p.add_argument("--skip-env", action="store_true", help="skip the env and collection rates")
+    p.add_argument("--skip-loop", action="store_true", help="skip the whole-loop and sharing figures")
+    p.add_argument("--only-sharing", action="store_true", help="only the whole-loop and sharing figures")
     args = p.parse_args()
+    cores = len(os.sched_getaffinity(0))
+    bf16 = supports_bf16(torch.device("cpu"))
+    print(f"machine: {cores} cores, torch {torch.__version__}, bf16 matmuls native: {bf16}"
+          f", OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', '(unset)')}")
 
+    if args.only_sharing:
+        args.skip_env = True
     if not args.skip_env:
+        torch.set_num_threads(cores)
         raw = raw_env_rate(args.env_steps)
         collected = collection_rate(args.env_steps)
-        print(f"MT10 raw vector env, random actions: {raw:8.0f} steps/s ({raw * 10:.0f} transitions/s)")
+        print(f"\nMT10 raw vector env, random actions: {raw:8.0f} steps/s ({raw * 10:.0f} transitions/s)")
         print(f"training-loop collection (policy):   {collected:8.0f} steps/s ({collected * 10:.0f} transitions/s)"
               f"  = {collected / raw:.0%} of raw (target >= 90%)")
 
+    if not args.only_sharing:
+        updates_and_acting(args)
+    if not args.skip_loop:
+        whole_loop_and_sharing(args, cores)
+
+
+def updates_and_acting(args: argparse.Namespace) -> None:
+    torch.set_num_threads(1)
+    print("\nact() on 10 rows, calls/s (1 thread):",
+          ", ".join(f"{k} {v:.0f}" for k, v in acting_rates().items()))
+
     batch = synthetic_batch()
-    print(f"\nupdates/s at batch {len(batch)} (3 x 400 networks), best of 3 x {args.updates}:")
-    names = ["eager reference MT-SAC", *ALGORITHMS]
-    print(f"{'threads':>7} " + " ".join(f"{n:>22}" for n in names) + "   cost relative to our mtsac")
+    names = ["reference", *ALGORITHMS]
+    print(f"\nupdates/s at batch {len(batch)} (3 x 400 networks), best of 3 x {args.updates}; 'reference' is the eager "
+          "fp32 MT-SAC update written in this script")
+    print(f"{'precision':>9} {'threads':>7} " + " ".join(f"{n:>10}" for n in names))
+    rates = {}
     for threads in (1, 2):
         torch.set_num_threads(threads)
         torch.manual_seed(0)
-        updates = {"eager reference MT-SAC": ReferenceSAC(49, 4, 10).update}
-        for name in ALGORITHMS:
-            updates[name] = make_agent(TrainConfig(algo=name), 49, 4, 10).update
-        rates = {n: updates_per_second(u, batch, args.updates) for n, u in updates.items()}
-        # A second pass, best of both: a noisy neighbour during one pass then affects every algorithm alike.
-        rates = {n: max(r, updates_per_second(updates[n], batch, args.updates, repeats=1)) for n, r in rates.items()}
-        ratios = ", ".join(f"{n} {rates['mtsac'] / rates[n]:.2f}x" for n in names)
-        print(f"{threads:>7} " + " ".join(f"{rates[n]:>22.1f}" for n in names) + f"   {ratios}")
+        reference = ReferenceSAC(49, 4, 10)
+        ref_rate = rate(reference.update, args.updates, batch)
+        for precision in PRECISIONS:
+            for name in ALGORITHMS:
+                agent = make_agent(TrainConfig(algo=name, precision=precision), 49, 4, 10)
+                n = args.updates if name not in ("pcgrad", "softmod") else max(3, args.updates // 3)
+                rates[precision, threads, name] = rate(agent.update, n, batch)
+            rates[precision, threads, "reference"] = ref_rate
+            print(f"{precision:>9} {threads:>7} " + " ".join(f"{rates[precision, threads, n]:>10.1f}" for n in names))
+    print("\nratios (same run):")
+    for threads in (1, 2):
+        for precision in PRECISIONS:
+            r = {n: rates[precision, threads, n] for n in names}
+            print(f"  {precision} {threads} thread(s): mtsac / reference {r['mtsac'] / r['reference']:.2f}x, "
+                  f"tsac-care costs {r['mtsac'] / r['tsac-care']:.2f}x mtsac, tsac {r['mtsac'] / r['tsac']:.2f}x, "
+                  f"care {r['mtsac'] / r['care']:.2f}x (target: mtsac >= 3.0x reference at 2 threads, default "
+                  "precision; tsac-care <= 2.0x mtsac)")
+        print(f"  bf16 / fp32 at {threads} thread(s): " + ", ".join(
+            f"{n} {rates['bf16', threads, n] / rates['fp32', threads, n]:.2f}x" for n in ALGORITHMS))
 
-    print("\nPCGrad's per-task gradients, updates/s (1 thread): one backward pass per task vs one vmapped pass")
-    torch.set_num_threads(1)
-    agent = make_agent(TrainConfig(algo="pcgrad"), 49, 4, 10)
-    for method in ("loop", "batched"):
-        agent.gradient_method = method
-        print(f"  {method:8s} {updates_per_second(agent.update, batch, max(3, args.updates // 4), repeats=2):.2f}")
+
+
+def whole_loop_and_sharing(args: argparse.Namespace, cores: int) -> None:
+    print(f"\nwhole loop at the paper's settings on MT10 (3 x 400, 128 per task, 500-step episodes), {cores} threads, "
+          f"{args.loop_steps} steps after warm-up:")
+    lone = {}
+    for precision in PRECISIONS:
+        for algo in PAPER_LOOP_ALGOS:
+            lone[algo, precision] = rate_ = concurrent_rates([(algo, cores, args.loop_steps, precision)])[0]
+            print(f"  {algo:>10} {precision}: {rate_:6.1f} steps/s -> a 150k-step run in "
+                  f"{150_000 / rate_ / 3600:5.1f} h")
+
+    precision = TrainConfig().precision
+    solo = lone["tsac-care", precision]
+    print(f"\nsharing the machine (tsac-care, whole loop, {precision}):")
+    two_by_one = concurrent_rates([("tsac-care", 1, args.loop_steps, precision)] * 2)
+    print(f"  1 run x {cores} threads: {solo:6.1f} steps/s in all")
+    print(f"  2 runs x 1 thread at once: {two_by_one[0]:.1f} + {two_by_one[1]:.1f} = {sum(two_by_one):6.1f} steps/s "
+          f"in all ({sum(two_by_one) / solo:.2f}x)")
+    both = concurrent_rates([("tsac-care", cores, args.loop_steps, precision)] * 2)
+    print(f"  2 runs x {cores} threads at once: {both[0]:.1f} and {both[1]:.1f} steps/s, each "
+          f"{min(both) / solo:.0%} of a lone run (target >= 40%)")
 
 
 if __name__ == "__main__":

@@ -47,10 +47,11 @@ def _timeless(rows):
     return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
 
 
-@pytest.mark.parametrize("algo", ["mtsac", "tsac"])
-def test_killed_run_resumes_exactly(tmp_path, tiny, monkeypatch, algo):
+@pytest.mark.parametrize("algo,precision", [("mtsac", "fp32"), ("tsac", "fp32"), ("mtsac", "bf16"), ("tsac", "bf16")])
+def test_killed_run_resumes_exactly(tmp_path, tiny, monkeypatch, algo, precision):
     """An interrupted-and-resumed run writes the same metrics as an uninterrupted one (timing columns aside)."""
-    cfg = tiny(algo=algo, benchmark="MT10", steps=100, warmup_steps=30, eval_every=25, checkpoint_every=40)
+    cfg = tiny(algo=algo, benchmark="MT10", steps=100, warmup_steps=30, eval_every=25, checkpoint_every=40,
+               precision=precision)
     train(cfg, tmp_path / "whole", progress=False)
 
     original_append = ckpt_lib.MetricsLog.append

@@ -6,6 +6,7 @@ import torch
 from tsac_lite import editing
 from tsac_lite.config import ConfigError, SACConfig, TrainConfig, TSACConfig
 from tsac_lite.lagrangian import LagrangeMultiplier, lagrange_gradient
+from tsac_lite.networks import squashed_sample
 from tsac_lite.replay import Batch
 from tsac_lite.tsac import DENSE, SPARSE, TSAC, acp_loss, sp_loss
 
@@ -212,8 +213,7 @@ def test_hinge_q_hat_carries_no_gradient_inside_the_acp_loss():
     torch.manual_seed(2)
     g_lib = torch.autograd.grad(agent.policy_losses(b)["acp_loss"], params)
     torch.manual_seed(2)
-    a_hat, _ = agent.sp.sample(b.obs)
-    torch.randn_like(a_hat)  # the noise of the SP branch's (frozen) ACP draw, which comes next in policy_losses
+    a_hat, _ = agent.sp.sample(b.obs)  # one draw of a_hat, then one of delta's noise, shared by both losses
     a_hat = a_hat.detach()
     delta, lp = agent.acp.sample(torch.cat([b.obs, a_hat], -1))
     a = torch.clamp(2 * a_hat + delta, -1, 1)
@@ -270,3 +270,36 @@ def test_full_state_round_trip_keeps_lambda():
     b = tsac_agent()
     b.load_full_state(a.full_state())
     assert b.lagrange.value.item() == a.lagrange.value.item() != 1.0
+
+
+@pytest.mark.parametrize("distance", ["hinge", "l2"])
+def test_one_critic_pass_gives_the_gradients_of_the_plain_losses(distance):
+    """policy_losses evaluates the critic once at the composed action and routes dQ/da to each loss; its
+    gradients equal plain autograd through the critic on the same draw (SP w.r.t. phi, ACP w.r.t. psi)."""
+    agent, b = tsac_agent(editing="equal", distance=distance, lambda_init=0.7), batch()
+    sp_params, acp_params = list(agent.sp.parameters()), list(agent.acp.parameters())
+    torch.manual_seed(4)
+    losses = agent.policy_losses(b)
+    g_sp = torch.autograd.grad(losses["sp_loss"], sp_params)
+    g_acp = torch.autograd.grad(losses["acp_loss"], acp_params)
+
+    torch.manual_seed(4)
+    a_hat, lp_sp = agent.sp.sample(b.obs)
+    # One graph through everything; each gradient below asks for its own policy's parameters only.
+    delta, lp_acp = squashed_sample(*agent.acp(torch.cat([b.obs, a_hat], -1)))
+    a = torch.clamp(a_hat + delta, -1, 1)
+    q = agent.critic(b.obs, a)
+    q_edit, q_s = q[DENSE].min(0).values, q[SPARSE].min(0).values
+    alpha_sp, alpha_acp = agent.log_alpha_sp.exp()[b.task].detach(), agent.log_alpha_acp.exp()[b.task].detach()
+    if distance == "hinge":
+        d = torch.relu(agent.critic(b.obs, a_hat.detach())[DENSE].min(0).values.detach() - q_edit)
+    else:
+        d = (a - a_hat.detach()).pow(2).sum(-1)
+    sp = (alpha_sp * lp_sp - q_edit).mean()
+    acp = (alpha_acp * lp_acp + d - 0.7 * q_s).mean()
+    assert losses["sp_loss"].item() == pytest.approx(sp.item(), rel=1e-6)
+    assert losses["acp_loss"].item() == pytest.approx(acp.item(), rel=1e-6)
+    for got, want in zip(g_sp, torch.autograd.grad(sp, sp_params, retain_graph=True)):
+        torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-7)
+    for got, want in zip(g_acp, torch.autograd.grad(acp, acp_params)):
+        torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-7)

@@ -40,9 +40,10 @@ def make_agent(cfg: TrainConfig, obs_dim: int, act_dim: int, num_tasks: int) -> 
             raise ValueError(f"{cfg.benchmark} has {len(names)} tasks, the agent was asked for {num_tasks}")
         encoder = CAREEncoder(obs_dim, task_metadata(names), cfg.care)
     if cfg.algo.startswith("tsac"):
-        return TSAC(obs_dim, act_dim, num_tasks, cfg.sac, cfg.tsac, device=device, encoder=encoder)
+        return TSAC(obs_dim, act_dim, num_tasks, cfg.sac, cfg.tsac, device=device, encoder=encoder,
+                    precision=cfg.precision)
     if cfg.algo == "softmod":
         return SoftModMTSAC(obs_dim, act_dim, num_tasks, cfg.sac, device=device, precision=cfg.precision,
                             softmod=cfg.softmod)
     cls = {"pcgrad": PCGradMTSAC}.get(cfg.algo, MTSAC)
-    return cls(obs_dim, act_dim, num_tasks, cfg.sac, device=device, encoder=encoder)
+    return cls(obs_dim, act_dim, num_tasks, cfg.sac, device=device, encoder=encoder, precision=cfg.precision)

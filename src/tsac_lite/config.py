@@ -18,6 +18,7 @@ from typing import Any
 import torch
 
 from tsac_lite import envs
+from tsac_lite.precision import PRECISIONS
 
 
 class ConfigError(ValueError):
@@ -83,6 +84,7 @@ EDITING_FUNCTIONS = ("sp_dominated", "acp_dominated", "equal", "softclip")
 DISTANCES = ("hinge", "l2")
 LAMBDA_DATA = ("rollout", "batch")
 ENTROPY_TERMS = ("both", "sp", "acp", "none")
+HINGE_REFERENCES = ("a_hat", "uncorrected")
 
 
 @dataclass
@@ -114,6 +116,15 @@ class TSACConfig:
     """Entropy target of the SP temperatures; None means -|A|."""
     acp_target_entropy: float | None = None
     """Entropy target of the ACP temperatures; None means -|A|."""
+    acp_init_temperature: float | None = None
+    """Initial temperature alpha_acp of every task's ACP; None means sac.init_temperature (the SP's)."""
+    acp_temperature_fixed: bool = False
+    """Keep alpha_acp at acp_init_temperature instead of tuning it towards acp_target_entropy."""
+    hinge_reference: str = "a_hat"
+    """What the hinge of Eq. 11 compares Q(s, a) with: 'a_hat' Q(s, a_hat) (the equation as printed) or 'uncorrected'
+    Q(s, h(a_hat, 0)), the action the SP would execute without correction (clip(2 a_hat) under SP-dominated editing)."""
+    eval_sp_alone: bool = True
+    """Also evaluate the SP alone (delta = 0, executed action h(a_hat, 0)) on the same episodes: eval_success_sp."""
 
     def validate(self) -> TSACConfig:
         """Raise :class:`ConfigError` on the first invalid field; return self."""
@@ -121,6 +132,12 @@ class TSACConfig:
         _one_of("tsac.distance", self.distance, list(DISTANCES))
         _one_of("tsac.lambda_data", self.lambda_data, list(LAMBDA_DATA))
         _one_of("tsac.entropy_in_targets", self.entropy_in_targets, list(ENTROPY_TERMS))
+        _one_of("tsac.hinge_reference", self.hinge_reference, list(HINGE_REFERENCES))
+        if self.acp_init_temperature is not None:
+            _positive_float("tsac.acp_init_temperature", self.acp_init_temperature)
+        for name in ("acp_temperature_fixed", "eval_sp_alone"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"tsac.{name}: {getattr(self, name)!r} must be true or false")
         if not isinstance(self.budget, (int, float)) or not -1.0 <= self.budget <= 0.0:
             raise ConfigError(f"tsac.budget: {self.budget!r} must lie in [-1, 0] (-c is the target mean sparse reward "
                               "per step, and sparse rewards lie in {0, 1})")
@@ -234,6 +251,9 @@ class TrainConfig:
     """Torch device for the networks: 'cpu', 'cuda', 'cuda:N' or 'mps'."""
     torch_threads: int = 0
     """Threads torch may use on the CPU; 0 leaves torch's default."""
+    precision: str = "fp32"
+    """Precision of the gradient updates: 'fp32', or 'bf16' (matmuls in bfloat16 with fp32 master weights, optimiser
+    state, outputs, targets and losses; for CPUs with AMX/AVX512-bf16 and CUDA). Acting and evaluation run in fp32."""
     warmup_steps: int = 1_500
     """Steps per task with uniformly random actions before the policy acts and updates start (mtrl: 1,500)."""
     utd_ratio: float = 1.0
@@ -247,7 +267,13 @@ class TrainConfig:
     max_episode_steps: int = 500
     """Episode length; Meta-World v3 uses 500, mtrl (Meta-World v1) used 150."""
     reward_version: str = "v2"
-    """Meta-World dense reward: 'v2' (default of v3) or 'v1' (the 2019 rewards)."""
+    """Meta-World dense reward: 'v2' (default of v3) or 'v1' (the 2019 rewards, as mtrl's Meta-World v1 envs)."""
+    goals: str = "random"
+    """'random' (Meta-World v3: a new goal, one of the task's 50, at every reset) or 'fixed' (one goal per task for the
+    whole run, drawn from the seed, as mtrl; evaluation then uses the training goals)."""
+    reward_normalization: str = "none"
+    """'none', or 'running_std': dense rewards divided by a running standard deviation per task (mtrl's, rate 0.001)
+    before they enter the replay buffer. Sparse rewards, returns in metrics.csv and evaluation are never normalised."""
     vector_strategy: str = "sync"
     """'sync' steps every task in this process; 'async' gives each task a worker process."""
     eval_every: int = 5_000
@@ -300,11 +326,14 @@ class TrainConfig:
             raise ConfigError(f"max_episode_steps: {self.max_episode_steps} exceeds Meta-World's limit of "
                               f"{envs.MAX_EPISODE_STEPS}")
         _one_of("reward_version", self.reward_version, list(envs.REWARD_VERSIONS))
+        _one_of("goals", self.goals, list(envs.GOALS))
+        _one_of("reward_normalization", self.reward_normalization, list(envs.REWARD_NORMALIZATIONS))
         _one_of("vector_strategy", self.vector_strategy, ["sync", "async"])
         if self.checkpoint_every % self.max_episode_steps:
             raise ConfigError(f"checkpoint_every: {self.checkpoint_every} is not a multiple of max_episode_steps "
                               f"({self.max_episode_steps}); checkpoints are taken at episode boundaries")
         check_device(self.device)
+        _one_of("precision", self.precision, list(PRECISIONS))
         self.sac.validate()
         self.tsac.validate()
         self.care.validate()

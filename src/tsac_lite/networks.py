@@ -8,14 +8,18 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from tsac_lite.precision import OutputLinear
+
 
 def mlp(in_dim: int, hidden_sizes: tuple[int, ...], out_dim: int) -> nn.Sequential:
-    """Linear-ReLU stack: ``in_dim -> hidden_sizes... -> out_dim`` with no activation on the output."""
+    """Linear-ReLU stack: ``in_dim -> hidden_sizes... -> out_dim`` with no activation on the output.
+
+    The output layer is an :class:`~tsac_lite.precision.OutputLinear`: fp32 even under bf16 autocast."""
     layers: list[nn.Module] = []
     for width in hidden_sizes:
         layers += [nn.Linear(in_dim, width), nn.ReLU()]
         in_dim = width
-    layers.append(nn.Linear(in_dim, out_dim))
+    layers.append(OutputLinear(in_dim, out_dim))
     return nn.Sequential(*layers)
 
 
@@ -23,20 +27,32 @@ class EnsembleLinear(nn.Module):
     """``members`` independent linear layers applied in one batched matrix product.
 
     Input (B, in) is shared by all members; input (members, B, in) gives each member its own rows.
-    Each member is initialised like ``nn.Linear``: uniform in +-1/sqrt(in_features).
+    Each member is initialised like ``nn.Linear``: uniform in +-1/sqrt(in_features). An ``output`` layer computes in
+    fp32 even under bf16 autocast (``tsac_lite.precision``).
     """
 
-    def __init__(self, members: int, in_features: int, out_features: int):
+    def __init__(self, members: int, in_features: int, out_features: int, output: bool = False):
         super().__init__()
+        self.output = output
         bound = 1.0 / math.sqrt(in_features)
         self.weight = nn.Parameter(torch.empty(members, in_features, out_features).uniform_(-bound, bound))
         self.bias = nn.Parameter(torch.empty(members, 1, out_features).uniform_(-bound, bound))
 
     def forward(self, x: torch.Tensor, members: slice = slice(None)) -> torch.Tensor:
         """Apply the layer of every member (or of ``members`` only, a slice: no copy of the weights)."""
-        weight, bias = self.weight[members], self.bias[members]
-        if x.dim() == 2:
-            return torch.matmul(x, weight) + bias
+        # All members use the parameters themselves, not a view: autocast then casts each weight once per context.
+        full = members == slice(None)
+        weight, bias = (self.weight, self.bias) if full else (self.weight[members], self.bias[members])
+        if self.output and torch.is_autocast_enabled(x.device.type):
+            with torch.autocast(x.device.type, enabled=False):
+                return self._product(x.float(), weight, bias)
+        return self._product(x, weight, bias)
+
+    @staticmethod
+    def _product(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+        if x.dim() == 2:  # one input for every member: a view, no copy
+            x = x.expand(weight.shape[0], -1, -1)
+        # One fused product-and-bias; a separate "+ bias" would promote bf16 products to fp32 under autocast.
         return torch.baddbmm(bias, x, weight)
 
 
@@ -50,11 +66,19 @@ class Critic(nn.Module):
         super().__init__()
         self.members = members
         dims = (obs_dim + act_dim, *hidden_sizes, 1)
-        self.layers = nn.ModuleList(EnsembleLinear(members, i, o) for i, o in zip(dims[:-1], dims[1:]))
+        self.layers = nn.ModuleList(EnsembleLinear(members, i, o, output=k == len(dims) - 2)
+                                    for k, (i, o) in enumerate(zip(dims[:-1], dims[1:])))
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor, members: slice = slice(None)) -> torch.Tensor:
         """Q-values of every member (or of the ``members`` slice only), shape (members, B)."""
-        x = torch.cat([obs, action], dim=-1)
+        return self._q(torch.cat([obs, action], dim=-1), members)
+
+    def forward_members(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Q-values, shape (members, B), with each member reading its own rows: obs (members, B, obs_dim) and action
+        (members, B, act_dim)."""
+        return self._q(torch.cat([obs, action], dim=-1), slice(None))
+
+    def _q(self, x: torch.Tensor, members: slice) -> torch.Tensor:
         for i, layer in enumerate(self.layers):
             x = layer(x, members)
             if i < len(self.layers) - 1:
@@ -71,9 +95,11 @@ def tanh_log_det(u: torch.Tensor) -> torch.Tensor:
     return 2.0 * (_LOG_2 - u - F.softplus(-2.0 * u))
 
 
-def squashed_sample(mean: torch.Tensor, log_std: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """a = tanh(mean + std * eps), eps ~ N(0, I), and log pi(a) = log N(u; mean, std) - sum log(1 - tanh(u)^2)."""
-    eps = torch.randn_like(mean)
+def squashed_sample(mean: torch.Tensor, log_std: torch.Tensor,
+                    eps: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """a = tanh(mean + std * eps), eps ~ N(0, I) (drawn here unless given), and
+    log pi(a) = log N(u; mean, std) - sum log(1 - tanh(u)^2)."""
+    eps = torch.randn_like(mean) if eps is None else eps
     u = mean + log_std.exp() * eps
     log_prob = (-0.5 * eps.pow(2) - log_std - _HALF_LOG_2PI - tanh_log_det(u)).sum(-1)
     return torch.tanh(u), log_prob

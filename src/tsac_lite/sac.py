@@ -15,6 +15,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from tsac_lite import precision as precision_lib
 from tsac_lite.config import SACConfig
 from tsac_lite.networks import Critic, SquashedGaussianActor, soft_update
 from tsac_lite.replay import Batch
@@ -93,9 +94,12 @@ class Agent(nn.Module):
 
     metric_names: tuple[str, ...] = ()
 
-    def __init__(self, cfg: SACConfig, device: torch.device | str, obs_dim: int, encoder: nn.Module | None = None):
+    def __init__(self, cfg: SACConfig, device: torch.device | str, obs_dim: int, encoder: nn.Module | None = None,
+                 precision: str = "fp32"):
         super().__init__()
         self.cfg, self.device = cfg, torch.device(device)
+        self.precision = precision_lib.check(precision)
+        """'fp32', or 'bf16': the updates' matmuls in bfloat16 with fp32 weights (``tsac_lite.precision``)."""
         self.optimizers: dict[str, torch.optim.Optimizer] = {}
         self.encoder = IdentityEncoder(obs_dim) if encoder is None else encoder
         """State/task encoder: its features feed actor(s) and critics. It is trained by the critic loss only; the
@@ -118,8 +122,14 @@ class Agent(nn.Module):
         if any(True for _ in self.encoder.parameters()):
             soft_update(self.encoder_target, self.encoder, self.cfg.encoder_tau)
 
+    def autocast(self):
+        """The context of one loss's forward pass at the agent's precision (close it before taking gradients)."""
+        return precision_lib.autocast(self.device, self.precision)
+
     def _adam(self, params: Iterable[torch.Tensor], lr: float) -> torch.optim.Adam:
-        return torch.optim.Adam(params, lr=lr, eps=self.cfg.adam_eps)
+        """Adam with torch's fused kernel: one pass over all parameters of a group, 6x faster than the per-tensor
+        loop on the CPU for these networks (``benchmarks/throughput.py``)."""
+        return torch.optim.Adam(params, lr=lr, eps=self.cfg.adam_eps, fused=self.device.type in ("cpu", "cuda"))
 
     def policy(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
         """The executed action for a batch of observations."""
@@ -187,8 +197,8 @@ class MTSAC(Agent):
     metric_names = ("critic_loss", "actor_loss", "temperature_loss", "q", "entropy", "alpha")
 
     def __init__(self, obs_dim: int, act_dim: int, num_tasks: int, cfg: SACConfig,
-                 device: torch.device | str = "cpu", encoder: nn.Module | None = None):
-        super().__init__(cfg, device, obs_dim, encoder)
+                 device: torch.device | str = "cpu", encoder: nn.Module | None = None, precision: str = "fp32"):
+        super().__init__(cfg, device, obs_dim, encoder, precision)
         self.num_tasks, self.act_dim = num_tasks, act_dim
         self.target_entropy = float(-act_dim if cfg.target_entropy is None else cfg.target_entropy)
         feat = self.encoder.out_dim
@@ -216,20 +226,23 @@ class MTSAC(Agent):
         """One gradient step on critic, actor and temperatures, then the target critic; returns 0-d metrics."""
         cfg, b = self.cfg, batch.to(self.device)
         alpha = self.log_alpha.detach().exp()[b.task]
-        f, f_next, f_next_target = self.encode(b)
+        with self.autocast():
+            f, f_next, f_next_target = self.encode(b)
+            with torch.no_grad():
+                next_action, next_log_prob = self.actor.sample(f_next)
+                next_q = self.critic_target(f_next_target, next_action).min(0).values
+                target = soft_td_target(b.reward * cfg.reward_scale, b.terminal, next_q, next_log_prob, alpha,
+                                        cfg.gamma)
+            q = self.critic(f, b.action)
+            per_sample_q = critic_loss(q, target, per_sample=True)
+        loss_q = self.apply_loss("critic", per_sample_q, b.task, self.critic_parameters())
 
-        with torch.no_grad():
-            next_action, next_log_prob = self.actor.sample(f_next)
-            next_q = self.critic_target(f_next_target, next_action).min(0).values
-            target = soft_td_target(b.reward * cfg.reward_scale, b.terminal, next_q, next_log_prob, alpha, cfg.gamma)
-        q = self.critic(f, b.action)
-        loss_q = self.apply_loss("critic", critic_loss(q, target, per_sample=True), b.task, self.critic_parameters())
-
-        f = f.detach()  # the actor loss trains neither the critic nor the encoder
-        action, log_prob = self.actor.sample(f)
-        q_pi = self.critic(f, action).min(0).values
-        loss_pi = self.apply_loss("actor", actor_loss(q_pi, log_prob, alpha, per_sample=True), b.task,
-                                  list(self.actor.parameters()))
+        with self.autocast():
+            f = f.detach()  # the actor loss trains neither the critic nor the encoder
+            action, log_prob = self.actor.sample(f)
+            q_pi = self.critic(f, action).min(0).values
+            per_sample_pi = actor_loss(q_pi, log_prob, alpha, per_sample=True)
+        loss_pi = self.apply_loss("actor", per_sample_pi, b.task, list(self.actor.parameters()))
 
         loss_alpha = self.apply_loss("alpha", temperature_loss(self.log_alpha[b.task], log_prob, self.target_entropy,
                                                                per_sample=True), b.task, [self.log_alpha])

@@ -74,11 +74,11 @@ class TSAC(Agent):
     metric_names = ("critic_loss", "sparse_critic_loss", "sp_loss", "acp_loss", "sp_temperature_loss",
                     "acp_temperature_loss", "q", "q_sparse", "lambda", "lagrange_gradient", "delta_abs",
                     "hinge_active", "distance", "sp_entropy", "acp_entropy", "alpha_sp", "alpha_acp",
-                    "batch_reward", "batch_sparse_reward")
+                    "batch_reward", "batch_sparse_reward", "delta_det_abs", "clip_saturation")
 
     def __init__(self, obs_dim: int, act_dim: int, num_tasks: int, cfg: SACConfig, tsac: TSACConfig,
-                 device: torch.device | str = "cpu", encoder: torch.nn.Module | None = None):
-        super().__init__(cfg, device, obs_dim, encoder)
+                 device: torch.device | str = "cpu", encoder: torch.nn.Module | None = None, precision: str = "fp32"):
+        super().__init__(cfg, device, obs_dim, encoder, precision)
         self.tsac, self.num_tasks, self.act_dim = tsac, num_tasks, act_dim
         self.edit = EDITING_FUNCTIONS[tsac.editing]
         default_entropy = float(-act_dim if cfg.target_entropy is None else cfg.target_entropy)
@@ -90,7 +90,9 @@ class TSAC(Agent):
         self.critic = Critic(feat, act_dim, cfg.hidden_sizes, members=4)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha_sp = make_temperatures(num_tasks, cfg.init_temperature)
-        self.log_alpha_acp = make_temperatures(num_tasks, cfg.init_temperature)
+        acp_init = cfg.init_temperature if tsac.acp_init_temperature is None else tsac.acp_init_temperature
+        self.log_alpha_acp = make_temperatures(num_tasks, acp_init)
+        self.log_alpha_acp.requires_grad_(not tsac.acp_temperature_fixed)
         self.lagrange = LagrangeMultiplier(tsac.lambda_init, tsac.lambda_lr, tsac.budget)
         self.to(self.device)
         self.optimizers = {"sp": self._adam(self.sp.parameters(), cfg.actor_lr),
@@ -114,6 +116,16 @@ class TSAC(Agent):
 
     def policy(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
         return self.compose(self.encoder(obs), deterministic).action
+
+    def uncorrected(self, a_hat: torch.Tensor) -> torch.Tensor:
+        """h(a_hat, 0): the action the SP's proposal becomes without any correction (clip(2 a_hat) under Eq. 10)."""
+        return self.edit(a_hat, torch.zeros_like(a_hat))
+
+    @torch.inference_mode()
+    def act_sp_alone(self, obs: np.ndarray) -> np.ndarray:
+        """The deterministic SP without its correction: h(tanh(mu_phi(s)), 0), for evaluating the SP alone."""
+        x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+        return self.uncorrected(self.sp.deterministic(self.encoder(x))).cpu().numpy()
 
     def observe(self, sparse_reward: np.ndarray) -> None:
         """With ``lambda_data='rollout'``, one lambda step on the latest rollout's sparse rewards (Eq. 12)."""
@@ -148,54 +160,93 @@ class TSAC(Agent):
         return torch.stack([y, y, y_s, y_s])
 
     def policy_losses(self, b: Batch, f: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
-        """SP and ACP losses (Eq. 9a, 9b) on a batch, each reaching only its own policy's parameters.
+        """SP and ACP losses (Eq. 9a, 9b) on one draw of the composed policy, each reaching only its own policy.
 
         ``f`` are the encoder's features of s, used detached (computed if absent).
 
-        The SP branch runs the ACP with its parameters detached: the gradient flows from Q through delta back into
-        a_hat, but never into psi. The ACP branch feeds a detached a_hat: psi is trained with the proposal fixed.
+        Both losses see the same sample a = h(a_hat, delta), delta ~ pi_psi(. | s, a_hat), one action per state as
+        Algorithm 1 draws it, and one pass of the critic ensemble at a serves both:
+
+        * the SP loss reaches phi through a_hat directly and through the ACP's input (a_hat -> delta -> a), with psi
+          frozen: its delta is the ACP evaluated on the live a_hat with detached parameters;
+        * the ACP loss reaches psi with a_hat held constant: its delta is the ACP on the detached a_hat;
+        * both deltas share one noise draw, so they are the same number, and so are the two edited actions; the
+          critic is evaluated once at that action, with dQ/da of every member (see :meth:`critic_at`), and each
+          loss takes its Q-gradient through its own copy of a.
         """
         alpha_sp = self.log_alpha_sp.detach().exp()[b.task]
         alpha_acp = self.log_alpha_acp.detach().exp()[b.task]
         obs = (self.encoder(b.obs) if f is None else f).detach()
 
         a_hat, log_prob_sp = self.sp.sample(obs)
-        frozen_acp = {name: p.detach() for name, p in self.acp.named_parameters()}
-        delta_sp, _ = squashed_sample(*functional_call(self.acp, frozen_acp, (torch.cat([obs, a_hat], -1),)))
-        a_sp = self.edit(a_hat, delta_sp)
-
         fixed_hat = a_hat.detach()
-        delta, log_prob_acp = self.acp.sample(torch.cat([obs, fixed_hat], -1))
-        a = self.edit(fixed_hat, delta)
+        mean, log_std = self.acp(torch.cat([obs, fixed_hat], -1))
+        frozen_acp = {name: p.detach() for name, p in self.acp.named_parameters()}
+        mean_sp, log_std_sp = functional_call(self.acp, frozen_acp, (torch.cat([obs, a_hat], -1),))
+        noise = torch.randn_like(mean)
+        delta, log_prob_acp = squashed_sample(mean, log_std, noise)
+        delta_sp, _ = squashed_sample(mean_sp, log_std_sp, noise)
+        a = self.edit(fixed_hat, delta)  # psi's copy of the edited action
+        a_sp = self.edit(a_hat, delta_sp)  # phi's copy, the same value
 
-        q_sp_edit = self.critic(obs, a_sp, DENSE).min(0).values  # the SP branch needs the dense twin only
-        q = self.critic(obs, a)
-        q_edit, q_sparse_edit = q[DENSE].min(0).values, q[SPARSE].min(0).values
+        q, dq_da = self.critic_at(obs, a.detach())
+        q_edit, dense = q[DENSE].min(0)
+        q_sparse_edit, sparse = q[SPARSE].min(0)
+        grad_edit = _member_rows(dq_da[DENSE], dense)  # dQ(s, a)/da of the twin that gave the min
+        grad_sparse = _member_rows(dq_da[SPARSE], sparse)
+        lam = self.lagrange.value
         if self.tsac.distance == "hinge":
+            reference = fixed_hat if self.tsac.hinge_reference == "a_hat" else self.uncorrected(fixed_hat)
             with torch.no_grad():
-                q_hat = self.critic(obs, fixed_hat, DENSE).min(0).values
+                q_hat = self.critic(obs, reference, DENSE).min(0).values
             distance = hinge_distance(q_hat, q_edit)
-            active = (q_hat > q_edit).float().mean()
+            active = (q_hat > q_edit).float()
+            grad_distance = -active.unsqueeze(-1) * grad_edit
         else:
             distance = l2_distance(a, fixed_hat)
-            active = (distance > 0).float().mean()
-        lam = self.lagrange.value
+            active = (distance > 0).float()
+            grad_distance = torch.zeros_like(grad_edit)  # its gradient flows through a itself, below
+        sp_value = sp_loss(q_edit, log_prob_sp, alpha_sp)
+        acp_value = acp_loss(distance, q_sparse_edit, lam, log_prob_acp, alpha_acp)
+        n = len(a)
+        # Each loss as its value plus a term of value zero whose gradient is the loss's: the Q-terms enter through
+        # <dloss/da, a> with dloss/da from the critic pass above, the rest through the policies' own graphs.
+        sp_grad_terms = (alpha_sp * log_prob_sp).mean() - (grad_edit * a_sp).sum() / n
+        acp_grad_terms = (alpha_acp * log_prob_acp).mean() + ((grad_distance - lam * grad_sparse) * a).sum() / n
+        if self.tsac.distance == "l2":
+            acp_grad_terms = acp_grad_terms + distance.mean()
         return {
-            "sp_loss": sp_loss(q_sp_edit, log_prob_sp, alpha_sp),
-            "acp_loss": acp_loss(distance, q_sparse_edit, lam, log_prob_acp, alpha_acp),
+            "sp_loss": _with_gradient(sp_value, sp_grad_terms), "acp_loss": _with_gradient(acp_value, acp_grad_terms),
             "log_prob_sp": log_prob_sp, "log_prob_acp": log_prob_acp, "delta": delta, "distance": distance,
-            "hinge_active": active, "q_edit": q_edit, "q_sparse_edit": q_sparse_edit,
+            "hinge_active": active.mean(), "q_edit": q_edit, "q_sparse_edit": q_sparse_edit,
+            "delta_det": torch.tanh(mean.detach()), "clip_saturation": (a.detach().abs() >= 1.0).float().mean(),
         }
+
+    def critic_at(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Q of every critic member at (s, a), shape (members, B), and dQ_k(s, a)/da, shape (members, B, act_dim).
+
+        One forward and one input-gradient pass of the ensemble; no gradient reaches the critic's parameters or
+        ``obs``. Each member gets its own copy of the action, so one backward pass yields every member's gradient.
+        """
+        members = self.critic.members
+        with torch.enable_grad():
+            a = action.detach().unsqueeze(0).expand(members, -1, -1).clone().requires_grad_(True)
+            x = obs.detach().unsqueeze(0).expand(members, -1, -1)
+            q = self.critic.forward_members(x, a)
+            with torch.autocast(obs.device.type, enabled=False):  # the backward pass keeps the forward's dtypes
+                (dq_da,) = torch.autograd.grad(q.sum(), a)
+        return q.detach(), dq_da
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
         """Algorithm 1's iteration on one mini-batch: critics, lambda (batch mode), SP, ACP, temperatures, targets."""
         cfg, b, opt = self.cfg, batch.to(self.device), self.optimizers
 
-        f, f_next, f_next_target = self.encode(b)
-        q = self.critic(f, b.action)
-        target = self.critic_targets(b, f_next, f_next_target)
-        loss_q = critic_loss(q[DENSE], target[DENSE])
-        loss_q_sparse = critic_loss(q[SPARSE], target[SPARSE])
+        with self.autocast():
+            f, f_next, f_next_target = self.encode(b)
+            q = self.critic(f, b.action)
+            target = self.critic_targets(b, f_next, f_next_target)
+            loss_q = critic_loss(q[DENSE], target[DENSE])
+            loss_q_sparse = critic_loss(q[SPARSE], target[SPARSE])
         apply_gradients(opt["critic"], loss_q + loss_q_sparse, self.critic_parameters(), cfg.grad_clip)
 
         if self.tsac.lambda_data == "batch":
@@ -203,7 +254,8 @@ class TSAC(Agent):
         else:
             lagrange_grad = self._rollout_lagrange_gradient
 
-        losses = self.policy_losses(b, f)
+        with self.autocast():
+            losses = self.policy_losses(b, f)
         sp_params, acp_params = list(self.sp.parameters()), list(self.acp.parameters())
         # Each loss reaches only its own policy (see policy_losses), so one backward pass serves both.
         grads = torch.autograd.grad(losses["sp_loss"] + losses["acp_loss"], sp_params + acp_params)
@@ -214,7 +266,8 @@ class TSAC(Agent):
         loss_alpha_acp = temperature_loss(self.log_alpha_acp[b.task], losses["log_prob_acp"],
                                           self.acp_target_entropy)
         apply_gradients(opt["alpha_sp"], loss_alpha_sp, [self.log_alpha_sp])
-        apply_gradients(opt["alpha_acp"], loss_alpha_acp, [self.log_alpha_acp])
+        if not self.tsac.acp_temperature_fixed:
+            apply_gradients(opt["alpha_acp"], loss_alpha_acp, [self.log_alpha_acp])
 
         self.update_targets()
         d = {k: v.detach() for k, v in losses.items()}
@@ -229,8 +282,19 @@ class TSAC(Agent):
             "alpha_sp": self.log_alpha_sp.detach().exp()[b.task].mean(),
             "alpha_acp": self.log_alpha_acp.detach().exp()[b.task].mean(),
             "batch_reward": b.reward.mean(), "batch_sparse_reward": b.sparse_reward.mean(),
+            "delta_det_abs": d["delta_det"].abs().mean(), "clip_saturation": d["clip_saturation"],
         }
 
     def temperatures(self) -> dict[str, np.ndarray]:
         return {"alpha_sp": self.log_alpha_sp.detach().exp().cpu().numpy(),
                 "alpha_acp": self.log_alpha_acp.detach().exp().cpu().numpy()}
+
+
+def _member_rows(values: torch.Tensor, member: torch.Tensor) -> torch.Tensor:
+    """Row b of member ``member[b]``: (members, B, d) -> (B, d), as the min over members routes its gradient."""
+    return values.gather(0, member.view(1, -1, 1).expand(1, -1, values.shape[-1])).squeeze(0)
+
+
+def _with_gradient(value: torch.Tensor, gradient_terms: torch.Tensor) -> torch.Tensor:
+    """``value`` (detached) as a number, with the gradient of ``gradient_terms``."""
+    return value.detach() + gradient_terms - gradient_terms.detach()
