@@ -23,8 +23,8 @@ BENCHMARKS = {"pcgrad": "MT10"}
 
 def golden_config(algo: str):
     """Two evaluations, two checkpoints, 80 updates with tiny networks: seconds per algorithm."""
-    return tiny_config(algo=algo, benchmark=BENCHMARKS.get(algo, "reach-v3"), steps=100, warmup_steps=20, eval_every=50, checkpoint_every=40,
-                       batch_size_per_task=8, seed=3)
+    return tiny_config(algo=algo, benchmark=BENCHMARKS.get(algo, "reach-v3"), steps=100, warmup_steps=20,
+                       eval_every=50, checkpoint_every=40, batch_size_per_task=8, seed=3)
 
 
 def _rows(path: Path) -> list[dict[str, str]]:

@@ -59,5 +59,5 @@ def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
     text = "".join(o.get("text", "") for c in nbformat.read(tmp_path / name, as_version=4).cells
                    for o in c.get("outputs", []))
     assert "0.390 ± 0.115  0.400 ± 0.100" in text  # Table I, TSAC on MT10: the paper's cell, then ours
-    assert "P(TSAC > MT-SAC) at step 20,000" in text and "max_episode_steps: 500 -> 150" in text
+    assert "P(TSAC (MT-SAC trunk) > MT-SAC) at step 20,000" in text and "max_episode_steps: 500 -> 150" in text
     assert "has no study.json: check by hand" in text

@@ -72,6 +72,13 @@ def test_builtin_studies_plan_and_match_the_paper():
     assert len(short.seeds) == len(long.seeds) == 4  # "the mean over 4 runs" (Fig. 4 caption)
     assert set(short.methods) == set(results.PAPER_LABELS)
     assert study_lib.plan(short)[0].config.sac.hidden_sizes == TrainConfig().sac.hidden_sizes
+    for paper_study in (short, long, study_lib.STUDIES["paper-editing"]):
+        for spec in study_lib.plan(paper_study):
+            cfg = spec.config
+            assert (cfg.goals, cfg.reward_normalization, cfg.reward_version, cfg.max_episode_steps) == (
+                "fixed", "running_std", "v1", 150)
+            if spec.method in ("tsac", *study_lib.STUDIES["paper-editing"].methods):
+                assert cfg.algo == "tsac-care"  # the paper's TSAC builds upon CARE
 
 
 def test_local_study_runs_skips_resumes_and_exports(tmp_path):

@@ -28,6 +28,9 @@ from gymnasium.vector import AutoresetMode
 MAX_EPISODE_STEPS = 500
 """Meta-World v3's episode length; its environments refuse to step past it."""
 REWARD_VERSIONS = ("v2", "v1")
+GOALS = ("random", "fixed")
+"""'random': Meta-World v3's default, a new goal (one of the task's 50) at every reset; 'fixed': one goal per task for
+the whole run, as mtrl's Meta-World set-up (one train task per env, set once at construction)."""
 BENCHMARKS = ("MT10", "MT50")
 CAMERAS = ("corner", "corner2", "corner3", "corner4", "topview", "behindGripper", "gripperPOV")
 _UPSIDE_DOWN_CAMERAS = ("corner", "corner2", "corner3", "corner4")
@@ -108,6 +111,8 @@ class MultiTaskEnv:
         reward_version: str = "v2",
         vector_strategy: str = "sync",
         terminate_on_success: bool = False,
+        goals: str = "random",
+        goal_seed: int | None = None,
         render: bool = False,
         camera: str = "corner",
         width: int = 480,
@@ -120,6 +125,8 @@ class MultiTaskEnv:
             raise ValueError(f"reward_version={reward_version!r} is not one of {list(REWARD_VERSIONS)}")
         if vector_strategy not in ("sync", "async"):
             raise ValueError(f"vector_strategy={vector_strategy!r} is not one of ['sync', 'async']")
+        if goals not in GOALS:
+            raise ValueError(f"goals={goals!r} is not one of {list(GOALS)}")
         if render and camera not in CAMERAS:
             raise ValueError(f"camera={camera!r} is not one of {list(CAMERAS)}")
         if render and vector_strategy != "sync":
@@ -158,12 +165,36 @@ class MultiTaskEnv:
             self._free_renderers = weakref.finalize(self, _close_renderers, self._renderers)
             self._free_renderers.atexit = False
             _OPEN_RENDER_ENVS.add(self)
+        self.goals = goals
+        if goals == "fixed":
+            self._fix_goals(seed if goal_seed is None else goal_seed)
         space = self.vec.single_action_space
         if not (np.all(space.low == -1.0) and np.all(space.high == 1.0)):
             raise ValueError(f"expected actions in [-1, 1], got {space}")
         self.num_tasks = len(self.task_names)
         self.obs_dim = int(self.vec.single_observation_space.shape[0])
         self.act_dim = int(space.shape[0])
+
+    def _fix_goals(self, goal_seed: int) -> None:
+        """Leave each task one of its goals, drawn from ``goal_seed``: every reset then draws that goal."""
+        rng = np.random.default_rng([goal_seed, 0x601])
+        self.set_goals([tasks[int(rng.integers(len(tasks)))] for tasks in self.vec.get_attr("tasks")])
+
+    def fixed_goals(self) -> list:
+        """Each task's one goal (a Meta-World ``Task``) under goals='fixed'."""
+        if self.goals != "fixed":
+            raise ValueError(f"goals={self.goals!r}: only goals='fixed' has one goal per task")
+        return [tasks[0] for tasks in self.vec.get_attr("tasks")]
+
+    def set_goals(self, goals: list) -> None:
+        """Give each task exactly the goal in ``goals`` (one Meta-World ``Task`` per task, in benchmark order), e.g.
+        an evaluation env the goals of its training env."""
+        if len(goals) != len(self.task_names):
+            raise ValueError(f"{len(goals)} goals for {len(self.task_names)} tasks")
+        names = [g.env_name for g in goals]
+        if names != self.task_names:
+            raise ValueError(f"goals are for tasks {names}, this env's tasks are {self.task_names}")
+        self.vec.set_attr("tasks", [[g] for g in goals])
 
     def reset(self, mask: np.ndarray | None = None) -> np.ndarray:
         """Reset every task's env (or those where ``mask`` is True); return all current observations."""
@@ -332,6 +363,41 @@ def record_episode(agent, env: MultiTaskEnv, deterministic: bool = True) -> dict
         if step.done.all():
             break
     return {"reward": np.stack(dense), "sparse_reward": np.stack(sparse)}
+
+
+REWARD_NORMALIZATIONS = ("none", "running_std")
+
+
+class RunningRewardNormalizer:
+    """mtrl's reward scaling (garage's NormalizedEnv with normalize_reward): each task's dense reward divided by a
+    running standard deviation, without subtracting the mean.
+
+    Per task and per step, first the estimates move: m <- (1 - rate) m + rate r, then v <- (1 - rate) v +
+    rate (r - m)^2 with the new m (start m = 0, v = 1); then the reward becomes r / (sqrt(v) + 1e-8). One update per
+    environment step, so a checkpointed state resumes exactly.
+    """
+
+    def __init__(self, num_tasks: int, rate: float = 0.001):
+        if not 0.0 < rate <= 1.0:
+            raise ValueError(f"rate={rate} must lie in (0, 1]")
+        self.rate = rate
+        self.mean = np.zeros(num_tasks)
+        self.var = np.ones(num_tasks)
+
+    def __call__(self, reward: np.ndarray) -> np.ndarray:
+        """Update the estimates with one step's rewards (one per task) and return them normalised, float32."""
+        r = np.asarray(reward, dtype=np.float64)
+        self.mean = (1.0 - self.rate) * self.mean + self.rate * r
+        self.var = (1.0 - self.rate) * self.var + self.rate * np.square(r - self.mean)
+        return (r / (np.sqrt(self.var) + 1e-8)).astype(np.float32)
+
+    def state_dict(self) -> dict:
+        return {"rate": self.rate, "mean": self.mean.copy(), "var": self.var.copy()}
+
+    def load_state_dict(self, state: dict) -> None:
+        if len(state["mean"]) != len(self.mean):
+            raise ValueError(f"normaliser state for {len(state['mean'])} tasks, this run has {len(self.mean)}")
+        self.rate, self.mean, self.var = float(state["rate"]), np.array(state["mean"]), np.array(state["var"])
 
 
 class RandomPolicy:

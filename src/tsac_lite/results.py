@@ -9,6 +9,7 @@ the "best" column cannot peek ahead), and say so wherever a smoothed number is s
 from __future__ import annotations
 
 import csv
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -86,7 +87,9 @@ def paper_results(path: str | Path = PAPER_RESULTS) -> list[dict[str, str]]:
 # Studies: curves over seeds, the paper's tables, per-task success and aggregate metrics with confidence intervals.
 
 PAPER_LABELS = {"tsac": "TSAC", "care": "CARE", "mtsac": "MT-SAC", "softmod": "Soft-Mod", "pcgrad": "PCGrad"}
-"""Our algorithm names -> the paper's method names (as in paper_results.csv)."""
+"""Our method names -> the paper's method names (as in paper_results.csv)."""
+PLAIN_TRUNK_LABEL = "TSAC (MT-SAC trunk)"
+"""The label of runs of algorithm 'tsac' (TSAC without CARE's encoder): not the paper's TSAC, which builds upon CARE."""
 CHECKPOINT_STEPS = {"150k": 150_000, "0.8M": 800_000, "1M": 1_000_000}
 """The paper's table columns, in steps per task ("best" is the fourth)."""
 
@@ -105,9 +108,13 @@ class Curves:
     tasks: list[str]
     per_task: np.ndarray
     """(S, E, T) success of each task."""
+    algo: str | None = None
+    """The algorithm the runs trained (from their config.json; None where it is missing)."""
 
     @property
     def label(self) -> str:
+        if self.algo == "tsac":
+            return PLAIN_TRUNK_LABEL
         return PAPER_LABELS.get(self.method, self.method)
 
 
@@ -137,7 +144,9 @@ def load_curves(folder: str | Path) -> dict[tuple[str, str], Curves]:
         tasks = [k.removeprefix("eval_success/") for k in runs[0][1] if k.startswith("eval_success/")]
         per_task = np.array([[m[f"eval_success/{t}"][:length] for t in tasks] for _, m in runs]).transpose(0, 2, 1)
         success = np.array([m["eval_success"][:length] for _, m in runs])
-        out[key] = Curves(key[0], key[1], [s for s, _ in runs], steps, success, tasks, per_task)
+        config_path = folder / key[1] / key[0] / f"seed{runs[0][0]}" / "config.json"
+        algo = json.loads(config_path.read_text()).get("algo") if config_path.exists() else None
+        out[key] = Curves(key[0], key[1], [s for s, _ in runs], steps, success, tasks, per_task, algo)
     return out
 
 

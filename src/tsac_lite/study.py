@@ -412,8 +412,14 @@ def export(out: str | Path, dest: str | Path) -> Path:
     return dest
 
 
-PAPER_METHODS = {"tsac": {"algo": "tsac"}, "care": {"algo": "care"}, "mtsac": {"algo": "mtsac"},
+PAPER_METHODS = {"tsac": {"algo": "tsac-care"}, "care": {"algo": "care"}, "mtsac": {"algo": "mtsac"},
                  "softmod": {"algo": "softmod"}, "pcgrad": {"algo": "pcgrad"}}
+"""The paper's five methods; its TSAC "builds upon CARE, leveraging its representation-sharing module" (Section V-B),
+so the method 'tsac' of the paper studies trains ``tsac-care``."""
+MTRL_BENCHMARK = {"goals": "fixed", "reward_normalization": "running_std", "reward_version": "v1",
+                  "max_episode_steps": 150}
+"""Meta-World as mtrl (the paper's baselines' code) ran it: V1 rewards divided by a running standard deviation, one
+goal per task for the whole run, 150-step episodes. The paper studies use it."""
 CPU_SCALE = {"max_episode_steps": 150, "warmup_steps": 1_500, "batch_size_per_task": 64,
              "sac.hidden_sizes": [256, 256, 256], "eval_every": 1_500, "eval_episodes": 5, "checkpoint_every": 1_500}
 """The reduced settings of the CPU study (networks, batch and episodes as notebook 03's CPU defaults); the paper's
@@ -422,20 +428,22 @@ settings are TrainConfig's defaults."""
 STUDIES: dict[str, Study] = {
     "paper-short": Study(
         "paper-short", PAPER_METHODS, ["MT10", "MT50"], [1, 2, 3, 4], 150_000,
-        overrides={"eval_every": 5_000, "checkpoint_every": 5_000},
-        description="Table I and Fig. 4 (short horizon): five methods on MT10 and MT50, 4 seeds, 150k steps per task"),
+        overrides={**MTRL_BENCHMARK, "eval_every": 5_000, "checkpoint_every": 4_500},
+        description="Table I and Fig. 4 (short horizon): five methods on MT10 and MT50, 4 seeds, 150k steps per task, "
+                    "mtrl's benchmark setting"),
     "paper-long": Study(
         "paper-long", PAPER_METHODS, ["MT10", "MT50"], [1, 2, 3, 4], 1_000_000,
-        overrides={"eval_every": 10_000, "checkpoint_every": 10_000}, exclude=[["pcgrad", "MT50"]],
+        overrides={**MTRL_BENCHMARK, "eval_every": 10_000, "checkpoint_every": 9_000}, exclude=[["pcgrad", "MT50"]],
         description="Tables II and III and Fig. 4 (long horizon): five methods on MT10 and MT50 (no PCGrad on MT50, "
-                    "as in the paper), 4 seeds, 1M steps"),
+                    "as in the paper), 4 seeds, 1M steps, mtrl's benchmark setting"),
     "paper-editing": Study(
         "paper-editing",
-        {name: {"algo": "tsac", "tsac.editing": name} for name in ("sp_dominated", "acp_dominated", "equal",
-                                                                   "softclip")},
+        {name: {"algo": "tsac-care", "tsac.editing": name} for name in ("sp_dominated", "acp_dominated", "equal",
+                                                                        "softclip")},
         ["MT10"], [1, 2, 3, 4], 1_000_000,
-        overrides={"eval_every": 10_000, "checkpoint_every": 10_000},
-        description="Fig. 6: TSAC with each editing function on MT10, 4 seeds, 1M steps"),
+        overrides={**MTRL_BENCHMARK, "eval_every": 10_000, "checkpoint_every": 9_000},
+        description="Fig. 6: TSAC (on CARE) with each editing function on MT10, 4 seeds, 1M steps, mtrl's benchmark "
+                    "setting"),
     "cpu-mt10": Study(
         "cpu-mt10", {"tsac": {"algo": "tsac"}, "mtsac": {"algo": "mtsac"}}, ["MT10"], [1, 2, 3], 20_000,
         overrides=CPU_SCALE,

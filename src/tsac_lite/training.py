@@ -34,7 +34,7 @@ from tsac_lite.checkpoint import (
     save_json,
 )
 from tsac_lite.config import ConfigError, TrainConfig
-from tsac_lite.envs import MultiTaskEnv
+from tsac_lite.envs import MultiTaskEnv, RunningRewardNormalizer
 from tsac_lite.replay import ReplayBuffer
 
 EVAL_SEED_OFFSET = 10_000
@@ -94,6 +94,30 @@ def evaluate(agent, env: MultiTaskEnv, episodes: int) -> dict[str, np.ndarray]:
     return {"success": solved / episodes, "return": returns / episodes}
 
 
+class _SharedPolicyAlone:
+    """TSAC's SP without its correction, behind the ``act`` that :func:`evaluate` calls."""
+
+    def __init__(self, agent):
+        self.agent = agent
+
+    def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        return self.agent.act_sp_alone(obs)
+
+
+def evaluate_run(cfg: TrainConfig, agent, env: MultiTaskEnv) -> dict[str, np.ndarray]:
+    """:func:`evaluate` of the agent; for TSAC with ``tsac.eval_sp_alone`` also of the SP alone (delta = 0) on the
+    same episodes (the envs' random state is replayed for it), as ``success_sp``. The env's random state after the
+    call is that of the agent's evaluation alone, so later evaluations do not depend on the extra one."""
+    before = env.rng_state()
+    evaluation = evaluate(agent, env, cfg.eval_episodes)
+    if cfg.algo.startswith("tsac") and cfg.tsac.eval_sp_alone:
+        after = env.rng_state()
+        env.set_rng_state(before)
+        evaluation["success_sp"] = evaluate(_SharedPolicyAlone(agent), env, cfg.eval_episodes)["success"]
+        env.set_rng_state(after)
+    return evaluation
+
+
 def seed_everything(seed: int) -> np.random.Generator:
     """Seed torch and Python; return the numpy Generator the loop uses (warm-up actions, mini-batch draws)."""
     random.seed(seed)
@@ -144,14 +168,17 @@ def train(cfg: TrainConfig | None, out: str | Path, *, resume: bool = False, pro
         torch.set_num_threads(cfg.torch_threads)
     rng = seed_everything(cfg.seed)
     env_kwargs = dict(max_episode_steps=cfg.max_episode_steps, reward_version=cfg.reward_version,
-                      vector_strategy=cfg.vector_strategy)
+                      vector_strategy=cfg.vector_strategy, goals=cfg.goals)
     env = MultiTaskEnv(cfg.benchmark, cfg.seed, **env_kwargs)
     eval_env = MultiTaskEnv(cfg.benchmark, cfg.seed + EVAL_SEED_OFFSET, terminate_on_success=True, **env_kwargs)
+    if cfg.goals == "fixed":
+        eval_env.set_goals(env.fixed_goals())  # evaluated on the goals it trains on
     try:
         agent = make_agent(cfg, env.obs_dim, env.act_dim, env.num_tasks)
         buffer = ReplayBuffer(env.num_tasks, env.obs_dim, env.act_dim, cfg.buffer_capacity)
         log = MetricsLog(out / METRICS_FILE)
         train_stats, episode_stats = RunningMeans(), RunningMeans()
+        normalizer = RunningRewardNormalizer(env.num_tasks) if cfg.reward_normalization == "running_std" else None
         step, wall_time = 0, 0.0
         if ckpt is not None:
             step, wall_time = ckpt["step"], ckpt["wall_time"]
@@ -163,17 +190,21 @@ def train(cfg: TrainConfig | None, out: str | Path, *, resume: bool = False, pro
             eval_env.set_rng_state(ckpt["eval_env_rng"])
             train_stats.load_state_dict(ckpt["train_stats"])
             episode_stats.load_state_dict(ckpt["episode_stats"])
+            if normalizer is not None:
+                normalizer.load_state_dict(ckpt["reward_normalizer"])
             log.truncate(step)
         elif resume:
             log.truncate(0)
-        _loop(cfg, out, env, eval_env, agent, buffer, rng, log, train_stats, episode_stats, step, wall_time, progress)
+        _loop(cfg, out, env, eval_env, agent, buffer, rng, log, train_stats, episode_stats, step, wall_time, progress,
+              normalizer)
     finally:
         env.close()
         eval_env.close()
     return out
 
 
-def _loop(cfg, out, env, eval_env, agent, buffer, rng, log, train_stats, episode_stats, step, wall_time, progress):
+def _loop(cfg, out, env, eval_env, agent, buffer, rng, log, train_stats, episode_stats, step, wall_time, progress,
+          normalizer):
     n, act_dim = env.num_tasks, env.act_dim
     obs = env.reset()
     ep_return, ep_success = np.zeros(n), np.zeros(n, dtype=bool)
@@ -193,7 +224,8 @@ def _loop(cfg, out, env, eval_env, agent, buffer, rng, log, train_stats, episode
         result = env.step(action)
         if step >= cfg.warmup_steps:
             agent.observe(result.sparse_reward)
-        buffer.add(obs, action, result.reward, result.sparse_reward, result.obs, result.terminated)
+        reward = result.reward if normalizer is None else normalizer(result.reward)
+        buffer.add(obs, action, reward, result.sparse_reward, result.obs, result.terminated)
         ep_return += result.reward
         ep_success |= result.sparse_reward > 0
         obs = result.obs
@@ -208,7 +240,7 @@ def _loop(cfg, out, env, eval_env, agent, buffer, rng, log, train_stats, episode
         if step % cfg.eval_every == 0 or step == cfg.steps:
             now = time.perf_counter()
             speed = (step - clock_step) / max(now - clock, 1e-9)
-            evaluation = evaluate(agent, eval_env, cfg.eval_episodes)
+            evaluation = evaluate_run(cfg, agent, eval_env)
             wall_time += time.perf_counter() - clock
             row = _metrics_row(cfg, env.task_names, step, agent, evaluation, train_stats, episode_stats,
                                wall_time, speed)
@@ -223,7 +255,7 @@ def _loop(cfg, out, env, eval_env, agent, buffer, rng, log, train_stats, episode
             if (step % cfg.checkpoint_every == 0 or step == cfg.steps) and done.all():
                 elapsed = wall_time + time.perf_counter() - clock
                 save_checkpoint(out / CHECKPOINT_FILE, _snapshot(step, elapsed, agent, buffer, rng, env, eval_env,
-                                                                 train_stats, episode_stats))
+                                                                 train_stats, episode_stats, normalizer))
                 last_checkpoint = step
             ep_return[done], ep_success[done] = 0.0, False
             obs = env.reset(done)
@@ -235,10 +267,10 @@ def _loop(cfg, out, env, eval_env, agent, buffer, rng, log, train_stats, episode
     if last_checkpoint < step:
         # The run ended inside an episode: keep the final state too (a longer resume restarts the episodes).
         save_checkpoint(out / CHECKPOINT_FILE, _snapshot(step, wall_time, agent, buffer, rng, env, eval_env,
-                                                         train_stats, episode_stats))
+                                                         train_stats, episode_stats, normalizer))
 
 
-def _snapshot(step, wall_time, agent, buffer, rng, env, eval_env, train_stats, episode_stats) -> dict:
+def _snapshot(step, wall_time, agent, buffer, rng, env, eval_env, train_stats, episode_stats, normalizer) -> dict:
     """Everything a resume needs, taken while every env sits at an episode boundary, before its reset."""
     return {
         "dims": {"obs_dim": env.obs_dim, "act_dim": env.act_dim, "num_tasks": env.num_tasks},
@@ -247,6 +279,7 @@ def _snapshot(step, wall_time, agent, buffer, rng, env, eval_env, train_stats, e
         "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "env_rng": env.rng_state(),
         "eval_env_rng": eval_env.rng_state(), "train_stats": train_stats.state_dict(),
         "episode_stats": episode_stats.state_dict(),
+        "reward_normalizer": None if normalizer is None else normalizer.state_dict(),
     }
 
 
@@ -255,6 +288,9 @@ def _metrics_row(cfg, task_names, step, agent, evaluation, train_stats, episode_
                  "steps_per_second": speed, "eval_success": float(evaluation["success"].mean()),
                  "eval_return": float(evaluation["return"].mean())}
     row.update({f"eval_success/{t}": float(s) for t, s in zip(task_names, evaluation["success"])})
+    if "success_sp" in evaluation:
+        row["eval_success_sp"] = float(evaluation["success_sp"].mean())
+        row.update({f"eval_success_sp/{t}": float(s) for t, s in zip(task_names, evaluation["success_sp"])})
     episode = episode_stats.means()
     row["train_return"] = episode.get("train_return", math.nan)
     row["train_success"] = episode.get("train_success", math.nan)
