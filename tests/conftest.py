@@ -5,9 +5,19 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
+import functools  # noqa: E402
+
+import metaworld  # noqa: E402
+
 from tsac_lite.config import SACConfig, TrainConfig  # noqa: E402
 
 torch.set_num_threads(1)
+
+# Meta-World builds every task's env once just to draw each task's 50 goals from the seed (MT10(seed=s)), before
+# building the envs themselves. The draw is deterministic in the seed, so the tests reuse the one already made in this
+# process for the same seed: half the cost of every MT10 and MT50 built here. Runs outside the tests draw anew.
+for _name in ("MT10", "MT50"):
+    setattr(metaworld, _name, functools.lru_cache(maxsize=None)(getattr(metaworld, _name)))
 
 
 def tiny_config(**overrides) -> TrainConfig:

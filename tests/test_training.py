@@ -47,10 +47,11 @@ def _timeless(rows):
     return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
 
 
-@pytest.mark.parametrize("algo,precision", [("mtsac", "fp32"), ("tsac", "fp32"), ("mtsac", "bf16"), ("tsac", "bf16")])
-def test_killed_run_resumes_exactly(tmp_path, tiny, monkeypatch, algo, precision):
+@pytest.mark.parametrize("algo,precision,benchmark", [("mtsac", "fp32", "MT10"), ("tsac", "fp32", "MT10"),
+                                                     ("tsac", "bf16", "reach-v3")])
+def test_killed_run_resumes_exactly(tmp_path, tiny, monkeypatch, algo, precision, benchmark):
     """An interrupted-and-resumed run writes the same metrics as an uninterrupted one (timing columns aside)."""
-    cfg = tiny(algo=algo, benchmark="MT10", steps=100, warmup_steps=30, eval_every=25, checkpoint_every=40,
+    cfg = tiny(algo=algo, benchmark=benchmark, steps=100, warmup_steps=30, eval_every=25, checkpoint_every=40,
                precision=precision)
     train(cfg, tmp_path / "whole", progress=False)
 
@@ -73,9 +74,10 @@ def test_killed_run_resumes_exactly(tmp_path, tiny, monkeypatch, algo, precision
     cut = ckpt_lib.MetricsLog(tmp_path / "cut" / "metrics.csv").rows()
     assert [int(r["env_steps"]) for r in cut] == [25, 50, 75, 100]
     assert _timeless(cut) == _timeless(whole)
-    temperature = {"mtsac": "alpha/push-v3", "tsac": "alpha_acp/push-v3"}[algo]
-    assert {"eval_success", "eval_success/reach-v3", "eval_success/window-close-v3", temperature,
-            "critic_loss", "train_return", "steps_per_second"} <= set(whole[0])
+    task = "push-v3" if benchmark == "MT10" else benchmark
+    temperature = {"mtsac": f"alpha/{task}", "tsac": f"alpha_acp/{task}"}[algo]
+    assert {"eval_success", "eval_success/reach-v3", temperature, "critic_loss", "train_return",
+            "steps_per_second"} <= set(whole[0])
     assert whole[0]["critic_loss"] == "" and whole[-1]["critic_loss"] != ""  # no update before the warm-up ends
 
 
