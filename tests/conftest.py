@@ -2,12 +2,11 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import pytest  # noqa: E402
-import torch  # noqa: E402
-
 import functools  # noqa: E402
 
 import metaworld  # noqa: E402
+import pytest  # noqa: E402
+import torch  # noqa: E402
 
 from tsac_lite.config import SACConfig, TrainConfig  # noqa: E402
 
