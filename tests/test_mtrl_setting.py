@@ -170,3 +170,27 @@ def test_sp_alone_is_the_uncorrected_deterministic_proposal():
     with torch.no_grad():
         expected = torch.clamp(2 * torch.tanh(agent.sp(obs)[0]), -1, 1)
     np.testing.assert_allclose(agent.act_sp_alone(obs.numpy()), expected.numpy(), rtol=1e-6)
+
+
+def test_lambda_can_be_held_fixed_and_a_negative_step_is_named():
+    from test_tsac import batch
+
+    agent = _agent(lambda_init=0.0, lambda_lr=0.0, lambda_data="batch")
+    agent.update(batch())
+    assert agent.lagrange.value.item() == 0.0
+    with pytest.raises(ConfigError, match="tsac.lambda_lr: -0.1 must be a number >= 0"):
+        TrainConfig(algo="tsac", tsac=TSACConfig(lambda_lr=-0.1)).validate()
+
+
+def test_diagnosis_study_changes_one_thing_per_variant():
+    from tsac_lite.config import differences
+    from tsac_lite.study import STUDIES, plan
+
+    specs = {(s.method, s.benchmark): s.config for s in plan(STUDIES["tsac-diagnosis"]) if s.seed == 1}
+    base = specs["tsac", "MT10"]
+    assert base.algo == "tsac-care" and (base.goals, base.max_episode_steps) == ("fixed", 150)
+    for (method, benchmark), cfg in specs.items():
+        if benchmark != "MT10" or method in ("tsac", "mtsac"):
+            continue
+        changed = {d.split(":")[0] for d in differences(base, cfg)}
+        assert changed and all(c.startswith("tsac.") for c in changed), (method, changed)

@@ -105,7 +105,8 @@ class TSACConfig:
     lambda_init: float = 1.0
     """Initial Lagrange multiplier lambda (>= 0; our choice)."""
     lambda_lr: float = 1e-4
-    """Step size of lambda <- max(0, lambda - lr (mean(R_s) + c)) (Eq. 8b, Eq. 12; our choice)."""
+    """Step size of lambda <- max(0, lambda - lr (mean(R_s) + c)) (Eq. 8b, Eq. 12; our choice); 0 keeps lambda at
+    lambda_init (with lambda_init = 0: no sparse critic in the ACP loss, a diagnostic)."""
     lambda_data: str = "rollout"
     """Data for Eq. 12: 'rollout' (the sparse rewards of the latest rollout step, as the text says) or 'batch' (the
     training mini-batch, as Algorithm 1 says)."""
@@ -144,7 +145,9 @@ class TSACConfig:
         lam = self.lambda_init
         if not isinstance(lam, (int, float)) or not math.isfinite(lam) or lam < 0:
             raise ConfigError(f"tsac.lambda_init: {self.lambda_init!r} must be a finite number >= 0")
-        _positive_float("tsac.lambda_lr", self.lambda_lr)
+        lr = self.lambda_lr
+        if not isinstance(lr, (int, float)) or isinstance(lr, bool) or not math.isfinite(lr) or lr < 0:
+            raise ConfigError(f"tsac.lambda_lr: {lr!r} must be a number >= 0 (0 keeps lambda fixed)")
         for name in ("sp_target_entropy", "acp_target_entropy"):
             value = getattr(self, name)
             if value is not None and not math.isfinite(value):

@@ -425,6 +425,20 @@ CPU_SCALE = {"max_episode_steps": 150, "warmup_steps": 1_500, "batch_size_per_ta
 """The reduced settings of the CPU study (networks, batch and episodes as notebook 03's CPU defaults); the paper's
 settings are TrainConfig's defaults."""
 
+DIAGNOSIS_METHODS = {
+    "mtsac": {"algo": "mtsac"},
+    "tsac": {"algo": "tsac-care"},
+    "acp-alpha-0.05": {"algo": "tsac-care", "tsac.acp_init_temperature": 0.05},
+    "acp-alpha-fixed-0.05": {"algo": "tsac-care", "tsac.acp_init_temperature": 0.05, "tsac.acp_temperature_fixed": True},
+    "hinge-uncorrected": {"algo": "tsac-care", "tsac.hinge_reference": "uncorrected"},
+    "entropy-sp": {"algo": "tsac-care", "tsac.entropy_in_targets": "sp"},
+    "entropy-none": {"algo": "tsac-care", "tsac.entropy_in_targets": "none"},
+    "lambda-0": {"algo": "tsac-care", "tsac.lambda_init": 0.0, "tsac.lambda_lr": 0.0},
+    "budget-0.1": {"algo": "tsac-care", "tsac.budget": -0.1},
+    "softclip": {"algo": "tsac-care", "tsac.editing": "softclip"},
+}
+"""MT-SAC against TSAC (on CARE) and variants of it that each change one thing, to find why TSAC starts slower."""
+
 STUDIES: dict[str, Study] = {
     "paper-short": Study(
         "paper-short", PAPER_METHODS, ["MT10", "MT50"], [1, 2, 3, 4], 150_000,
@@ -449,6 +463,12 @@ STUDIES: dict[str, Study] = {
         overrides=CPU_SCALE,
         description="The reduced-horizon comparison in data/results/cpu-mt10: TSAC and MT-SAC on MT10, 3 seeds, "
                     "CPU-scale settings (150-step episodes, 256x3 networks, 64 transitions per task per batch)"),
+    "tsac-diagnosis": Study(
+        "tsac-diagnosis", DIAGNOSIS_METHODS, ["reach-v3", "MT10"], [1, 2, 3], 30_000,
+        overrides={**CPU_SCALE, **MTRL_BENCHMARK},
+        description="Why TSAC starts slowly: MT-SAC, TSAC (on CARE) and TSAC with one change each (ACP temperature, "
+                    "hinge reference, entropy in the targets, lambda = 0, budget -0.1, softclip) on reach-v3 and MT10, "
+                    "3 seeds, 30k steps, CPU-scale settings, mtrl's benchmark setting"),
 }
 """Built-in studies: ``python -m tsac_lite study NAME``."""
 
