@@ -108,9 +108,10 @@ def evaluate_run(cfg: TrainConfig, agent, env: MultiTaskEnv) -> dict[str, np.nda
     """:func:`evaluate` of the agent; for TSAC with ``tsac.eval_sp_alone`` also of the SP alone (delta = 0) on the
     same episodes (the envs' random state is replayed for it), as ``success_sp``. The env's random state after the
     call is that of the agent's evaluation alone, so later evaluations do not depend on the extra one."""
-    before = env.rng_state()
+    sp_alone = cfg.algo.startswith("tsac") and cfg.tsac.eval_sp_alone
+    before = env.rng_state() if sp_alone else None
     evaluation = evaluate(agent, env, cfg.eval_episodes)
-    if cfg.algo.startswith("tsac") and cfg.tsac.eval_sp_alone:
+    if sp_alone:
         after = env.rng_state()
         env.set_rng_state(before)
         evaluation["success_sp"] = evaluate(_SharedPolicyAlone(agent), env, cfg.eval_episodes)["success"]
