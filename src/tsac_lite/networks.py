@@ -8,7 +8,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from tsac_lite.precision import OutputLinear
+from tsac_lite.precision import OutputLinear, in_fp32
 
 
 def mlp(in_dim: int, hidden_sizes: tuple[int, ...], out_dim: int) -> nn.Sequential:
@@ -43,9 +43,8 @@ class EnsembleLinear(nn.Module):
         # All members use the parameters themselves, not a view: autocast then casts each weight once per context.
         full = members == slice(None)
         weight, bias = (self.weight, self.bias) if full else (self.weight[members], self.bias[members])
-        if self.output and torch.is_autocast_enabled(x.device.type):
-            with torch.autocast(x.device.type, enabled=False):
-                return self._product(x.float(), weight, bias)
+        if self.output:
+            return in_fp32(self._product, x, weight, bias)
         return self._product(x, weight, bias)
 
     @staticmethod

@@ -65,16 +65,17 @@ def _cpu_flags_have_bf16() -> bool:
     return False
 
 
-def fp32_output(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
-    """``x @ weight.T + bias`` in fp32, whatever autocast is doing around it."""
+def in_fp32(fn, x: torch.Tensor, *params: torch.Tensor) -> torch.Tensor:
+    """``fn(x, *params)`` in fp32 (``x`` cast up, autocast off), whatever autocast is doing around it: how every
+    network's output layer runs."""
     if torch.is_autocast_enabled(x.device.type):
         with torch.autocast(x.device.type, enabled=False):
-            return F.linear(x.float(), weight, bias)
-    return F.linear(x, weight, bias)
+            return fn(x.float(), *params)
+    return fn(x, *params)
 
 
 class OutputLinear(nn.Linear):
     """A network's last linear layer, computed in fp32 even under bf16 autocast (see the module docstring)."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return fp32_output(x, self.weight, self.bias)
+        return in_fp32(F.linear, x, self.weight, self.bias)
