@@ -1,7 +1,8 @@
 """Editing functions h(a_hat, delta) and distance functions d(a, a_hat) of TSAC.
 
-Equation numbers refer to ``shared/paper/tsac.tex``. Actions live in [-A, A] (A = 1 on Meta-World); the shared
-policy's preliminary action a_hat and the correction delta are both already in that box (Section IV-C).
+Equation numbers are the paper's (Feng et al. 2024, arXiv:2404.05950). Actions live in [-A, A] (A = 1 on
+Meta-World); the shared policy's preliminary action a_hat and the correction delta are both already in that box
+(Section IV-C).
 """
 
 from __future__ import annotations

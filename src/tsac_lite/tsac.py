@@ -1,6 +1,6 @@
 """Task-Specific Action Correction (TSAC): a shared policy proposes, an action correction policy corrects.
 
-Equation numbers refer to ``shared/paper/tsac.tex``:
+Equation numbers are the paper's (Feng et al. 2024, arXiv:2404.05950):
 
 * SP pi_phi(a_hat | s) and ACP pi_psi(delta | s, a_hat), both squashed Gaussians, reparameterised;
   the executed action is a = h(a_hat, delta) (Eq. 10 and the ablation's editing functions, ``tsac_lite.editing``).
