@@ -15,8 +15,10 @@ from pathlib import Path
 from typing import Any
 
 from tsac_lite import config as config_lib
+from tsac_lite.checkpoint import RunFileError
 from tsac_lite.config import ConfigError, TrainConfig
-from tsac_lite.study import StudyError
+from tsac_lite.faults import TrainingDiverged, TrainingStopped
+from tsac_lite.study import StudyError, StudyStopped
 
 
 def _parse_value(hint: Any, text: str) -> Any:
@@ -130,12 +132,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "study":
             return _study(args)
         return _video(args)
-    except (ConfigError, FileExistsError, FileNotFoundError, ValueError, ImportError) as err:
+    except (ConfigError, FileExistsError, FileNotFoundError, ValueError, ImportError, RunFileError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    except StudyError as err:  # some runs failed, the others finished
+    except (StudyError, TrainingDiverged) as err:  # a run diverged, or some runs of a study failed
         print(f"error: {err}", file=sys.stderr)
         return 1
+    except (TrainingStopped, StudyStopped) as stopped:  # asked to stop, and stopped with a checkpoint
+        print(stopped, file=sys.stderr)
+        return 0
 
 
 def _train(args: argparse.Namespace) -> int:

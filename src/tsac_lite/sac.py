@@ -167,11 +167,16 @@ class Agent(nn.Module):
         return {"modules": self.state_dict(), "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()}}
 
     def load_full_state(self, state: dict) -> None:
+        """Restore a checkpoint's state. The optimisers keep this agent's learning rates and epsilon (its config's):
+        the same values on an ordinary resume, changed ones when a diverged run resumes with new settings."""
         self.load_state_dict(state["modules"])
         for k, o in self.optimizers.items():
+            configured = [{"lr": g["lr"], "eps": g["eps"]} for g in o.param_groups]
             # Optimisers adopt the given tensors (Adam's step counters included): copy, so that two agents never
             # share state.
             o.load_state_dict(copy.deepcopy(state["optimizers"][k]))
+            for group, values in zip(o.param_groups, configured):
+                group.update(values)
 
 
 class IdentityEncoder(nn.Module):

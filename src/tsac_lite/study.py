@@ -14,13 +14,15 @@ from __future__ import annotations
 import concurrent.futures
 import contextlib
 import dataclasses
-import datetime
 import json
 import multiprocessing
 import os
 import platform
 import shutil
+import signal
 import subprocess
+import sys
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,10 +32,14 @@ from tqdm.auto import tqdm
 from tsac_lite import config as config_lib
 from tsac_lite.checkpoint import CONFIG_FILE, METRICS_FILE, MetricsLog, load_json, save_json
 from tsac_lite.config import ConfigError, TrainConfig
+from tsac_lite.faults import TrainingStopped, utc_now
 
 STUDY_FILE = "study.json"
 PROVENANCE_FILE = "provenance.json"
 LOG_FILE = "train.log"
+STOP_FILE = "STOP"
+"""Present in a study folder while the study is stopping: each run stops at its next checkpoint, and no new run
+starts. A file, so that workers on any machine that shares the folder see it (local processes and Ray alike)."""
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -174,11 +180,17 @@ def _cpu_model() -> str:
 
 
 def execute(spec: RunSpec, out: str | Path, *, progress: bool = True, torch_threads: int | None = None) -> dict:
-    """Run (or resume, or skip) one run of a study; return its summary. This is what a worker or a Ray task calls."""
+    """Run (or resume, or skip) one run of a study; return its summary. This is what a worker or a Ray task calls.
+
+    While ``out/STOP`` exists a run that has not started does not start, and one that trains stops at its next
+    checkpoint (:class:`tsac_lite.faults.TrainingStopped`)."""
     run_dir = Path(out) / spec.path
+    stop_file = Path(out) / STOP_FILE
     state = run_state(run_dir, spec.config)
     if state == "complete":
         return _summary(spec, run_dir, "skipped (complete)")
+    if stop_file.exists():
+        return _summary(spec, run_dir, "not started (stopping)")
     if torch_threads:
         import torch
 
@@ -187,21 +199,22 @@ def execute(spec: RunSpec, out: str | Path, *, progress: bool = True, torch_thre
 
     run_dir.mkdir(parents=True, exist_ok=True)
     # from_step: the last evaluation on record; a resume restarts from the last checkpoint, which may be earlier.
-    record = {**provenance(), "started": _now(), "from_step": trained_steps(run_dir)}
+    record = {**provenance(), "started": utc_now(), "from_step": trained_steps(run_dir)}
     history = load_json(run_dir / PROVENANCE_FILE)["sessions"] if (run_dir / PROVENANCE_FILE).exists() else []
     save_json(run_dir / PROVENANCE_FILE, {"sessions": [*history, record]})
-    train(spec.config, run_dir, resume=state == "partial", progress=progress)
-    record.update(finished=_now(), to_step=trained_steps(run_dir))
+    try:
+        train(spec.config, run_dir, resume=state == "partial", progress=progress, stop_file=stop_file)
+    except TrainingStopped as stopped:
+        record.update(stopped=utc_now(), to_step=stopped.step)
+        save_json(run_dir / PROVENANCE_FILE, {"sessions": [*history, record]})
+        raise
+    record.update(finished=utc_now(), to_step=trained_steps(run_dir))
     save_json(run_dir / PROVENANCE_FILE, {"sessions": [*history, record]})
     return _summary(spec, run_dir, "resumed" if state == "partial" else "trained")
 
 
 def _summary(spec: RunSpec, run_dir: Path, what: str) -> dict:
     return {"run": str(spec.path), "status": what, "steps": trained_steps(run_dir)}
-
-
-def _now() -> str:
-    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
 
 
 def _write_study(study: Study, out: Path) -> None:
@@ -236,6 +249,59 @@ class StudyError(RuntimeError):
     """Some runs of a study failed; the others finished. The message names each failure and its log."""
 
 
+class StudyStopped(KeyboardInterrupt):
+    """A study stopped on request: every run that was training wrote a checkpoint; running it again resumes it."""
+
+
+class _StudyStop:
+    """The study's own process: the first SIGINT or SIGTERM writes ``out/STOP``, so that every run stops at its next
+    checkpoint and no new one starts; a second stops at once (the runs then resume from their last checkpoints)."""
+
+    def __init__(self, study: Study, out: Path):
+        self.study, self.file, self.reason = study, out / STOP_FILE, None
+        self._previous: dict = {}
+
+    def __enter__(self) -> _StudyStop:
+        self.file.unlink(missing_ok=True)  # left by a study killed while stopping
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        if self.reason is not None:
+            raise KeyboardInterrupt
+        self.stop(signal.Signals(signum).name)
+        tqdm.write(f"{self.reason}: each run of the study stops at its next checkpoint (send it again to stop at "
+                   "once)", file=sys.stderr)
+
+    def stop(self, reason: str) -> None:
+        self.reason = reason
+        self.file.touch()
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+        self.file.unlink(missing_ok=True)
+
+    def raise_if_stopped(self, results: list[dict]) -> None:
+        if self.reason is None:
+            return
+        stopped = [f"{r['run']} (step {r['steps']:,})" for r in results if r["status"].startswith("stopped")]
+        raise StudyStopped(f"{self.reason}: study {self.study.name} stopped; "
+                           + (f"checkpointed and stopped: {', '.join(stopped)}; " if stopped else "")
+                           + f"run the same command again to resume it ({self.file.parent})")
+
+
+def _stopped_summary(spec: RunSpec, run_dir: Path, step: int) -> dict:
+    return {"run": str(spec.path), "status": f"stopped at step {step:,}", "steps": step}
+
+
+def _report_failure(failures: list[str], failure: str) -> None:
+    failures.append(failure)
+    tqdm.write(f"run failed (the study goes on with the others): {failure}", file=sys.stderr)
+
+
 def _raise_failures(failures: list[str], runs: int) -> None:
     if failures:
         raise StudyError(f"{len(failures)} of {runs} runs failed:\n" + "\n".join(failures))
@@ -254,45 +320,54 @@ def run_local(study: Study, out: str | Path, *, workers: int | None = None, prog
     if workers < 1:
         raise ValueError(f"workers={workers} must be >= 1")
     results, failures = [], []
-    if workers == 1:
-        for spec in specs:
-            try:
-                results.append(execute(spec, out, progress=progress))
-            except Exception as err:  # a failed run must not stop the others
-                failures.append(f"{spec.path}: {type(err).__name__}: {err}")
-        _raise_failures(failures, len(specs))
-        return results
-    complete = {str(s.path) for s in specs if run_state(out / s.path, s.config) == "complete"}
-    results = [_summary(s, out / s.path, "skipped (complete)") for s in specs if str(s.path) in complete]
-    todo = [s for s in specs if str(s.path) not in complete]
-    threads = max(1, (os.cpu_count() or 1) // workers)
-    context = multiprocessing.get_context("spawn")  # a fresh interpreter per worker: no forked torch or MuJoCo state
-    pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=context)
-    try:
-        futures = {pool.submit(_execute_logged, s, str(out), threads): s for s in todo}
-        with _StudyBar(study, specs, out, progress) as bar:
-            pending = set(futures)
-            while pending:
-                done, pending = concurrent.futures.wait(pending, timeout=5.0)
-                for future in done:
-                    spec = futures[future]
-                    try:
-                        results.append(future.result())
-                    except concurrent.futures.process.BrokenProcessPool:
-                        failures.append(f"{spec.path}: a worker process died (out of memory, or a crash in native "
-                                        "code); the study resumes from the last checkpoints when run again")
-                    except Exception as err:  # a failed run must not stop the others
-                        failures.append(f"{spec.path}: {type(err).__name__}: {err} (log: {out / spec.path / LOG_FILE})")
-                bar.refresh()
-    except BaseException:
-        # Interrupted (Ctrl-C, a notebook's stop button): stop the workers now rather than finish every queued run.
-        # Each run resumes from its last checkpoint next time.
-        processes = list(getattr(pool, "_processes", {}).values())
-        pool.shutdown(wait=False, cancel_futures=True)
-        for process in processes:
-            process.terminate()
-        raise
-    pool.shutdown()
+    with _StudyStop(study, out) as stop:
+        if workers == 1:
+            for spec in specs:
+                try:
+                    results.append(execute(spec, out, progress=progress))
+                except TrainingStopped as stopped:
+                    results.append(_stopped_summary(spec, out / spec.path, stopped.step))
+                    stop.stop(stop.reason or stopped.reason)
+                    break
+                except Exception as err:  # a failed run must not stop the others
+                    _report_failure(failures, f"{spec.path}: {type(err).__name__}: {err}")
+            stop.raise_if_stopped(results)
+            _raise_failures(failures, len(specs))
+            return results
+        complete = {str(s.path) for s in specs if run_state(out / s.path, s.config) == "complete"}
+        results = [_summary(s, out / s.path, "skipped (complete)") for s in specs if str(s.path) in complete]
+        todo = [s for s in specs if str(s.path) not in complete]
+        threads = max(1, (os.cpu_count() or 1) // workers)
+        context = multiprocessing.get_context("spawn")  # a fresh interpreter per worker: no forked torch or MuJoCo
+        pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=context)
+        try:
+            futures = {pool.submit(_execute_logged, s, str(out), threads): s for s in todo}
+            with _StudyBar(study, specs, out, progress) as bar:
+                pending = set(futures)
+                while pending:
+                    done, pending = concurrent.futures.wait(pending, timeout=5.0)
+                    for future in done:
+                        spec = futures[future]
+                        try:
+                            results.append(future.result())
+                        except concurrent.futures.process.BrokenProcessPool:
+                            _report_failure(failures, f"{spec.path}: a worker process died (out of memory, or a "
+                                            "crash in native code); the study resumes from the last checkpoints "
+                                            "when run again")
+                        except Exception as err:  # a failed run must not stop the others
+                            _report_failure(failures, f"{spec.path}: {type(err).__name__}: {err} (log: "
+                                            f"{out / spec.path / LOG_FILE})")
+                    bar.refresh()
+        except BaseException:
+            # Stopped at once (a second Ctrl-C, a notebook's stop button twice): end the workers now rather than let
+            # them finish their episodes. Each run resumes from its last checkpoint next time.
+            processes = list(getattr(pool, "_processes", {}).values())
+            pool.shutdown(wait=False, cancel_futures=True)
+            for process in processes:
+                process.terminate()
+            raise
+        pool.shutdown()
+        stop.raise_if_stopped(results)
     _raise_failures(failures, len(specs))
     return results
 
@@ -305,6 +380,9 @@ def _execute_logged(spec: RunSpec, out: str, torch_threads: int) -> dict:
     with (run_dir / LOG_FILE).open("a") as log, contextlib.redirect_stderr(log), contextlib.redirect_stdout(log):
         try:
             return execute(spec, out, progress=True, torch_threads=torch_threads)
+        except TrainingStopped as stopped:  # a result, not a failure: the run resumes when the study runs again
+            print(stopped, file=sys.stderr)
+            return _stopped_summary(spec, run_dir, stopped.step)
         except Exception:
             import traceback
 
@@ -358,19 +436,21 @@ def run_ray(study: Study, out: str | Path, *, address: str | None = None, cpus_p
     try:
         task = ray.remote(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=0)(_execute_logged)
         threads = max(1, int(cpus_per_run))
-        refs = {task.remote(s, str(out), threads): s for s in specs}
         results, failures = [], []
-        with _StudyBar(study, specs, out, progress) as bar:
-            pending = list(refs)
-            while pending:
-                done, pending = ray.wait(pending, num_returns=1, timeout=5.0)
-                for ref in done:
-                    try:
-                        results.append(ray.get(ref))
-                    except Exception as err:
-                        spec = refs[ref]
-                        failures.append(f"{spec.path}: {err} (log: {out / spec.path / LOG_FILE})")
-                bar.refresh()
+        with _StudyStop(study, out) as stop:
+            refs = {task.remote(s, str(out), threads): s for s in specs}
+            with _StudyBar(study, specs, out, progress) as bar:
+                pending = list(refs)
+                while pending:
+                    done, pending = ray.wait(pending, num_returns=1, timeout=5.0)
+                    for ref in done:
+                        try:
+                            results.append(ray.get(ref))
+                        except Exception as err:
+                            spec = refs[ref]
+                            _report_failure(failures, f"{spec.path}: {err} (log: {out / spec.path / LOG_FILE})")
+                    bar.refresh()
+            stop.raise_if_stopped(results)
     finally:
         if started_here:
             ray.shutdown()

@@ -7,12 +7,17 @@ updates on a mini-batch from the replay buffer. Evaluation follows Meta-World's 
 Checkpoints are written at episode boundaries, just before the environments reset, with every RNG state (torch,
 numpy, each task's env); a resumed run therefore replays the same data and writes the same metrics as one that was
 never stopped (on the CPU, with the same config).
+
+Faults: SIGINT or SIGTERM (or a stop file) stops a run at the next episode boundary with a checkpoint
+(:class:`TrainingStopped`); a loss, Q or parameter that is no longer finite stops it with the last good checkpoint kept
+and ``failure.json`` written (:class:`TrainingDiverged`); damaged or unwritable files are ``checkpoint``'s errors.
 """
 
 from __future__ import annotations
 
 import math
 import random
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,21 +33,27 @@ from tsac_lite.checkpoint import (
     CONFIG_FILE,
     METRICS_FILE,
     MetricsLog,
-    load_checkpoint,
+    find_checkpoint,
     load_json,
     save_checkpoint,
     save_json,
 )
 from tsac_lite.config import ConfigError, TrainConfig
 from tsac_lite.envs import MultiTaskEnv, RunningRewardNormalizer
+from tsac_lite.faults import (
+    FAILURE_FILE,
+    RECOVERY_FIELDS,
+    DivergenceCheck,
+    StopRequest,
+    TrainingStopped,
+    utc_now,
+)
 from tsac_lite.replay import ReplayBuffer
 
 EVAL_SEED_OFFSET = 10_000
 """Evaluation envs are seeded with seed + this, so they never share goals' random streams with training envs."""
 TIMING_COLUMNS = ("wall_time", "steps_per_second")
 """Columns of metrics.csv that measure the machine, not the run: they differ between otherwise identical runs."""
-
-
 class RunningMeans:
     """Sums of scalar metrics since the last evaluation row (kept as tensors: no device sync in the update loop)."""
 
@@ -141,27 +152,42 @@ def _prepare_run_dir(cfg: TrainConfig | None, out: Path, resume: bool) -> tuple[
     if not saved_cfg_path.exists():
         raise FileNotFoundError(f"cannot resume: {saved_cfg_path} does not exist")
     saved = config_lib.from_dict(TrainConfig, load_json(saved_cfg_path))
+    failure_path = out / FAILURE_FILE
     if cfg is not None:
         diff = config_lib.resume_differences(saved, cfg)
+        allowed = "only 'steps' may change"
+        if failure_path.exists():  # after a divergence, how the run optimises may change too
+            changes = [d for d in diff if d.startswith(tuple(f"{f}:" for f in RECOVERY_FIELDS))]
+            diff = [d for d in diff if d not in changes]
+            allowed = f"after its divergence only 'steps' and {', '.join(RECOVERY_FIELDS)} may change"
         if diff:
-            raise ConfigError(f"cannot resume {out} with a different config (only 'steps' may change): "
-                              + "; ".join(diff))
+            raise ConfigError(f"cannot resume {out} with a different config ({allowed}): " + "; ".join(diff))
+        if failure_path.exists() and changes:
+            failure = load_json(failure_path)
+            failure.setdefault("resumed_with", []).append({"time": utc_now(), "changes": changes})
+            save_json(failure_path, failure)
+            saved = cfg
         saved.steps = cfg.steps
     saved.validate()
-    ckpt_path = out / CHECKPOINT_FILE
-    ckpt = load_checkpoint(ckpt_path) if ckpt_path.exists() else None
+    ckpt, ckpt_path, notes = find_checkpoint(out)
+    for note in notes:
+        tqdm.write(f"{note}; resuming from {ckpt_path.name} (step {ckpt['step']:,}) instead", file=sys.stderr)
     if ckpt is not None and saved.steps < ckpt["step"]:
         raise ConfigError(f"steps: {saved.steps} is below the {ckpt['step']} steps {out} has already trained")
     save_json(saved_cfg_path, config_lib.to_dict(saved))  # a longer horizon is recorded before training on
     return saved, ckpt
 
 
-def train(cfg: TrainConfig | None, out: str | Path, *, resume: bool = False, progress: bool = True) -> Path:
+def train(cfg: TrainConfig | None, out: str | Path, *, resume: bool = False, progress: bool = True,
+          stop_file: str | Path | None = None) -> Path:
     """Train ``cfg.algo`` on ``cfg.benchmark`` into run directory ``out``; return ``out``.
 
     ``resume=True`` continues the run in ``out`` from its last checkpoint (``cfg`` may be None, or must equal the
-    saved config except for a longer ``steps``). A run directory holds ``config.json``, ``metrics.csv`` (one row per
-    evaluation) and ``checkpoint.pt``.
+    saved config except for a longer ``steps``, and after a divergence :data:`RECOVERY_FIELDS`). A run directory
+    holds ``config.json``, ``metrics.csv`` (one row per evaluation) and ``checkpoint.pt`` (and the one before it).
+
+    SIGINT, SIGTERM or the existence of ``stop_file`` stop the run at the next episode boundary, after a checkpoint,
+    with :class:`TrainingStopped`. A loss, Q or parameter that is not finite stops it with :class:`TrainingDiverged`.
     """
     out = Path(out)
     cfg, ckpt = _prepare_run_dir(cfg, out, resume)
@@ -193,11 +219,13 @@ def train(cfg: TrainConfig | None, out: str | Path, *, resume: bool = False, pro
             episode_stats.load_state_dict(ckpt["episode_stats"])
             if normalizer is not None:
                 normalizer.load_state_dict(ckpt["reward_normalizer"])
-            log.truncate(step)
+            if log.truncate(step):
+                tqdm.write(f"{log.path}: dropped its last row, which was cut short", file=sys.stderr)
         elif resume:
             log.truncate(0)
-        _loop(cfg, out, env, eval_env, agent, buffer, rng, log, train_stats, episode_stats, step, wall_time, progress,
-              normalizer)
+        with StopRequest(stop_file) as stop:
+            _loop(cfg, out, env, eval_env, agent, buffer, rng, log, train_stats, episode_stats, step, wall_time,
+                  progress, normalizer, stop)
     finally:
         env.close()
         eval_env.close()
@@ -205,7 +233,7 @@ def train(cfg: TrainConfig | None, out: str | Path, *, resume: bool = False, pro
 
 
 def _loop(cfg, out, env, eval_env, agent, buffer, rng, log, train_stats, episode_stats, step, wall_time, progress,
-          normalizer):
+          normalizer, stop):
     n, act_dim = env.num_tasks, env.act_dim
     obs = env.reset()
     ep_return, ep_success = np.zeros(n), np.zeros(n, dtype=bool)
@@ -216,7 +244,8 @@ def _loop(cfg, out, env, eval_env, agent, buffer, rng, log, train_stats, episode
     bar = tqdm(total=cfg.steps, initial=step, disable=not progress, unit="step", dynamic_ncols=True,
                desc=f"{cfg.algo} {cfg.benchmark}")
     clock, clock_step = time.perf_counter(), step
-    last_checkpoint = step
+    last_checkpoint = step if (out / CHECKPOINT_FILE).exists() else None
+    health = DivergenceCheck(out, step)
     while step < cfg.steps:
         if step < cfg.warmup_steps:
             action = rng.uniform(-1.0, 1.0, size=(n, act_dim)).astype(np.float32)
@@ -239,6 +268,7 @@ def _loop(cfg, out, env, eval_env, agent, buffer, rng, log, train_stats, episode
                 train_stats.add(agent.update(batch))
 
         if step % cfg.eval_every == 0 or step == cfg.steps:
+            health.check(step, train_stats, agent, last_checkpoint)
             now = time.perf_counter()
             speed = (step - clock_step) / max(now - clock, 1e-9)
             evaluation = evaluate_run(cfg, agent, eval_env)
@@ -253,11 +283,17 @@ def _loop(cfg, out, env, eval_env, agent, buffer, rng, log, train_stats, episode
         done = result.done
         if done.any():
             episode_stats.add({"train_return": ep_return[done].mean(), "train_success": ep_success[done].mean()})
-            if (step % cfg.checkpoint_every == 0 or step == cfg.steps) and done.all():
-                elapsed = wall_time + time.perf_counter() - clock
-                save_checkpoint(out / CHECKPOINT_FILE, _snapshot(step, elapsed, agent, buffer, rng, env, eval_env,
-                                                                 train_stats, episode_stats, normalizer))
-                last_checkpoint = step
+            if done.all():  # an exact checkpoint can be written here
+                health.check(step, train_stats, agent, last_checkpoint, parameters=True)
+                stopping = stop.requested() is not None and step < cfg.steps
+                if step % cfg.checkpoint_every == 0 or step == cfg.steps or stopping:
+                    elapsed = wall_time + time.perf_counter() - clock
+                    save_checkpoint(out / CHECKPOINT_FILE, _snapshot(step, elapsed, agent, buffer, rng, env, eval_env,
+                                                                     train_stats, episode_stats, normalizer))
+                    last_checkpoint = step
+                if stopping:
+                    bar.close()
+                    raise TrainingStopped(out, step, stop.requested())
             ep_return[done], ep_success[done] = 0.0, False
             obs = env.reset(done)
         bar.update(1)
@@ -265,8 +301,9 @@ def _loop(cfg, out, env, eval_env, agent, buffer, rng, log, train_stats, episode
             bar.set_postfix(sps=f"{bar.format_dict.get('rate') or 0:.0f}", success=f"{last_success:.2f}",
                             refresh=False)
     bar.close()
-    if last_checkpoint < step:
+    if last_checkpoint is None or last_checkpoint < step:
         # The run ended inside an episode: keep the final state too (a longer resume restarts the episodes).
+        health.check(step, train_stats, agent, last_checkpoint, parameters=True)
         save_checkpoint(out / CHECKPOINT_FILE, _snapshot(step, wall_time, agent, buffer, rng, env, eval_env,
                                                          train_stats, episode_stats, normalizer))
 
@@ -317,10 +354,10 @@ def load_run(run_dir: str | Path) -> LoadedRun:
     """Rebuild the agent and replay buffer of a run's last checkpoint (to film, evaluate or dissect it)."""
     run_dir = Path(run_dir)
     cfg = config_lib.from_dict(TrainConfig, load_json(run_dir / CONFIG_FILE))
-    ckpt_path = run_dir / CHECKPOINT_FILE
-    if not ckpt_path.exists():
-        raise FileNotFoundError(f"{ckpt_path} does not exist: the run has not reached its first checkpoint")
-    ckpt = load_checkpoint(ckpt_path)
+    ckpt, _, _ = find_checkpoint(run_dir)
+    if ckpt is None:
+        raise FileNotFoundError(f"{run_dir / CHECKPOINT_FILE} does not exist: the run has not reached its first "
+                                "checkpoint")
     dims = ckpt["dims"]
     agent = make_agent(cfg, **dims)
     agent.load_full_state(ckpt["agent"])
