@@ -97,7 +97,7 @@ class DivergenceCheck:
 
     def check(self, step: int, stats, agent, last_checkpoint: int | None,
               parameters: bool = False) -> None:
-        bad = [k for k, v in stats.sums.items() if not math.isfinite(float(v))]
+        bad = [k for k, v in stats.sums.items() if _watched(k) and not math.isfinite(float(v))]
         if parameters or bad:
             bad += [f"parameter {k}" for k, v in agent.state_dict().items()
                     if v.is_floating_point() and not bool(torch.isfinite(v).all())]
@@ -116,6 +116,12 @@ class DivergenceCheck:
             f"again: resume with changed optimisation settings, e.g. `python -m tsac_lite train --resume {self.out} "
             f"--sac.critic-lr 1e-4 --sac.grad-clip 10` (a resume may now change {', '.join(RECOVERY_FIELDS)})",
             failure)
+
+
+def _watched(metric: str) -> bool:
+    """The logged metrics the check reads: every loss and the critics' Q. Diagnostics may be NaN by design (TSAC's
+    lagrange_gradient before its first rollout step)."""
+    return metric.endswith("loss") or metric in ("q", "q_sparse")
 
 
 def utc_now() -> str:
