@@ -186,11 +186,14 @@ def test_diagnosis_study_changes_one_thing_per_variant():
     from tsac_lite.config import differences
     from tsac_lite.study import STUDIES, plan
 
-    specs = {(s.method, s.benchmark): s.config for s in plan(STUDIES["tsac-diagnosis"]) if s.seed == 1}
-    base = specs["tsac", "MT10"]
-    assert base.algo == "tsac-care" and (base.goals, base.max_episode_steps) == ("fixed", 150)
-    for (method, benchmark), cfg in specs.items():
-        if benchmark != "MT10" or method in ("tsac", "mtsac"):
-            continue
-        changed = {d.split(":")[0] for d in differences(base, cfg)}
-        assert changed and all(c.startswith("tsac.") for c in changed), (method, changed)
+    for name, benchmark in (("tsac-diagnosis", "reach-v3"), ("tsac-diagnosis-mt10", "MT10")):
+        specs = {s.method: s.config for s in plan(STUDIES[name]) if s.seed == 1}
+        assert {s.benchmark for s in plan(STUDIES[name])} == {benchmark}
+        base = specs["tsac"]
+        assert base.algo == "tsac-care" and (base.goals, base.max_episode_steps) == ("fixed", 150)
+        assert specs["mtsac"].algo == "mtsac" and len(specs) == 10
+        for method, cfg in specs.items():
+            if method in ("tsac", "mtsac"):
+                continue
+            changed = {d.split(":")[0] for d in differences(base, cfg)}
+            assert changed and all(c.startswith("tsac.") for c in changed), (method, changed)

@@ -545,11 +545,15 @@ STUDIES: dict[str, Study] = {
         description="The reduced-horizon comparison in data/results/cpu-mt10: TSAC and MT-SAC on MT10, 3 seeds, "
                     "CPU-scale settings (150-step episodes, 256x3 networks, 64 transitions per task per batch)"),
     "tsac-diagnosis": Study(
-        "tsac-diagnosis", DIAGNOSIS_METHODS, ["reach-v3", "MT10"], [1, 2, 3], 30_000,
+        "tsac-diagnosis", DIAGNOSIS_METHODS, ["reach-v3"], [1, 2, 3], 30_000,
         overrides={**CPU_SCALE, **MTRL_BENCHMARK},
-        description="Why TSAC starts slowly: MT-SAC, TSAC (on CARE) and TSAC with one change each (ACP temperature, "
-                    "hinge reference, entropy in the targets, lambda = 0, budget -0.1, softclip) on reach-v3 and MT10, "
-                    "3 seeds, 30k steps, CPU-scale settings, mtrl's benchmark setting"),
+        description="Why TSAC starts slowly, on reach-v3: MT-SAC, TSAC (on CARE) and TSAC with one change each (ACP "
+                    "temperature, hinge reference, entropy in the targets, lambda = 0, budget -0.1, softclip), "
+                    "3 seeds, 30k steps, CPU-scale settings, mtrl's benchmark setting (a run: about 10-20 min here)"),
+    "tsac-diagnosis-mt10": Study(
+        "tsac-diagnosis-mt10", DIAGNOSIS_METHODS, ["MT10"], [1, 2, 3], 30_000,
+        overrides={**CPU_SCALE, **MTRL_BENCHMARK},
+        description="The same diagnosis on MT10: 3 seeds, 30k steps per task (a TSAC run: over an hour here)"),
 }
 """Built-in studies: ``python -m tsac_lite study NAME``."""
 
