@@ -14,10 +14,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from tsac_lite.agents import ALGORITHMS
 from tsac_lite.checkpoint import MetricsLog
 from tsac_lite.config import SACConfig, TrainConfig
 from tsac_lite.envs import task_names
+from tsac_lite.registry import ALGORITHMS
 from tsac_lite.training import train
 
 

@@ -31,11 +31,12 @@ import torch
 import torch.nn.functional as F
 
 import tsac_lite  # noqa: F401, I001  (first: it sets the OpenMP wait policy before torch loads)
-from tsac_lite.agents import ALGORITHMS, make_agent
+from tsac_lite.agents import make_agent
 from tsac_lite.checkpoint import load_metrics
 from tsac_lite.config import TrainConfig
 from tsac_lite.envs import MultiTaskEnv
 from tsac_lite.precision import PRECISIONS, supports_bf16
+from tsac_lite.registry import ALGORITHMS
 from tsac_lite.replay import Batch
 
 PAPER_LOOP_ALGOS = ("mtsac", "care", "tsac-care")

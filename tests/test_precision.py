@@ -6,10 +6,11 @@ import pytest
 import torch
 
 from tsac_lite import precision
-from tsac_lite.agents import ALGORITHMS, make_agent
+from tsac_lite.agents import make_agent
 from tsac_lite.checkpoint import load_json, load_metrics
 from tsac_lite.config import ConfigError, SACConfig, TrainConfig
 from tsac_lite.networks import Critic, SquashedGaussianActor
+from tsac_lite.registry import ALGORITHMS
 from tsac_lite.replay import Batch
 from tsac_lite.training import train
 

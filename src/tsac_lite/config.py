@@ -17,8 +17,8 @@ from typing import Any
 
 import torch
 
-from tsac_lite import envs
 from tsac_lite.precision import PRECISIONS
+from tsac_lite.registry import ALGORITHMS
 
 
 class ConfigError(ValueError):
@@ -243,7 +243,7 @@ class TrainConfig:
     """One training run: benchmark, horizon, data collection, evaluation and checkpoints."""
 
     algo: str = "mtsac"
-    """Algorithm; see ``tsac_lite.agents.ALGORITHMS`` for the valid names."""
+    """Algorithm; see ``tsac_lite.registry.ALGORITHMS`` for the valid names."""
     benchmark: str = "MT10"
     """'MT10', 'MT50', or one Meta-World v3 task name such as 'reach-v3' (MT1)."""
     steps: int = 20_000
@@ -296,7 +296,7 @@ class TrainConfig:
 
     def validate(self) -> TrainConfig:
         """Raise :class:`ConfigError` on the first invalid field; return self when all are valid."""
-        from tsac_lite.agents import ALGORITHMS
+        from tsac_lite import envs  # here, not at the top: reading a config must not load Meta-World
 
         _one_of("algo", self.algo, sorted(ALGORITHMS))
         try:

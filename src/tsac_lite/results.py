@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tsac_lite import registry
 from tsac_lite.checkpoint import load_metrics
 
 DATA_DIR = Path(__file__).resolve().parents[2] / "data"
@@ -87,8 +88,8 @@ def paper_results(path: str | Path = PAPER_RESULTS) -> list[dict[str, str]]:
 # Studies: curves over seeds, the paper's tables, per-task success and aggregate metrics with confidence intervals.
 
 PAPER_LABELS = {"tsac": "TSAC", "care": "CARE", "mtsac": "MT-SAC", "softmod": "Soft-Mod", "pcgrad": "PCGrad"}
-"""Our method names -> the paper's method names (as in paper_results.csv)."""
-PLAIN_TRUNK_LABEL = "TSAC (MT-SAC trunk)"
+"""The paper studies' method names -> the paper's method names (as in paper_results.csv)."""
+PLAIN_TRUNK_LABEL = registry.ALGORITHMS["tsac"].label
 """The label of runs of algorithm 'tsac' (TSAC without CARE's encoder): not the paper's TSAC, which builds upon CARE."""
 CHECKPOINT_STEPS = {"150k": 150_000, "0.8M": 800_000, "1M": 1_000_000}
 """The paper's table columns, in steps per task ("best" is the fourth)."""
@@ -113,8 +114,10 @@ class Curves:
 
     @property
     def label(self) -> str:
-        if self.algo == "tsac":
-            return PLAIN_TRUNK_LABEL
+        """A paper method's runs are named by the algorithm they trained ('tsac' runs are not the paper's TSAC);
+        any other method (a study's variant) by its own name."""
+        if self.method in PAPER_LABELS and self.algo in registry.ALGORITHMS:
+            return registry.ALGORITHMS[self.algo].label
         return PAPER_LABELS.get(self.method, self.method)
 
 

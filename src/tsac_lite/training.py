@@ -27,6 +27,7 @@ import torch
 from tqdm.auto import tqdm
 
 from tsac_lite import config as config_lib
+from tsac_lite import registry
 from tsac_lite.agents import make_agent
 from tsac_lite.checkpoint import (
     CHECKPOINT_FILE,
@@ -119,7 +120,7 @@ def evaluate_run(cfg: TrainConfig, agent, env: MultiTaskEnv) -> dict[str, np.nda
     """:func:`evaluate` of the agent; for TSAC with ``tsac.eval_sp_alone`` also of the SP alone (delta = 0) on the
     same episodes (the envs' random state is replayed for it), as ``success_sp``. The env's random state after the
     call is that of the agent's evaluation alone, so later evaluations do not depend on the extra one."""
-    sp_alone = cfg.algo.startswith("tsac") and cfg.tsac.eval_sp_alone
+    sp_alone = registry.get(cfg.algo).shared_policy and cfg.tsac.eval_sp_alone
     before = env.rng_state() if sp_alone else None
     evaluation = evaluate(agent, env, cfg.eval_episodes)
     if sp_alone:
