@@ -194,150 +194,212 @@ def train(cfg: TrainConfig | None, out: str | Path, *, resume: bool = False, pro
     cfg, ckpt = _prepare_run_dir(cfg, out, resume)
     if cfg.torch_threads:
         torch.set_num_threads(cfg.torch_threads)
-    rng = seed_everything(cfg.seed)
-    env_kwargs = dict(max_episode_steps=cfg.max_episode_steps, reward_version=cfg.reward_version,
-                      vector_strategy=cfg.vector_strategy, goals=cfg.goals)
-    env = MultiTaskEnv(cfg.benchmark, cfg.seed, **env_kwargs)
-    eval_env = MultiTaskEnv(cfg.benchmark, cfg.seed + EVAL_SEED_OFFSET, terminate_on_success=True, **env_kwargs)
-    if cfg.goals == "fixed":
-        eval_env.set_goals(env.fixed_goals())  # evaluated on the goals it trains on
-    try:
-        agent = make_agent(cfg, env.obs_dim, env.act_dim, env.num_tasks)
-        buffer = ReplayBuffer(env.num_tasks, env.obs_dim, env.act_dim, cfg.buffer_capacity)
-        log = MetricsLog(out / METRICS_FILE)
-        train_stats, episode_stats = RunningMeans(), RunningMeans()
-        normalizer = RunningRewardNormalizer(env.num_tasks) if cfg.reward_normalization == "running_std" else None
-        step, wall_time = 0, 0.0
+    with Run(cfg, out) as run:
         if ckpt is not None:
-            step, wall_time = ckpt["step"], ckpt["wall_time"]
-            agent.load_full_state(ckpt["agent"])
-            buffer.load_state_dict(ckpt["buffer"])
-            rng.bit_generator.state = ckpt["numpy_rng"]
-            torch.set_rng_state(ckpt["torch_rng"])
-            env.set_rng_state(ckpt["env_rng"])
-            eval_env.set_rng_state(ckpt["eval_env_rng"])
-            train_stats.load_state_dict(ckpt["train_stats"])
-            episode_stats.load_state_dict(ckpt["episode_stats"])
-            if normalizer is not None:
-                normalizer.load_state_dict(ckpt["reward_normalizer"])
-            if log.truncate(step):
-                tqdm.write(f"{log.path}: dropped its last row, which was cut short", file=sys.stderr)
+            run.load_state_dict(ckpt)
+            if run.log.truncate(run.step):
+                tqdm.write(f"{run.log.path}: dropped its last row, which was cut short", file=sys.stderr)
         elif resume:
-            log.truncate(0)
+            run.log.truncate(0)
         with StopRequest(stop_file) as stop:
-            _loop(cfg, out, env, eval_env, agent, buffer, rng, log, train_stats, episode_stats, step, wall_time,
-                  progress, normalizer, stop)
-    finally:
-        env.close()
-        eval_env.close()
+            _loop(run, stop, progress)
     return out
 
 
-def _loop(cfg, out, env, eval_env, agent, buffer, rng, log, train_stats, episode_stats, step, wall_time, progress,
-          normalizer, stop):
-    n, act_dim = env.num_tasks, env.act_dim
-    obs = env.reset()
-    ep_return, ep_success = np.zeros(n), np.zeros(n, dtype=bool)
-    last_success = math.nan
-    rows = log.rows()
-    if rows:
-        last_success = float(rows[-1]["eval_success"])
-    bar = tqdm(total=cfg.steps, initial=step, disable=not progress, unit="step", dynamic_ncols=True,
+def _loop(run: Run, stop: StopRequest, progress: bool) -> None:
+    """Algorithm 1's outer loop: act in every task's env, store, update, and at the set intervals evaluate and
+    checkpoint (at episode boundaries, where a checkpoint is exact)."""
+    cfg, env = run.cfg, run.env
+    bar = tqdm(total=cfg.steps, initial=run.step, disable=not progress, unit="step", dynamic_ncols=True,
                desc=f"{cfg.algo} {cfg.benchmark}")
-    clock, clock_step = time.perf_counter(), step
-    last_checkpoint = step if (out / CHECKPOINT_FILE).exists() else None
-    health = DivergenceCheck(out, step)
-    while step < cfg.steps:
-        if step < cfg.warmup_steps:
-            action = rng.uniform(-1.0, 1.0, size=(n, act_dim)).astype(np.float32)
-        else:
-            action = agent.act(obs)
+    rows = run.log.rows()
+    run.last_success = float(rows[-1]["eval_success"]) if rows else math.nan
+    obs = env.reset()
+    run.restart_clock()
+    while run.step < cfg.steps:
+        action = run.act(obs)
         result = env.step(action)
-        if step >= cfg.warmup_steps:
-            agent.observe(result.sparse_reward)
-        reward = result.reward if normalizer is None else normalizer(result.reward)
-        buffer.add(obs, action, reward, result.sparse_reward, result.obs, result.terminated)
-        ep_return += result.reward
-        ep_success |= result.sparse_reward > 0
+        run.store(obs, action, result)
         obs = result.obs
-        step += 1
-
-        if step > cfg.warmup_steps:
-            done_before = math.floor((step - 1 - cfg.warmup_steps) * cfg.utd_ratio)
-            for _ in range(math.floor((step - cfg.warmup_steps) * cfg.utd_ratio) - done_before):
-                batch = buffer.sample(cfg.batch_size_per_task, rng, cfg.sampling)
-                train_stats.add(agent.update(batch))
-
-        if step % cfg.eval_every == 0 or step == cfg.steps:
-            health.check(step, train_stats, agent, last_checkpoint)
-            now = time.perf_counter()
-            speed = (step - clock_step) / max(now - clock, 1e-9)
-            evaluation = evaluate_run(cfg, agent, eval_env)
-            wall_time += time.perf_counter() - clock
-            row = _metrics_row(cfg, env.task_names, step, agent, evaluation, train_stats, episode_stats,
-                               wall_time, speed)
-            log.append(row)
-            train_stats, episode_stats = RunningMeans(), RunningMeans()
-            last_success = row["eval_success"]
-            clock, clock_step = time.perf_counter(), step
-
-        done = result.done
-        if done.any():
-            episode_stats.add({"train_return": ep_return[done].mean(), "train_success": ep_success[done].mean()})
-            if done.all():  # an exact checkpoint can be written here
-                health.check(step, train_stats, agent, last_checkpoint, parameters=True)
-                stopping = stop.requested() is not None and step < cfg.steps
-                if step % cfg.checkpoint_every == 0 or step == cfg.steps or stopping:
-                    elapsed = wall_time + time.perf_counter() - clock
-                    save_checkpoint(out / CHECKPOINT_FILE, _snapshot(step, elapsed, agent, buffer, rng, env, eval_env,
-                                                                     train_stats, episode_stats, normalizer))
-                    last_checkpoint = step
+        run.learn()
+        if run.step % cfg.eval_every == 0 or run.step == cfg.steps:
+            run.evaluate_and_log()
+        if result.done.any():
+            run.end_episodes(result.done)
+            if result.done.all():  # every env at an episode boundary: an exact checkpoint can be written here
+                run.health.check(run.step, run.train_stats, run.agent, run.last_checkpoint, parameters=True)
+                stopping = stop.requested() is not None and run.step < cfg.steps
+                if run.step % cfg.checkpoint_every == 0 or run.step == cfg.steps or stopping:
+                    run.checkpoint()
                 if stopping:
                     bar.close()
-                    raise TrainingStopped(out, step, stop.requested())
-            ep_return[done], ep_success[done] = 0.0, False
-            obs = env.reset(done)
+                    raise TrainingStopped(run.out, run.step, stop.requested())
+            obs = env.reset(result.done)
         bar.update(1)
-        if step % 50 == 0 or step == cfg.steps:
-            bar.set_postfix(sps=f"{bar.format_dict.get('rate') or 0:.0f}", success=f"{last_success:.2f}",
+        if run.step % 50 == 0 or run.step == cfg.steps:
+            bar.set_postfix(sps=f"{bar.format_dict.get('rate') or 0:.0f}", success=f"{run.last_success:.2f}",
                             refresh=False)
     bar.close()
-    if last_checkpoint is None or last_checkpoint < step:
+    if run.last_checkpoint is None or run.last_checkpoint < run.step:
         # The run ended inside an episode: keep the final state too (a longer resume restarts the episodes).
-        health.check(step, train_stats, agent, last_checkpoint, parameters=True)
-        save_checkpoint(out / CHECKPOINT_FILE, _snapshot(step, wall_time, agent, buffer, rng, env, eval_env,
-                                                         train_stats, episode_stats, normalizer))
+        run.health.check(run.step, run.train_stats, run.agent, run.last_checkpoint, parameters=True)
+        run.checkpoint()
 
 
-def _snapshot(step, wall_time, agent, buffer, rng, env, eval_env, train_stats, episode_stats, normalizer) -> dict:
-    """Everything a resume needs, taken while every env sits at an episode boundary, before its reset."""
-    return {
-        "dims": {"obs_dim": env.obs_dim, "act_dim": env.act_dim, "num_tasks": env.num_tasks},
-        "task_names": env.task_names, "step": step, "wall_time": wall_time, "agent": agent.full_state(),
-        "buffer": buffer.state_dict(),
-        "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "env_rng": env.rng_state(),
-        "eval_env_rng": eval_env.rng_state(), "train_stats": train_stats.state_dict(),
-        "episode_stats": episode_stats.state_dict(),
-        "reward_normalizer": None if normalizer is None else normalizer.state_dict(),
-    }
+class Run:
+    """One training run: its config and folder, training and evaluation envs, agent, replay buffer, random streams,
+    running means, step and wall time. ``state_dict`` / ``load_state_dict`` are a checkpoint's content; both read
+    the one table of parts in :meth:`_parts`, so what is saved and what is restored cannot drift apart."""
 
+    def __init__(self, cfg: TrainConfig, out: Path):
+        self.cfg, self.out = cfg, Path(out)
+        self.rng = seed_everything(cfg.seed)
+        """Warm-up actions and mini-batch draws."""
+        env_kwargs = dict(max_episode_steps=cfg.max_episode_steps, reward_version=cfg.reward_version,
+                          vector_strategy=cfg.vector_strategy, goals=cfg.goals)
+        self.env = MultiTaskEnv(cfg.benchmark, cfg.seed, **env_kwargs)
+        self.eval_env = MultiTaskEnv(cfg.benchmark, cfg.seed + EVAL_SEED_OFFSET, terminate_on_success=True,
+                                     **env_kwargs)
+        try:
+            if cfg.goals == "fixed":
+                self.eval_env.set_goals(self.env.fixed_goals())  # evaluated on the goals it trains on
+            self.agent = make_agent(cfg, self.env.obs_dim, self.env.act_dim, self.env.num_tasks)
+            self.buffer = ReplayBuffer(self.env.num_tasks, self.env.obs_dim, self.env.act_dim, cfg.buffer_capacity)
+        except BaseException:
+            self.close()
+            raise
+        self.normalizer = (RunningRewardNormalizer(self.env.num_tasks) if cfg.reward_normalization == "running_std"
+                           else None)
+        self.log = MetricsLog(self.out / METRICS_FILE)
+        self.last_success = math.nan
+        """The last evaluation's success, for the progress bar."""
+        self.train_stats, self.episode_stats = RunningMeans(), RunningMeans()
+        self.step, self.wall_time = 0, 0.0
+        self.last_checkpoint: int | None = None
+        n = self.env.num_tasks
+        self.ep_return, self.ep_success = np.zeros(n), np.zeros(n, dtype=bool)
+        self._clock, self._clock_step = time.perf_counter(), 0
+        self.health = DivergenceCheck(self.out, 0)
 
-def _metrics_row(cfg, task_names, step, agent, evaluation, train_stats, episode_stats, wall_time, speed) -> dict:
-    row: dict = {"env_steps": step, "total_env_steps": step * len(task_names), "wall_time": wall_time,
-                 "steps_per_second": speed, "eval_success": float(evaluation["success"].mean()),
-                 "eval_return": float(evaluation["return"].mean())}
-    row.update({f"eval_success/{t}": float(s) for t, s in zip(task_names, evaluation["success"])})
-    if "success_sp" in evaluation:
-        row["eval_success_sp"] = float(evaluation["success_sp"].mean())
-        row.update({f"eval_success_sp/{t}": float(s) for t, s in zip(task_names, evaluation["success_sp"])})
-    episode = episode_stats.means()
-    row["train_return"] = episode.get("train_return", math.nan)
-    row["train_success"] = episode.get("train_success", math.nan)
-    means = train_stats.means()
-    row.update({k: means.get(k, math.nan) for k in agent.metric_names})
-    for name, values in agent.temperatures().items():
-        row.update({f"{name}/{t}": float(v) for t, v in zip(task_names, values)})
-    return row
+    # --- state ----------------------------------------------------------------------------------------------------
+
+    def _parts(self) -> dict[str, tuple]:
+        """Every part of the run's state, by its key in a checkpoint: (save, restore)."""
+        rng, normalizer = self.rng.bit_generator, self.normalizer
+        return {
+            "step": (lambda: self.step, lambda v: setattr(self, "step", v)),
+            "wall_time": (self.elapsed, lambda v: setattr(self, "wall_time", v)),
+            "agent": (self.agent.full_state, self.agent.load_full_state),
+            "buffer": (self.buffer.state_dict, self.buffer.load_state_dict),
+            "numpy_rng": (lambda: rng.state, lambda v: setattr(rng, "state", v)),
+            "torch_rng": (torch.get_rng_state, torch.set_rng_state),
+            "env_rng": (self.env.rng_state, self.env.set_rng_state),
+            "eval_env_rng": (self.eval_env.rng_state, self.eval_env.set_rng_state),
+            "train_stats": (lambda: self.train_stats.state_dict(), lambda v: self.train_stats.load_state_dict(v)),
+            "episode_stats": (lambda: self.episode_stats.state_dict(),
+                              lambda v: self.episode_stats.load_state_dict(v)),
+            "reward_normalizer": (lambda: None if normalizer is None else normalizer.state_dict(),
+                                  lambda v: None if normalizer is None else normalizer.load_state_dict(v)),
+        }
+
+    def state_dict(self) -> dict:
+        """Everything a resume needs (and the dimensions and task names :func:`load_run` reads); taken while every
+        env sits at an episode boundary, before its reset."""
+        env = self.env
+        return {"dims": {"obs_dim": env.obs_dim, "act_dim": env.act_dim, "num_tasks": env.num_tasks},
+                "task_names": env.task_names, **{k: save() for k, (save, _) in self._parts().items()}}
+
+    def load_state_dict(self, state: dict) -> None:
+        for key, (_, restore) in self._parts().items():
+            restore(state[key])
+        self.last_checkpoint = self.step
+        self.health = DivergenceCheck(self.out, self.step)
+
+    def checkpoint(self) -> None:
+        save_checkpoint(self.out / CHECKPOINT_FILE, self.state_dict())
+        self.last_checkpoint = self.step
+
+    def elapsed(self) -> float:
+        """Wall time so far, over every session of the run."""
+        return self.wall_time + time.perf_counter() - self._clock
+
+    def restart_clock(self) -> None:
+        """Time from now: steps/s and wall time count training, not what came before the loop."""
+        self._clock, self._clock_step = time.perf_counter(), self.step
+
+    # --- one step -------------------------------------------------------------------------------------------------
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Uniform random actions during the warm-up, the policy's samples after it."""
+        if self.step < self.cfg.warmup_steps:
+            return self.rng.uniform(-1.0, 1.0, size=(self.env.num_tasks, self.env.act_dim)).astype(np.float32)
+        return self.agent.act(obs)
+
+    def store(self, obs: np.ndarray, action: np.ndarray, result) -> None:
+        """Record one step of every env: the replay buffer (rewards normalised if set), episode sums, the step."""
+        if self.step >= self.cfg.warmup_steps:
+            self.agent.observe(result.sparse_reward)
+        reward = result.reward if self.normalizer is None else self.normalizer(result.reward)
+        self.buffer.add(obs, action, reward, result.sparse_reward, result.obs, result.terminated)
+        self.ep_return += result.reward
+        self.ep_success |= result.sparse_reward > 0
+        self.step += 1
+
+    def learn(self) -> None:
+        """The updates due after this step: ``utd_ratio`` per step once the warm-up is over."""
+        cfg, step = self.cfg, self.step
+        if step <= cfg.warmup_steps:
+            return
+        due = math.floor((step - cfg.warmup_steps) * cfg.utd_ratio) - math.floor((step - 1 - cfg.warmup_steps)
+                                                                                 * cfg.utd_ratio)
+        for _ in range(due):
+            batch = self.buffer.sample(cfg.batch_size_per_task, self.rng, cfg.sampling)
+            self.train_stats.add(self.agent.update(batch))
+
+    def end_episodes(self, done: np.ndarray) -> None:
+        self.episode_stats.add({"train_return": self.ep_return[done].mean(),
+                                "train_success": self.ep_success[done].mean()})
+        self.ep_return[done], self.ep_success[done] = 0.0, False
+
+    def evaluate_and_log(self) -> None:
+        """Evaluate, write a metrics row and start new running means."""
+        self.health.check(self.step, self.train_stats, self.agent, self.last_checkpoint)
+        speed = (self.step - self._clock_step) / max(time.perf_counter() - self._clock, 1e-9)
+        evaluation = evaluate_run(self.cfg, self.agent, self.eval_env)
+        self.wall_time = self.elapsed()
+        row = self._metrics_row(evaluation, speed)
+        self.log.append(row)
+        self.train_stats, self.episode_stats = RunningMeans(), RunningMeans()
+        self.last_success = row["eval_success"]
+        self.restart_clock()
+
+    def _metrics_row(self, evaluation: dict[str, np.ndarray], speed: float) -> dict:
+        task_names, step = self.env.task_names, self.step
+        row: dict = {"env_steps": step, "total_env_steps": step * len(task_names), "wall_time": self.wall_time,
+                     "steps_per_second": speed, "eval_success": float(evaluation["success"].mean()),
+                     "eval_return": float(evaluation["return"].mean())}
+        row.update({f"eval_success/{t}": float(s) for t, s in zip(task_names, evaluation["success"])})
+        if "success_sp" in evaluation:
+            row["eval_success_sp"] = float(evaluation["success_sp"].mean())
+            row.update({f"eval_success_sp/{t}": float(s) for t, s in zip(task_names, evaluation["success_sp"])})
+        episode = self.episode_stats.means()
+        row["train_return"] = episode.get("train_return", math.nan)
+        row["train_success"] = episode.get("train_success", math.nan)
+        means = self.train_stats.means()
+        row.update({k: means.get(k, math.nan) for k in self.agent.metric_names})
+        for name, values in self.agent.temperatures().items():
+            row.update({f"{name}/{t}": float(v) for t, v in zip(task_names, values)})
+        return row
+
+    def close(self) -> None:
+        self.env.close()
+        self.eval_env.close()
+
+    def __enter__(self) -> Run:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 @dataclass
