@@ -1,4 +1,4 @@
-"""Regenerate data/task_embeddings.npz: one sentence embedding per Meta-World v3 task, CARE's task metadata.
+"""Regenerate src/tsac_lite/data/task_embeddings.npz: one sentence embedding per Meta-World v3 task, CARE's task metadata.
 
 The texts are Meta-World's own task descriptions (docs/benchmark/task_descriptions.md in the Farama-Foundation
 Metaworld repository), copied into task_descriptions.csv with the v3 environment name of each. Each task is embedded
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-HERE = Path(__file__).resolve().parent
+HERE = Path(__file__).resolve().parents[1] / "src" / "tsac_lite" / "data"
 
 
 def main() -> None:

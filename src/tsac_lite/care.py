@@ -1,6 +1,6 @@
 """CARE (Sodhani et al., 2021): contextual attention over a mixture of state encoders, driven by task metadata.
 
-Each task's metadata is a sentence embedding of its Meta-World description (``data/task_embeddings.npz``, made by
+Each task's metadata is a sentence embedding of its Meta-World description (``tsac_lite/data/task_embeddings.npz``, made by
 ``data/make_task_embeddings.py``). A context encoder maps it to a task context z; k state encoders each map the state
 (without the one-hot id) to a representation; softmax attention weights, computed from z by an attention network,
 mix them. The features fed to actor and critic are [mixture, z].
@@ -25,6 +25,7 @@ left the actor's own attention untrained; here there is one encoder and no such 
 
 from __future__ import annotations
 
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +36,8 @@ from torch import nn
 from tsac_lite.config import CAREConfig
 from tsac_lite.networks import EnsembleLinear, mlp
 
-EMBEDDINGS = Path(__file__).resolve().parents[2] / "data" / "task_embeddings.npz"
+EMBEDDINGS = Path(str(resources.files("tsac_lite") / "data" / "task_embeddings.npz"))
+"""Shipped with the package (``tsac_lite/data/``), so any install finds it."""
 """The shipped task metadata: one 384-d all-MiniLM-L6-v2 embedding per Meta-World v3 task."""
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import json
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,8 @@ from tsac_lite.checkpoint import load_metrics
 
 DATA_DIR = Path(__file__).resolve().parents[2] / "data"
 """The repository's data/ (the package is installed editable, so it is found from the source tree)."""
-PAPER_RESULTS = DATA_DIR / "paper_results.csv"
+PAPER_RESULTS = Path(str(resources.files("tsac_lite") / "data" / "paper_results.csv"))
+"""Shipped with the package; ``DATA_DIR`` (the repository's ``data/``) holds the committed runs."""
 
 
 def smooth(values: np.ndarray, window: int = 5) -> np.ndarray:
@@ -79,7 +81,7 @@ def best(steps: np.ndarray, curves: np.ndarray) -> Summary:
 
 
 def paper_results(path: str | Path = PAPER_RESULTS) -> list[dict[str, str]]:
-    """The published numbers of Tables I-III, one dict per cell (see data/paper_results.csv)."""
+    """The published numbers of Tables I-III, one dict per cell (see tsac_lite/data/paper_results.csv)."""
     with Path(path).open(newline="") as f:
         return list(csv.DictReader(f))
 
