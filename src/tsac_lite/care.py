@@ -1,9 +1,9 @@
 """CARE (Sodhani et al., 2021): contextual attention over a mixture of state encoders, driven by task metadata.
 
-Each task's metadata is a sentence embedding of its Meta-World description (``tsac_lite/data/task_embeddings.npz``,
-made by ``data/make_task_embeddings.py``). A context encoder maps it to a task context z; k state encoders each map
-the state (without the one-hot id) to a representation; softmax attention weights, computed from z by an attention network,
-mix them. The features fed to actor and critic are [mixture, z].
+Each task's metadata is a sentence embedding of its Meta-World description (``tsac_lite/data/task_embeddings.npz``, made
+by ``data/make_task_embeddings.py``). A context encoder maps it to a task context z; k state encoders each map the state
+(without the one-hot id) to a representation; softmax attention weights, computed from z by an attention network, mix
+them. The features fed to actor and critic are [mixture, z].
 
 Depth and sizes follow mtrl, CARE's reference code, as its CARE runs configured it (``CAREConfig``, defaults):
 
