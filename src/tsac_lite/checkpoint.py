@@ -21,6 +21,7 @@ import json
 import math
 import os
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -245,3 +246,29 @@ def load_metrics(run_dir: str | Path) -> dict[str, np.ndarray]:
     if not rows:
         raise FileNotFoundError(f"no metrics rows in {Path(run_dir) / METRICS_FILE}")
     return {k: np.array([float(r[k]) if r[k] != "" else np.nan for r in rows]) for k in rows[0]}
+
+
+@dataclass(frozen=True)
+class StudyRun:
+    """Where one run of a study lives: ``<benchmark>/<method>/seed<k>/`` under the study folder."""
+
+    benchmark: str
+    method: str
+    seed: int
+    path: Path
+
+
+def run_path(benchmark: str, method: str, seed: int) -> Path:
+    """A run's folder within a study folder."""
+    return Path(benchmark) / method / f"seed{seed}"
+
+
+def study_runs(folder: str | Path, holding: str = CONFIG_FILE) -> list[StudyRun]:
+    """The runs of a study folder (or its export) whose folder holds the file ``holding``, sorted by path."""
+    runs = []
+    for path in sorted(Path(folder).glob(f"*/*/seed*/{holding}")):
+        run_dir = path.parent
+        seed = run_dir.name.removeprefix("seed")
+        if seed.isdigit():
+            runs.append(StudyRun(run_dir.parent.parent.name, run_dir.parent.name, int(seed), run_dir))
+    return runs

@@ -17,8 +17,10 @@ from typing import Any
 
 import torch
 
+from tsac_lite.editing import DISTANCES, EDITING_FUNCTIONS
 from tsac_lite.precision import PRECISIONS
 from tsac_lite.registry import ALGORITHMS
+from tsac_lite.replay import SAMPLING_MODES
 
 
 class ConfigError(ValueError):
@@ -80,8 +82,6 @@ class SACConfig:
         return self
 
 
-EDITING_FUNCTIONS = ("sp_dominated", "acp_dominated", "equal", "softclip")
-DISTANCES = ("hinge", "l2")
 LAMBDA_DATA = ("rollout", "batch")
 ENTROPY_TERMS = ("both", "sp", "acp", "none")
 HINGE_REFERENCES = ("a_hat", "uncorrected")
@@ -324,14 +324,14 @@ class TrainConfig:
         if batch > self.buffer_capacity:
             raise ConfigError(f"batch_size_per_task: a batch of {self.batch_size_per_task} x {n_tasks} tasks = {batch} "
                               f"is larger than the buffer (buffer_capacity = {self.buffer_capacity})")
-        _one_of("sampling", self.sampling, ["equal", "uniform"])
+        _one_of("sampling", self.sampling, list(SAMPLING_MODES))
         if self.max_episode_steps > envs.MAX_EPISODE_STEPS:
             raise ConfigError(f"max_episode_steps: {self.max_episode_steps} exceeds Meta-World's limit of "
                               f"{envs.MAX_EPISODE_STEPS}")
         _one_of("reward_version", self.reward_version, list(envs.REWARD_VERSIONS))
         _one_of("goals", self.goals, list(envs.GOALS))
         _one_of("reward_normalization", self.reward_normalization, list(envs.REWARD_NORMALIZATIONS))
-        _one_of("vector_strategy", self.vector_strategy, ["sync", "async"])
+        _one_of("vector_strategy", self.vector_strategy, list(envs.VECTOR_STRATEGIES))
         if self.checkpoint_every % self.max_episode_steps:
             raise ConfigError(f"checkpoint_every: {self.checkpoint_every} is not a multiple of max_episode_steps "
                               f"({self.max_episode_steps}); checkpoints are taken at episode boundaries")

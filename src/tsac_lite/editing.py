@@ -50,6 +50,10 @@ def hinge_distance(q_hat: torch.Tensor, q_edit: torch.Tensor) -> torch.Tensor:
     return torch.relu(q_hat.detach() - q_edit)
 
 
+DISTANCES = ("hinge", "l2")
+"""The distances d(a, a_hat) ``TSACConfig.distance`` takes: :func:`hinge_distance` (Eq. 11) and :func:`l2_distance`."""
+
+
 def l2_distance(a: torch.Tensor, a_hat: torch.Tensor) -> torch.Tensor:
     """The action-space alternative the paper argues against: d(a, a_hat) = ||a - a_hat||^2 (a_hat held constant)."""
     return (a - a_hat.detach()).pow(2).sum(-1)

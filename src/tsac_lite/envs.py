@@ -25,6 +25,8 @@ import mujoco
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
+VECTOR_STRATEGIES = ("sync", "async")
+"""gymnasium's vector envs: every task in this process, or each in a process of its own."""
 MAX_EPISODE_STEPS = 500
 """Meta-World v3's episode length; its environments refuse to step past it."""
 REWARD_VERSIONS = ("v2", "v1")
@@ -123,8 +125,8 @@ class MultiTaskEnv:
             raise ValueError(f"max_episode_steps={max_episode_steps} must lie in [1, {MAX_EPISODE_STEPS}]")
         if reward_version not in REWARD_VERSIONS:
             raise ValueError(f"reward_version={reward_version!r} is not one of {list(REWARD_VERSIONS)}")
-        if vector_strategy not in ("sync", "async"):
-            raise ValueError(f"vector_strategy={vector_strategy!r} is not one of ['sync', 'async']")
+        if vector_strategy not in VECTOR_STRATEGIES:
+            raise ValueError(f"vector_strategy={vector_strategy!r} is not one of {list(VECTOR_STRATEGIES)}")
         if goals not in GOALS:
             raise ValueError(f"goals={goals!r} is not one of {list(GOALS)}")
         if render and camera not in CAMERAS:

@@ -40,6 +40,8 @@ class Batch:
         return int(self.task.shape[0])
 
 
+SAMPLING_MODES = ("equal", "uniform")
+"""How :meth:`ReplayBuffer.sample` draws a mini-batch (``TrainConfig.sampling``)."""
 _FIELDS = ("obs", "action", "reward", "sparse_reward", "next_obs", "terminal")
 
 
@@ -95,7 +97,7 @@ class ReplayBuffer:
             flat = rng.integers(0, self.num_tasks * self.size, size=self.num_tasks * n)
             task, slot = np.divmod(flat, self.size)
         else:
-            raise ValueError(f"mode={mode!r} is not one of ['equal', 'uniform']")
+            raise ValueError(f"mode={mode!r} is not one of {list(SAMPLING_MODES)}")
         arrays = {name: torch.from_numpy(getattr(self, name)[task, slot]) for name in _FIELDS}
         return Batch(**arrays, task=torch.from_numpy(task.astype(np.int64)))
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from tsac_lite import registry
-from tsac_lite.checkpoint import load_metrics
+from tsac_lite.checkpoint import CONFIG_FILE, METRICS_FILE, load_metrics, run_path, study_runs
 
 DATA_DIR = Path(__file__).resolve().parents[2] / "data"
 """The repository's data/ (the package is installed editable, so it is found from the source tree)."""
@@ -131,10 +131,8 @@ def load_curves(folder: str | Path) -> dict[tuple[str, str], Curves]:
     """
     folder = Path(folder)
     groups: dict[tuple[str, str], list[tuple[int, dict[str, np.ndarray]]]] = {}
-    for metrics_path in sorted(folder.glob("*/*/seed*/metrics.csv")):
-        run_dir = metrics_path.parent
-        benchmark, method, seed = run_dir.parent.parent.name, run_dir.parent.name, int(run_dir.name[4:])
-        groups.setdefault((method, benchmark), []).append((seed, load_metrics(run_dir)))
+    for run in study_runs(folder, METRICS_FILE):
+        groups.setdefault((run.method, run.benchmark), []).append((run.seed, load_metrics(run.path)))
     if not groups:
         raise FileNotFoundError(f"no <benchmark>/<method>/seed<k>/metrics.csv under {folder}")
     out = {}
@@ -149,7 +147,7 @@ def load_curves(folder: str | Path) -> dict[tuple[str, str], Curves]:
         tasks = [k.removeprefix("eval_success/") for k in runs[0][1] if k.startswith("eval_success/")]
         per_task = np.array([[m[f"eval_success/{t}"][:length] for t in tasks] for _, m in runs]).transpose(0, 2, 1)
         success = np.array([m["eval_success"][:length] for _, m in runs])
-        config_path = folder / key[1] / key[0] / f"seed{runs[0][0]}" / "config.json"
+        config_path = folder / run_path(key[1], key[0], runs[0][0]) / CONFIG_FILE
         algo = json.loads(config_path.read_text()).get("algo") if config_path.exists() else None
         out[key] = Curves(key[0], key[1], [s for s, _ in runs], steps, success, tasks, per_task, algo)
     return out

@@ -30,8 +30,9 @@ from typing import Any
 from tqdm.auto import tqdm
 
 from tsac_lite import config as config_lib
-from tsac_lite.checkpoint import CONFIG_FILE, METRICS_FILE, MetricsLog, load_json, save_json
+from tsac_lite.checkpoint import CONFIG_FILE, METRICS_FILE, MetricsLog, load_json, run_path, save_json, study_runs
 from tsac_lite.config import ConfigError, TrainConfig
+from tsac_lite.editing import EDITING_FUNCTIONS
 from tsac_lite.faults import TrainingStopped, utc_now
 
 STUDY_FILE = "study.json"
@@ -98,7 +99,7 @@ class RunSpec:
 
     @property
     def path(self) -> Path:
-        return Path(self.benchmark) / self.method / f"seed{self.seed}"
+        return run_path(self.benchmark, self.method, self.seed)
 
 
 def plan(study: Study) -> list[RunSpec]:
@@ -482,8 +483,8 @@ def export(out: str | Path, dest: str | Path) -> Path:
         raise FileNotFoundError(f"{out / STUDY_FILE} does not exist: {out} is not a study folder")
     dest.mkdir(parents=True, exist_ok=True)
     shutil.copy2(out / STUDY_FILE, dest / STUDY_FILE)
-    for config_path in sorted(out.glob(f"*/*/seed*/{CONFIG_FILE}")):
-        run_dir = config_path.parent
+    for run in study_runs(out):
+        run_dir = run.path
         target = dest / run_dir.relative_to(out)
         target.mkdir(parents=True, exist_ok=True)
         for name in (CONFIG_FILE, PROVENANCE_FILE, METRICS_FILE):
@@ -533,8 +534,7 @@ STUDIES: dict[str, Study] = {
                     "as in the paper), 4 seeds, 1M steps, mtrl's benchmark setting"),
     "paper-editing": Study(
         "paper-editing",
-        {name: {"algo": "tsac-care", "tsac.editing": name} for name in ("sp_dominated", "acp_dominated", "equal",
-                                                                        "softclip")},
+        {name: {"algo": "tsac-care", "tsac.editing": name} for name in EDITING_FUNCTIONS},
         ["MT10"], [1, 2, 3, 4], 1_000_000,
         overrides={**MTRL_BENCHMARK, "eval_every": 10_000, "checkpoint_every": 9_000},
         description="Fig. 6: TSAC (on CARE) with each editing function on MT10, 4 seeds, 1M steps, mtrl's benchmark "
@@ -562,8 +562,8 @@ STUDIES: dict[str, Study] = {
 def provenance_table(folder: str | Path) -> list[dict]:
     """One row per run of a study folder (or its export): commit(s), machine, sessions and steps trained."""
     rows = []
-    for config_path in sorted(Path(folder).glob(f"*/*/seed*/{CONFIG_FILE}")):
-        run_dir = config_path.parent
+    for run in study_runs(folder):
+        run_dir = run.path
         sessions = load_json(run_dir / PROVENANCE_FILE)["sessions"] if (run_dir / PROVENANCE_FILE).exists() else []
         commits = sorted({(s["commit"] or "unknown")[:10] + ("+changes" if s.get("dirty") else "") for s in sessions})
         rows.append({"run": str(run_dir.relative_to(folder)), "steps": trained_steps(run_dir),
