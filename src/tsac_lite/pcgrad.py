@@ -70,5 +70,5 @@ class PCGradMTSAC(MTSAC):
         grads = per_task_gradients(task_losses, params, self.gradient_method)
         pieces = project_conflicting(grads).split([p.numel() for p in params])
         step_optimizer(self.optimizers[name], params, [g.view_as(p) for g, p in zip(pieces, params)],
-                       None if name == "alpha" else self.cfg.grad_clip)
+                       self.grad_clip_of(name))
         return per_sample.mean().detach()

@@ -122,6 +122,10 @@ class Agent(nn.Module):
         if any(True for _ in self.encoder.parameters()):
             soft_update(self.encoder_target, self.encoder, self.cfg.encoder_tau)
 
+    def grad_clip_of(self, optimizer: str) -> float | None:
+        """The gradient-norm clip of an optimiser's step: ``sac.grad_clip`` for networks, none for temperatures."""
+        return None if optimizer.startswith("alpha") else self.cfg.grad_clip
+
     def autocast(self):
         """The context of one loss's forward pass at the agent's precision (close it before taking gradients)."""
         return precision_lib.autocast(self.device, self.precision)
@@ -190,6 +194,11 @@ class IdentityEncoder(nn.Module):
         return obs
 
 
+def target_entropy(cfg: SACConfig, act_dim: int) -> float:
+    """The temperatures' entropy target: ``sac.target_entropy``, or -|A| (SAC's heuristic) when it is None."""
+    return float(-act_dim if cfg.target_entropy is None else cfg.target_entropy)
+
+
 def make_temperatures(num_tasks: int, init_temperature: float) -> nn.Parameter:
     """One log-temperature per task ("disentangled alphas"), all starting at ``init_temperature``."""
     return nn.Parameter(torch.full((num_tasks,), math.log(init_temperature)))
@@ -205,7 +214,7 @@ class MTSAC(Agent):
                  device: torch.device | str = "cpu", encoder: nn.Module | None = None, precision: str = "fp32"):
         super().__init__(cfg, device, obs_dim, encoder, precision)
         self.num_tasks, self.act_dim = num_tasks, act_dim
-        self.target_entropy = float(-act_dim if cfg.target_entropy is None else cfg.target_entropy)
+        self.target_entropy = target_entropy(cfg, act_dim)
         feat = self.encoder.out_dim
         self.actor = self.make_actor(feat, act_dim)
         self.critic = self.make_critic(feat, act_dim)
@@ -264,7 +273,7 @@ class MTSAC(Agent):
 
         PCGrad overrides this to combine per-task gradients instead."""
         loss = per_sample.mean()
-        apply_gradients(self.optimizers[name], loss, params, None if name == "alpha" else self.cfg.grad_clip)
+        apply_gradients(self.optimizers[name], loss, params, self.grad_clip_of(name))
         return loss.detach()
 
     def temperatures(self) -> dict[str, np.ndarray]:

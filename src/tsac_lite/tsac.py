@@ -36,6 +36,7 @@ from tsac_lite.sac import (
     critic_loss,
     make_temperatures,
     step_optimizer,
+    target_entropy,
     td_target,
     temperature_loss,
 )
@@ -81,7 +82,7 @@ class TSAC(Agent):
         super().__init__(cfg, device, obs_dim, encoder, precision)
         self.tsac, self.num_tasks, self.act_dim = tsac, num_tasks, act_dim
         self.edit = EDITING_FUNCTIONS[tsac.editing]
-        default_entropy = float(-act_dim if cfg.target_entropy is None else cfg.target_entropy)
+        default_entropy = target_entropy(cfg, act_dim)
         self.sp_target_entropy = default_entropy if tsac.sp_target_entropy is None else tsac.sp_target_entropy
         self.acp_target_entropy = default_entropy if tsac.acp_target_entropy is None else tsac.acp_target_entropy
         bounds, feat = (cfg.log_std_min, cfg.log_std_max), self.encoder.out_dim
@@ -239,7 +240,7 @@ class TSAC(Agent):
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
         """Algorithm 1's iteration on one mini-batch: critics, lambda (batch mode), SP, ACP, temperatures, targets."""
-        cfg, b, opt = self.cfg, batch.to(self.device), self.optimizers
+        b, opt = batch.to(self.device), self.optimizers
 
         with self.autocast():
             f, f_next, f_next_target = self.encode(b)
@@ -247,7 +248,7 @@ class TSAC(Agent):
             target = self.critic_targets(b, f_next, f_next_target)
             loss_q = critic_loss(q[DENSE], target[DENSE])
             loss_q_sparse = critic_loss(q[SPARSE], target[SPARSE])
-        apply_gradients(opt["critic"], loss_q + loss_q_sparse, self.critic_parameters(), cfg.grad_clip)
+        apply_gradients(opt["critic"], loss_q + loss_q_sparse, self.critic_parameters(), self.grad_clip_of("critic"))
 
         if self.tsac.lambda_data == "batch":
             lagrange_grad = self.lagrange.step(b.sparse_reward)
@@ -259,15 +260,15 @@ class TSAC(Agent):
         sp_params, acp_params = list(self.sp.parameters()), list(self.acp.parameters())
         # Each loss reaches only its own policy (see policy_losses), so one backward pass serves both.
         grads = torch.autograd.grad(losses["sp_loss"] + losses["acp_loss"], sp_params + acp_params)
-        step_optimizer(opt["sp"], sp_params, grads[:len(sp_params)], cfg.grad_clip)
-        step_optimizer(opt["acp"], acp_params, grads[len(sp_params):], cfg.grad_clip)
+        step_optimizer(opt["sp"], sp_params, grads[:len(sp_params)], self.grad_clip_of("sp"))
+        step_optimizer(opt["acp"], acp_params, grads[len(sp_params):], self.grad_clip_of("acp"))
 
         loss_alpha_sp = temperature_loss(self.log_alpha_sp[b.task], losses["log_prob_sp"], self.sp_target_entropy)
         loss_alpha_acp = temperature_loss(self.log_alpha_acp[b.task], losses["log_prob_acp"],
                                           self.acp_target_entropy)
-        apply_gradients(opt["alpha_sp"], loss_alpha_sp, [self.log_alpha_sp])
+        apply_gradients(opt["alpha_sp"], loss_alpha_sp, [self.log_alpha_sp], self.grad_clip_of("alpha_sp"))
         if not self.tsac.acp_temperature_fixed:
-            apply_gradients(opt["alpha_acp"], loss_alpha_acp, [self.log_alpha_acp])
+            apply_gradients(opt["alpha_acp"], loss_alpha_acp, [self.log_alpha_acp], self.grad_clip_of("alpha_acp"))
 
         self.update_targets()
         d = {k: v.detach() for k, v in losses.items()}
