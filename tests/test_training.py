@@ -160,3 +160,29 @@ def test_every_other_algorithm_trains_resumes_and_logs_on_mt10(tmp_path, algo):
     assert cli.main(["train", "--resume", str(out), "--steps", "30", "--no-progress"]) == 0
     rows = ckpt_lib.MetricsLog(out / "metrics.csv").rows()
     assert [int(r["env_steps"]) for r in rows] == [20, 30] and "eval_success/window-close-v3" in rows[0]
+
+
+def test_tensorboard_scalars_match_metrics_and_a_resume_does_not_repeat_them(tmp_path, tiny, monkeypatch):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    cfg = tiny(steps=100, warmup_steps=30, eval_every=25, checkpoint_every=40)
+    original = ckpt_lib.MetricsLog.append
+
+    def append_then_die(self, row):
+        original(self, row)
+        if row["env_steps"] == 75:  # rows 50 and 75 come after the checkpoint at 40: the resume rewrites them
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(ckpt_lib.MetricsLog, "append", append_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, tmp_path / "run", progress=False, tensorboard=True)
+    monkeypatch.setattr(ckpt_lib.MetricsLog, "append", original)
+    assert cli.main(["train", "--resume", str(tmp_path / "run"), "--tensorboard", "--no-progress"]) == 0
+    events = EventAccumulator(str(tmp_path / "run" / "tensorboard")).Reload()
+    assert {"eval/eval_success", "eval/eval_success/reach-v3", "train/critic_loss", "train/alpha/reach-v3"} <= set(
+        events.Tags()["scalars"])
+    rows = ckpt_lib.MetricsLog(tmp_path / "run" / "metrics.csv").rows()
+    logged = events.Scalars("train/critic_loss")
+    assert [e.step for e in logged] == [50, 75, 100]  # once each, the first row (no update yet) has no value
+    assert [e.value for e in logged] == pytest.approx([float(r["critic_loss"]) for r in rows[1:]])
+    assert training.tensorboard_tag("steps_per_second") == "train/steps_per_second"

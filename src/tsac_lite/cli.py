@@ -88,6 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
     where.add_argument("--out", type=Path, help="new run directory")
     where.add_argument("--resume", type=Path, help="run directory to continue from its last checkpoint")
     train.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    train.add_argument("--tensorboard", action="store_true", help="also write the metrics as TensorBoard scalars to "
+                       "OUT/tensorboard (needs the tensorboard package)")
     _add_config_flags(train, TrainConfig)
 
     video = sub.add_parser("video", help="film a run's policy on every task of its benchmark")
@@ -147,7 +149,7 @@ def _train(args: argparse.Namespace) -> int:
     from tsac_lite.checkpoint import CONFIG_FILE, load_json
     from tsac_lite.training import train
 
-    skip = {"out", "resume", "no_progress", "command"}
+    skip = {"out", "resume", "no_progress", "command", "tensorboard"}
     overrides = {k: v for k, v in vars(args).items() if k not in skip and v is not None}
     if args.resume is not None:
         saved_path = args.resume / CONFIG_FILE
@@ -155,10 +157,10 @@ def _train(args: argparse.Namespace) -> int:
             raise FileNotFoundError(f"cannot resume: {saved_path} does not exist")
         base = config_lib.from_dict(TrainConfig, load_json(saved_path))
         cfg = _apply_overrides(base, overrides) if overrides else None
-        out = train(cfg, args.resume, resume=True, progress=not args.no_progress)
+        out = train(cfg, args.resume, resume=True, progress=not args.no_progress, tensorboard=args.tensorboard)
     else:
         cfg = _apply_overrides(TrainConfig(), overrides)
-        out = train(cfg, args.out, progress=not args.no_progress)
+        out = train(cfg, args.out, progress=not args.no_progress, tensorboard=args.tensorboard)
     print(f"run written to {out}")
     return 0
 

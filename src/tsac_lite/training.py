@@ -180,7 +180,7 @@ def _prepare_run_dir(cfg: TrainConfig | None, out: Path, resume: bool) -> tuple[
 
 
 def train(cfg: TrainConfig | None, out: str | Path, *, resume: bool = False, progress: bool = True,
-          stop_file: str | Path | None = None) -> Path:
+          stop_file: str | Path | None = None, tensorboard: bool = False) -> Path:
     """Train ``cfg.algo`` on ``cfg.benchmark`` into run directory ``out``; return ``out``.
 
     ``resume=True`` continues the run in ``out`` from its last checkpoint (``cfg`` may be None, or must equal the
@@ -189,8 +189,11 @@ def train(cfg: TrainConfig | None, out: str | Path, *, resume: bool = False, pro
 
     SIGINT, SIGTERM or the existence of ``stop_file`` stop the run at the next episode boundary, after a checkpoint,
     with :class:`TrainingStopped`. A loss, Q or parameter that is not finite stops it with :class:`TrainingDiverged`.
+    ``tensorboard=True`` also writes every metrics row as TensorBoard scalars to ``out/tensorboard``.
     """
     out = Path(out)
+    if tensorboard:
+        _tensorboard_writer_class()  # a missing package fails here, before anything is written
     cfg, ckpt = _prepare_run_dir(cfg, out, resume)
     if cfg.torch_threads:
         torch.set_num_threads(cfg.torch_threads)
@@ -201,9 +204,29 @@ def train(cfg: TrainConfig | None, out: str | Path, *, resume: bool = False, pro
                 tqdm.write(f"{run.log.path}: dropped its last row, which was cut short", file=sys.stderr)
         elif resume:
             run.log.truncate(0)
+        if tensorboard:
+            run.writer = _tensorboard_writer_class()(str(out / TENSORBOARD_DIR), purge_step=run.step + 1)
         with StopRequest(stop_file) as stop:
             _loop(run, stop, progress)
     return out
+
+
+TENSORBOARD_DIR = "tensorboard"
+
+
+def tensorboard_tag(column: str) -> str:
+    """A metrics.csv column's TensorBoard tag: evaluation columns under ``eval/``, the rest under ``train/``, with
+    the column's own name ('eval_success/reach-v3' -> 'eval/eval_success/reach-v3')."""
+    return f"{'eval' if column.startswith('eval_') else 'train'}/{column}"
+
+
+def _tensorboard_writer_class():
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        raise ImportError("tensorboard=True (--tensorboard) needs the tensorboard package: pip install tensorboard, "
+                          "or pip install 'tsac_lite[tensorboard]'") from None
+    return SummaryWriter
 
 
 def _loop(run: Run, stop: StopRequest, progress: bool) -> None:
@@ -271,6 +294,8 @@ class Run:
         self.normalizer = (RunningRewardNormalizer(self.env.num_tasks) if cfg.reward_normalization == "running_std"
                            else None)
         self.log = MetricsLog(self.out / METRICS_FILE)
+        self.writer = None
+        """A TensorBoard SummaryWriter that gets every metrics row too, if asked for."""
         self.last_success = math.nan
         """The last evaluation's success, for the progress bar."""
         self.train_stats, self.episode_stats = RunningMeans(), RunningMeans()
@@ -369,6 +394,11 @@ class Run:
         self.wall_time = self.elapsed()
         row = self._metrics_row(evaluation, speed)
         self.log.append(row)
+        if self.writer is not None:
+            for key, value in row.items():
+                if key != "env_steps" and isinstance(value, float) and math.isfinite(value):
+                    self.writer.add_scalar(tensorboard_tag(key), value, global_step=self.step)
+            self.writer.flush()
         self.train_stats, self.episode_stats = RunningMeans(), RunningMeans()
         self.last_success = row["eval_success"]
         self.restart_clock()
@@ -394,6 +424,8 @@ class Run:
     def close(self) -> None:
         self.env.close()
         self.eval_env.close()
+        if getattr(self, "writer", None) is not None:
+            self.writer.close()
 
     def __enter__(self) -> Run:
         return self
