@@ -205,3 +205,18 @@ def test_one_worker_reports_failures_after_finishing_the_others(tmp_path, capsys
     assert "1 of 2 runs failed" in capsys.readouterr().err
     assert cli.main(["study", str(spec), "--out", str(out), "--export", str(tmp_path / "exported")]) == 0
     assert (tmp_path / "exported" / "reach-v3/tsac/seed1/metrics.csv").exists()
+
+
+def test_start_over_if_changed_keeps_a_grown_study_and_deletes_another(tmp_path):
+    out = tmp_path / "study"
+    base = tiny_study(methods=["mtsac"], steps=40)
+    assert not study_lib.start_over_if_changed(base, out)
+    study_lib.run_local(base, out, workers=1, progress=False)
+    assert not study_lib.start_over_if_changed(tiny_study(methods=["mtsac"], steps=60, seeds=[1, 2]), out)
+    assert out.exists()
+    with pytest.raises(ConfigError, match="warmup_steps"):  # an invalid study deletes nothing
+        study_lib.start_over_if_changed(tiny_study(methods=["mtsac"], steps=20), out)
+    assert out.exists()
+    assert study_lib.start_over_if_changed(tiny_study(methods=["mtsac"], steps=40,
+                                                      overrides={**TINY, "sac.tau": 0.5}), out)
+    assert not out.exists()

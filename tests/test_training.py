@@ -186,3 +186,25 @@ def test_tensorboard_scalars_match_metrics_and_a_resume_does_not_repeat_them(tmp
     assert [e.step for e in logged] == [50, 75, 100]  # once each, the first row (no update yet) has no value
     assert [e.value for e in logged] == pytest.approx([float(r["critic_loss"]) for r in rows[1:]])
     assert training.tensorboard_tag("steps_per_second") == "train/steps_per_second"
+
+
+def test_train_or_resume_goes_on_with_the_same_run_and_starts_anew_when_fresh(tmp_path, tiny):
+    from tsac_lite.config import checkpoint_interval
+
+    assert checkpoint_interval(1_000, 150) == 900 and checkpoint_interval(100, 150) == 150
+    run = tmp_path / "run"
+    training.train_or_resume(tiny(steps=40, warmup_steps=20, eval_every=20, checkpoint_every=20), run, progress=False)
+    # The same settings, a longer horizon: a resume that keeps the first rows.
+    training.train_or_resume(tiny(steps=60, warmup_steps=20, eval_every=20, checkpoint_every=20), run, progress=False)
+    rows = ckpt_lib.MetricsLog(run / "metrics.csv").rows()
+    assert [int(r["env_steps"]) for r in rows] == [20, 40, 60]
+    changed = tiny(steps=40, warmup_steps=20, eval_every=20, checkpoint_every=20, seed=2)
+    with pytest.raises(ConfigError, match="seed: 1 -> 2.*fresh=True"):
+        training.train_or_resume(changed, run, fresh=False, progress=False)
+    assert json.loads((run / "config.json").read_text())["seed"] == 1  # nothing lost
+    with pytest.raises(ConfigError, match="warmup_steps"):
+        training.train_or_resume(tiny(steps=20, warmup_steps=20), run, progress=False)
+    assert json.loads((run / "config.json").read_text())["seed"] == 1
+    training.train_or_resume(changed, run, progress=False)
+    assert json.loads((run / "config.json").read_text())["seed"] == 2
+    assert [int(r["env_steps"]) for r in ckpt_lib.MetricsLog(run / "metrics.csv").rows()] == [20, 40]

@@ -434,6 +434,12 @@ def field_docs(cls: type) -> dict[str, str]:
     return docs
 
 
+def checkpoint_interval(eval_every: int, max_episode_steps: int) -> int:
+    """A ``checkpoint_every`` to go with ``eval_every``: the largest multiple of the episode length not above it (at
+    least one episode). Checkpoints are written at episode boundaries only, where a resume is exact."""
+    return max_episode_steps * max(1, eval_every // max_episode_steps)
+
+
 def resume_differences(saved: Any, cfg: Any) -> list[str]:
     """What stops ``cfg`` from continuing a run made with ``saved``: every difference but ``steps``."""
     return [d for d in differences(saved, cfg) if not d.startswith("steps:")]

@@ -221,23 +221,46 @@ def _summary(spec: RunSpec, run_dir: Path, what: str) -> dict:
 def _write_study(study: Study, out: Path) -> None:
     """Record the study in OUT/study.json. A folder's study may grow (a longer horizon, more seeds, methods or
     benchmarks, a new description); any other change is refused, so every run in the folder stays one of its runs."""
-    path = out / STUDY_FILE
-    new = study.to_dict()
-    if path.exists():
-        saved = load_json(path)
-        changed = sorted(k for k in ("name", "overrides") if saved.get(k) != new[k])
-        changed += [f"methods[{m!r}]" for m, o in saved.get("methods", {}).items() if new["methods"].get(m) != o]
-        changed += [f"{k} (dropped {sorted(set(map(str, saved.get(k, []))) - set(map(str, new[k])))})"
-                    for k in ("benchmarks", "seeds") if not set(map(str, saved.get(k, []))) <= set(map(str, new[k]))]
-        if not {tuple(p) for p in new["exclude"]} <= {tuple(p) for p in saved.get("exclude", [])}:
-            changed.append("exclude")
-        if new["steps"] < saved.get("steps", 0):
-            changed.append(f"steps ({saved['steps']:,} -> {new['steps']:,}: steps may only grow)")
-        if changed:
-            raise ConfigError(f"{out} holds study {saved.get('name')!r}, which differs in {changed}; "
-                              "use another --out")
+    changed = _study_changes(study, out)
+    if changed:
+        raise ConfigError(f"{out} holds study {load_json(out / STUDY_FILE).get('name')!r}, which differs in {changed}; "
+                          "use another --out")
     out.mkdir(parents=True, exist_ok=True)
-    save_json(path, new)
+    save_json(out / STUDY_FILE, study.to_dict())
+
+
+def _study_changes(study: Study, out: Path) -> list[str]:
+    """How ``study`` differs from the one recorded in ``out`` beyond growing; empty if it only grew or none is."""
+    path = out / STUDY_FILE
+    if not path.exists():
+        return []
+    new, saved = study.to_dict(), load_json(path)
+    changed = sorted(k for k in ("name", "overrides") if saved.get(k) != new[k])
+    changed += [f"methods[{m!r}]" for m, o in saved.get("methods", {}).items() if new["methods"].get(m) != o]
+    changed += [f"{k} (dropped {sorted(set(map(str, saved.get(k, []))) - set(map(str, new[k])))})"
+                for k in ("benchmarks", "seeds") if not set(map(str, saved.get(k, []))) <= set(map(str, new[k]))]
+    if not {tuple(p) for p in new["exclude"]} <= {tuple(p) for p in saved.get("exclude", [])}:
+        changed.append("exclude")
+    if new["steps"] < saved.get("steps", 0):
+        changed.append(f"steps ({saved['steps']:,} -> {new['steps']:,}: steps may only grow)")
+    return changed
+
+
+def start_over_if_changed(study: Study, out: str | Path) -> bool:
+    """Delete the study folder ``out`` if it holds another study, or a run with another config, than ``study`` (a
+    notebook re-run with changed parameters); return whether it did. A folder whose study only grew is kept."""
+    out = Path(out)
+    plan(study)  # a study that is invalid in itself is an error, never a reason to delete anything
+    if not out.exists():
+        return False
+    try:
+        if not _study_changes(study, out):
+            status(study, out)  # a run folder holding another config raises ConfigError
+            return False
+    except ConfigError:
+        pass
+    shutil.rmtree(out)
+    return True
 
 
 def status(study: Study, out: str | Path) -> list[tuple[RunSpec, str, int]]:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import random
+import shutil
 import sys
 import time
 from dataclasses import dataclass
@@ -209,6 +210,28 @@ def train(cfg: TrainConfig | None, out: str | Path, *, resume: bool = False, pro
         with StopRequest(stop_file) as stop:
             _loop(run, stop, progress)
     return out
+
+
+def train_or_resume(cfg: TrainConfig, out: str | Path, *, fresh: bool = True, **kwargs) -> Path:
+    """Train ``cfg`` into ``out``, going on from what ``out`` already holds where that is the same run.
+
+    A folder with the same config (a longer ``steps`` allowed) is resumed; one with another config is deleted and
+    trained anew when ``fresh`` (what a notebook re-run with changed parameters wants), and a ConfigError naming the
+    differences otherwise. ``kwargs`` go to :func:`train`.
+    """
+    out = Path(out)
+    cfg.validate()  # an invalid config is an error, never a reason to delete a run
+    if not (out / CONFIG_FILE).exists():
+        return train(cfg, out, **kwargs)
+    saved = config_lib.from_dict(TrainConfig, load_json(out / CONFIG_FILE))
+    diff = config_lib.resume_differences(saved, cfg)
+    if not diff and cfg.steps >= saved.steps:
+        return train(cfg, out, resume=True, **kwargs)
+    if not fresh:
+        raise ConfigError(f"{out} holds a run with another config ({'; '.join(diff) or 'a shorter horizon'}); pass "
+                          "fresh=True to train it anew, or choose another folder")
+    shutil.rmtree(out)
+    return train(cfg, out, **kwargs)
 
 
 TENSORBOARD_DIR = "tensorboard"
