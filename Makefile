@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 export MUJOCO_GL ?= egl
 
-.PHONY: setup system-deps test demo lint benchmarks clean
+.PHONY: setup system-deps test demo lab lint benchmarks clean
 
 # Debian packages for offscreen rendering with EGL (Mesa); installed only where they are missing and apt-get exists.
 system-deps:
@@ -31,6 +31,9 @@ setup: system-deps $(STAMP)
 
 test: setup
 	$(BIN)/python -m pytest -q
+
+lab: setup  # JupyterLab on the notebooks, in the project's environment
+	MUJOCO_GL=$${MUJOCO_GL:-egl} $(BIN)/jupyter lab notebooks/
 
 DEMO_NOTEBOOK ?= 03_tsac_mt10
 demo: setup

@@ -25,6 +25,8 @@ import mujoco
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
+STATE_DIM = 39
+"""Meta-World v3's observation per task, before this package appends the one-hot task id."""
 VECTOR_STRATEGIES = ("sync", "async")
 """gymnasium's vector envs: every task in this process, or each in a process of its own."""
 MAX_EPISODE_STEPS = 500
@@ -61,7 +63,7 @@ def task_names(benchmark: str) -> list[str]:
 class ScriptedPolicy:
     """Meta-World's hand-written expert for each task, behind the ``act(obs, deterministic)`` of an agent.
 
-    It reads the 39 state dims of each row and ignores the one-hot id; useful to see what success looks like.
+    It reads the STATE_DIM (39) state dims of each row and ignores the one-hot id; useful to see what success looks like.
     """
 
     def __init__(self, benchmark: str):
@@ -72,7 +74,7 @@ class ScriptedPolicy:
     def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*Constant\\(s\\) may be too high.*")
-            actions = [p.get_action(o[:39]) for p, o in zip(self.policies, obs)]
+            actions = [p.get_action(o[:STATE_DIM]) for p, o in zip(self.policies, obs)]
         return np.clip(np.stack(actions), -1.0, 1.0).astype(np.float32)
 
 
