@@ -167,3 +167,25 @@ def test_aggregates_compare_groups_at_their_common_step_and_cells_need_an_exact_
     cell = [r for r in results.beside_paper(results.load_curves(tmp_path / "off"), "I", window=1)
             if (r["method"], r["benchmark"]) == ("TSAC", "MT10")][0]
     assert np.isnan(cell["ours_mean"]) and cell["ours_seeds"] == 0
+
+
+def test_variant_table_by_hand(tmp_path):
+    def run(method, seed, success, extra=None):
+        log = MetricsLog(tmp_path / "reach-v3" / method / f"seed{seed}" / "metrics.csv")
+        log.path.parent.mkdir(parents=True)
+        for i, s in enumerate(success):
+            log.append({"env_steps": 10 * (i + 1), "eval_success": s, **(extra or {})})
+
+    run("tsac", 1, [0.2, 0.9, 0.4], {"delta_det_abs": 0.3})
+    run("tsac", 2, [0.0, 0.7, 0.6], {"delta_det_abs": 0.1})
+    run("tsac", 3, [0.5])  # still training: left out and counted
+    run("mtsac", 1, [0.8, 1.0, 1.0])
+    rows = {r["method"]: r for r in results.variant_table(tmp_path, steps=30, diagnostics=("delta_det_abs",))}
+    t = rows["tsac"]
+    assert (t["seeds"], t["short_runs"]) == (2, 1)
+    assert t["best_mean"] == pytest.approx(0.8) and t["best_stderr"] == pytest.approx(0.1)  # bests 0.9, 0.7
+    assert t["final_mean"] == pytest.approx(0.5) and t["final_stderr"] == pytest.approx(0.1)  # finals 0.4, 0.6
+    assert t["first_0.8"] == 20 and t["delta_det_abs"] == pytest.approx(0.2)  # seed means 0.1, 0.8, 0.5
+    m = rows["mtsac"]
+    assert m["first_0.8"] == 10 and m["best_stderr"] == 0.0 and np.isnan(m["delta_det_abs"])
+    assert "0.800 ± 0.100" in results.format_table(list(rows.values()), {"method": "method", "best_mean": "best"})

@@ -210,6 +210,50 @@ def beside_paper(curves: dict[tuple[str, str], Curves], table_id: str, window: i
     return rows
 
 
+DIAGNOSTICS = ("eval_success_sp", "delta_det_abs", "clip_saturation", "hinge_active", "acp_entropy", "alpha_acp",
+               "lambda")
+"""TSAC's diagnostics that :func:`variant_table` reports at the last evaluation (docs/metrics.md)."""
+
+
+def variant_table(folder: str | Path, steps: int, diagnostics: tuple[str, ...] = DIAGNOSTICS) -> list[dict]:
+    """One row per (method, benchmark) of a study folder: over the runs that reached ``steps``, the mean and standard
+    error over seeds of each run's best evaluation success and of its success at the last evaluation (unsmoothed),
+    the first evaluated step at which the seed mean reached 0.8 (NaN if never), and each diagnostic's seed mean at the
+    last evaluation (NaN where a method does not log it). Runs short of ``steps`` are left out and counted."""
+    groups: dict[tuple[str, str], list[dict[str, np.ndarray]]] = {}
+    short: dict[tuple[str, str], int] = {}
+    for run in study_runs(folder, METRICS_FILE):
+        m = load_metrics(run.path)
+        key = (run.method, run.benchmark)
+        if m["env_steps"][-1] >= steps:
+            groups.setdefault(key, []).append(m)
+        else:
+            short[key] = short.get(key, 0) + 1
+    rows = []
+    for (method, benchmark) in sorted(set(groups) | set(short)):
+        runs = groups.get((method, benchmark), [])
+        row: dict = {"method": method, "benchmark": benchmark, "seeds": len(runs),
+                     "short_runs": short.get((method, benchmark), 0)}
+        cut = [m["env_steps"] <= steps for m in runs]
+        best_values = np.array([m["eval_success"][c].max() for m, c in zip(runs, cut)])[:, None]  # (seeds, 1)
+        final_values = np.array([m["eval_success"][c][-1] for m, c in zip(runs, cut)])[:, None]
+        for name, values in (("best", best_values), ("final", final_values)):
+            mean, stderr = mean_and_stderr(values) if runs else (np.array([np.nan]), np.array([np.nan]))
+            row[f"{name}_mean"], row[f"{name}_stderr"] = float(mean[0]), float(stderr[0])
+        first = np.nan
+        if runs:
+            n = min(int(c.sum()) for c in cut)
+            curve = np.mean([m["eval_success"][:n] for m in runs], axis=0)
+            reached = np.flatnonzero(curve >= 0.8 - 1e-9)  # success rates are multiples of 1/episodes
+            first = float(runs[0]["env_steps"][reached[0]]) if reached.size else np.nan
+        row["first_0.8"] = first
+        for name in diagnostics:
+            values = [m[name][c][-1] for m, c in zip(runs, cut) if name in m]
+            row[name] = float(np.mean(values)) if values else np.nan
+        rows.append(row)
+    return rows
+
+
 def format_table(rows: list[dict], columns: dict[str, str]) -> str:
     """A plain-text table of ``rows`` with ``columns`` ({key: header}); ``x_mean`` with ``x_stderr`` prints as
     'mean ± se' under the header given for ``x_mean``, and NaN (not run, or not reached) as '—'."""
