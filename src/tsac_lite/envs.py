@@ -63,7 +63,7 @@ def task_names(benchmark: str) -> list[str]:
 class ScriptedPolicy:
     """Meta-World's hand-written expert for each task, behind the ``act(obs, deterministic)`` of an agent.
 
-    It reads the STATE_DIM (39) state dims of each row and ignores the one-hot id; useful to see what success looks like.
+    It reads the first STATE_DIM (39) numbers of each row and ignores the one-hot id; it shows what success looks like.
     """
 
     def __init__(self, benchmark: str):
