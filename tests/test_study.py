@@ -201,6 +201,7 @@ def test_one_worker_reports_failures_after_finishing_the_others(tmp_path, capsys
     assert study_lib.trained_steps(out / "reach-v3/tsac/seed1") == 40
     spec = tmp_path / "s.json"
     spec.write_text(json.dumps(study.to_dict()))
+    assert "run failed (the study goes on with the others): reach-v3/mtsac/seed1" in capsys.readouterr().err  # at once
     assert cli.main(["study", str(spec), "--out", str(out), "--workers", "1", "--no-progress"]) == 1
     assert "1 of 2 runs failed" in capsys.readouterr().err
     assert cli.main(["study", str(spec), "--out", str(out), "--export", str(tmp_path / "exported")]) == 0
