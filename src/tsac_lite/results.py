@@ -245,7 +245,7 @@ def variant_table(folder: str | Path, steps: int, diagnostics: tuple[str, ...] =
             n = min(int(c.sum()) for c in cut)
             curve = np.mean([m["eval_success"][:n] for m in runs], axis=0)
             reached = np.flatnonzero(curve >= 0.8 - 1e-9)  # success rates are multiples of 1/episodes
-            first = float(runs[0]["env_steps"][reached[0]]) if reached.size else np.nan
+            first = int(runs[0]["env_steps"][reached[0]]) if reached.size else np.nan
         row["first_0.8"] = first
         for name in diagnostics:
             values = [m[name][c][-1] for m, c in zip(runs, cut) if name in m]
