@@ -61,22 +61,24 @@ def _metavar(hint: Any) -> str:
 
 
 def _apply_overrides(cfg: Any, values: dict[str, str]) -> Any:
-    """A copy of ``cfg`` with dotted-path overrides given as text; a bad value raises ConfigError naming it."""
-    changes: dict[str, Any] = {}
-    nested: dict[str, dict[str, str]] = {}
-    hints = typing.get_type_hints(type(cfg))
+    """A copy of ``cfg`` with dotted-path flags given as text: each read as its field's type, then applied by
+    :func:`tsac_lite.config.with_overrides`, the mechanism studies use. A bad value raises ConfigError naming it."""
+    typed: dict[str, Any] = {}
     for path, text in values.items():
-        head, _, rest = path.partition(".")
-        if rest:
-            nested.setdefault(head, {})[rest] = text
-            continue
+        hint = _field_hint(type(cfg), path)
         try:
-            changes[head] = _parse_value(hints[head], text)
+            typed[path] = _parse_value(hint, text)
         except ValueError as err:
-            raise ConfigError(f"{head}: cannot read {text!r} as {_metavar(hints[head]).lower()} ({err})") from None
-    for head, sub in nested.items():
-        changes[head] = _apply_overrides(getattr(cfg, head), sub)
-    return dataclasses.replace(cfg, **changes)
+            raise ConfigError(f"{path}: cannot read {text!r} as {_metavar(hint).lower()} ({err})") from None
+    return config_lib.with_overrides(cfg, typed)
+
+
+def _field_hint(cls: type, path: str) -> Any:
+    """The type of the field at a dotted path ('sac.tau') of a config dataclass."""
+    *sections, name = path.split(".")
+    for section in sections:
+        cls = typing.get_type_hints(cls)[section]
+    return typing.get_type_hints(cls)[name]
 
 
 def build_parser() -> argparse.ArgumentParser:
