@@ -128,7 +128,7 @@ def test_cli_trains_and_resumes(tmp_path, capsys):
 
 @pytest.mark.parametrize("args, message", [
     (["--steps", "-3"], "steps: -3 must be positive"),
-    (["--steps", "ten"], "steps: cannot read 'ten' as int"),
+    (["--steps", "ten"], "Error parsing --steps: invalid literal for int() with base 10: 'ten'"),
     (["--benchmark", "reach"], "unknown benchmark 'reach'"),
     (["--device", "tpu"], "device: 'tpu'"),
     (["--batch-size-per-task", "5000", "--buffer-capacity", "100"], "larger than the buffer"),
@@ -208,3 +208,15 @@ def test_train_or_resume_goes_on_with_the_same_run_and_starts_anew_when_fresh(tm
     training.train_or_resume(changed, run, progress=False)
     assert json.loads((run / "config.json").read_text())["seed"] == 2
     assert [int(r["env_steps"]) for r in ckpt_lib.MetricsLog(run / "metrics.csv").rows()] == [20, 40]
+
+
+def test_cli_flags_come_from_the_config_with_its_docstrings_as_help(capsys):
+    assert cli.main(["train", "--help"]) == 0
+    text = capsys.readouterr().out
+    assert "--sac.hidden-sizes" in text and "--tsac.budget" in text and "--care.num-encoders" in text
+    assert "Training length in steps per task" in text  # TrainConfig.steps' docstring
+    for spelling in (["16,16"], ["16", "16"]):
+        parsed = cli.parse(["train", "--out", "x", "--sac.hidden-sizes", *spelling, "--tsac.acp-temperature-fixed"])
+        assert parsed.config.sac.hidden_sizes == (16, 16) and parsed.config.tsac.acp_temperature_fixed
+    assert cli.main(["train", "--steps", "10"]) == 2
+    assert "exactly one of --out" in capsys.readouterr().err

@@ -1,18 +1,21 @@
-"""Command line: ``python -m tsac_lite train ...`` runs the same loop as the notebooks; ``video`` films a checkpoint.
+"""Command line: ``python -m tsac_lite train ...`` runs the same loop as the notebooks; ``study`` runs a study;
+``video`` films a checkpoint.
 
-Every field of :class:`~tsac_lite.config.TrainConfig` is a flag (``--steps``, ``--batch-size-per-task``) and every
-SAC field a dotted one (``--sac.tau``); the help text of each is the field's docstring.
+The flags are made by tyro from the dataclasses below and from :class:`~tsac_lite.config.TrainConfig`: every config
+field is a flag (``--steps``, ``--batch-size-per-task``), every section's field a dotted one (``--sac.tau``,
+``--sac.hidden-sizes 256 256``), and each field's docstring is its help.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
-import types
 import typing
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated
+
+import tyro
 
 from tsac_lite import config as config_lib
 from tsac_lite.checkpoint import RunFileError
@@ -21,121 +24,125 @@ from tsac_lite.faults import TrainingDiverged, TrainingStopped
 from tsac_lite.study import StudyError, StudyStopped
 
 
-def _parse_value(hint: Any, text: str) -> Any:
-    """Convert a flag's text to the field's type (int, float, str, bool, optional, tuple of ints)."""
-    origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if origin in (typing.Union, types.UnionType):
-        if text.lower() == "none" and type(None) in args:
-            return None
-        (hint,) = [a for a in args if a is not type(None)]
-        return _parse_value(hint, text)
-    if origin is tuple:
-        return tuple(int(x) for x in text.replace(",", " ").split())
-    if hint is bool:
-        if text.lower() in ("1", "true", "yes"):
-            return True
-        if text.lower() in ("0", "false", "no"):
-            return False
-        raise ValueError(f"{text!r} is not a boolean (true/false)")
-    return hint(text)
+@dataclass
+class Train:
+    """Train an agent into a new run directory (--out), or continue one from its last checkpoint (--resume)."""
+
+    config: Annotated[TrainConfig, tyro.conf.arg(name="")] = field(default_factory=TrainConfig)
+    out: Path | None = None
+    """New run directory."""
+    resume: Path | None = None
+    """Run directory to continue from its last checkpoint; the flags given change its saved config (only --steps may,
+    or after a divergence the optimisation settings)."""
+    progress: bool = True
+    """Show a progress bar."""
+    tensorboard: bool = False
+    """Also write the metrics as TensorBoard scalars to OUT/tensorboard (needs the tensorboard package)."""
 
 
-def _add_config_flags(parser: argparse.ArgumentParser, cls: type, prefix: str = "") -> None:
-    docs, hints = config_lib.field_docs(cls), typing.get_type_hints(cls)
+@dataclass
+class Study:
+    """Run every run of a study (methods x benchmarks x seeds), skipping complete ones and resuming partial ones."""
+
+    study: tyro.conf.Positional[str | None] = None
+    """A built-in study name or a study JSON file (none: --list lists the built-in studies)."""
+    out: Path | None = None
+    """Study folder (default: runs/study/<name>)."""
+    steps: int | None = None
+    """Override the study's steps per task (may only grow for runs already trained)."""
+    workers: int | None = None
+    """Runs at a time on this machine (default: one per core)."""
+    device: str | None = None
+    """Torch device of every run (cpu, cuda); part of each run's config, so a study resumes on the device it started
+    on."""
+    ray: bool = False
+    """Run on Ray instead: one Ray task per run."""
+    ray_address: str | None = None
+    """Ray cluster address ('auto', 'ray://host:10001'); default: a local Ray instance."""
+    cpus_per_run: float = 1.0
+    """Ray resources per run."""
+    gpus_per_run: float = 0.0
+    """Ray resources per run."""
+    list: bool = False
+    """List the built-in studies, or the runs of STUDY and their states, and exit."""
+    export: Path | None = None
+    """Copy the study's small files (study.json; each run's config, provenance, metrics) to this folder and exit."""
+    progress: bool = True
+    """Show a progress bar."""
+
+
+@dataclass
+class Video:
+    """Film a run's policy on every task of its benchmark."""
+
+    run: tyro.conf.Positional[Path]
+    """Run directory holding checkpoint.pt."""
+    out: Path | None = None
+    """The mp4's path (default: RUN/rollout.mp4)."""
+    camera: str = "corner"
+    """Meta-World camera name."""
+    size: int = 240
+    """Frame width and height of each task in pixels."""
+    steps: int | None = None
+    """Frames per task (default: one episode)."""
+
+
+COMMANDS = {"train": Train, "study": Study, "video": Video}
+
+
+def _tuple_flags(cls: type = TrainConfig, prefix: str = "--") -> set[str]:
+    """The flags of the config's tuple fields (``--sac.hidden-sizes``)."""
+    flags, hints = set(), typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         hint = hints[f.name]
         if dataclasses.is_dataclass(hint):
-            _add_config_flags(parser, hint, prefix + f.name + ".")
-            continue
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
-        flag = "--" + prefix + f.name.replace("_", "-")
-        parser.add_argument(flag, dest=prefix + f.name, default=None, metavar=_metavar(hint),
-                            help=f"{docs.get(f.name, '')} (default: {default})")
+            flags |= _tuple_flags(hint, f"{prefix}{f.name}.")
+        elif typing.get_origin(hint) is tuple:
+            flags.add(prefix + f.name.replace("_", "-"))
+    return flags
 
 
-def _metavar(hint: Any) -> str:
-    if typing.get_origin(hint) is tuple:
-        return "INTS"
-    name = getattr(hint, "__name__", None)
-    return (name or "VALUE").upper()
+def _split_commas(argv: list[str]) -> list[str]:
+    """``--sac.hidden-sizes 256,256`` as ``--sac.hidden-sizes 256 256``: both spellings of a tuple are accepted."""
+    tuple_flags, out = _tuple_flags(), []
+    for i, token in enumerate(argv):
+        if i > 0 and argv[i - 1] in tuple_flags and "," in token:
+            out += [part for part in token.split(",") if part]
+        elif "=" in token and token.split("=", 1)[0] in tuple_flags:
+            flag, value = token.split("=", 1)
+            out += [flag, *[part for part in value.split(",") if part]]
+        else:
+            out.append(token)
+    return out
 
 
-def _apply_overrides(cfg: Any, values: dict[str, str]) -> Any:
-    """A copy of ``cfg`` with dotted-path flags given as text: each read as its field's type, then applied by
-    :func:`tsac_lite.config.with_overrides`, the mechanism studies use. A bad value raises ConfigError naming it."""
-    typed: dict[str, Any] = {}
-    for path, text in values.items():
-        hint = _field_hint(type(cfg), path)
-        try:
-            typed[path] = _parse_value(hint, text)
-        except ValueError as err:
-            raise ConfigError(f"{path}: cannot read {text!r} as {_metavar(hint).lower()} ({err})") from None
-    return config_lib.with_overrides(cfg, typed)
+def parse(argv: list[str]) -> Train | Study | Video:
+    """The command that ``argv`` names, with its flags. ``train --resume RUN`` reads its defaults from the run's saved
+    config, so that the flags given change that config and nothing else."""
+    argv = _split_commas(argv)
+    command = tyro.extras.subcommand_cli_from_dict(COMMANDS, args=argv, prog="python -m tsac_lite")
+    if isinstance(command, Train) and command.resume is not None:
+        from tsac_lite.checkpoint import CONFIG_FILE, load_json
 
-
-def _field_hint(cls: type, path: str) -> Any:
-    """The type of the field at a dotted path ('sac.tau') of a config dataclass."""
-    *sections, name = path.split(".")
-    for section in sections:
-        cls = typing.get_type_hints(cls)[section]
-    return typing.get_type_hints(cls)[name]
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m tsac_lite", description=__doc__.split("\n")[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-    train = sub.add_parser("train", help="train an agent into a run directory (or resume one)",
-                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    where = train.add_mutually_exclusive_group(required=True)
-    where.add_argument("--out", type=Path, help="new run directory")
-    where.add_argument("--resume", type=Path, help="run directory to continue from its last checkpoint")
-    train.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    train.add_argument("--tensorboard", action="store_true", help="also write the metrics as TensorBoard scalars to "
-                       "OUT/tensorboard (needs the tensorboard package)")
-    _add_config_flags(train, TrainConfig)
-
-    video = sub.add_parser("video", help="film a run's policy on every task of its benchmark")
-    video.add_argument("run", type=Path, help="run directory holding checkpoint.pt")
-    video.add_argument("--out", type=Path, default=None, help="mp4 path (default: RUN/rollout.mp4)")
-    video.add_argument("--camera", default="corner", help="Meta-World camera name")
-    video.add_argument("--size", type=int, default=240, help="frame width and height of each task in pixels")
-    video.add_argument("--steps", type=int, default=None, help="frames per task (default: one episode)")
-
-    study = sub.add_parser("study", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-                           help="run every run of a study (methods x benchmarks x seeds), skipping complete ones "
-                           "and resuming partial ones")
-    study.add_argument("study", nargs="?", default=None,
-                       help="a built-in study name or a study JSON file (none: --list lists the built-in studies)")
-    study.add_argument("--out", type=Path, default=None, help="study folder (default: runs/study/<name>)")
-    study.add_argument("--steps", type=int, default=None, help="override the study's steps per task (may only grow "
-                       "for runs already trained)")
-    study.add_argument("--workers", type=int, default=None,
-                       help="runs at a time on this machine (default: one per core)")
-    study.add_argument("--device", default=None, help="torch device of every run (cpu, cuda); part of each run's "
-                       "config, so a study resumes on the device it started on")
-    study.add_argument("--ray", action="store_true", help="run on Ray instead: one Ray task per run")
-    study.add_argument("--ray-address", default=None, help="Ray cluster address ('auto', 'ray://host:10001'); "
-                       "default: a local Ray instance")
-    study.add_argument("--cpus-per-run", type=float, default=1.0, help="Ray resources per run")
-    study.add_argument("--gpus-per-run", type=float, default=0.0, help="Ray resources per run")
-    study.add_argument("--list", action="store_true", help="list the built-in studies, or the runs of STUDY and "
-                       "their states, and exit")
-    study.add_argument("--export", type=Path, default=None, metavar="DEST",
-                       help="copy the study's small files (study.json; each run's config, provenance, metrics) to "
-                       "DEST, as data/results/ holds them, and exit")
-    study.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    return parser
+        saved_path = command.resume / CONFIG_FILE
+        if not saved_path.exists():
+            raise FileNotFoundError(f"cannot resume: {saved_path} does not exist")
+        saved = config_lib.from_dict(TrainConfig, load_json(saved_path))
+        command = tyro.cli(Train, args=argv[1:], default=Train(config=saved), prog="python -m tsac_lite train")
+    return command
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
     try:
-        if args.command == "train":
-            return _train(args)
-        if args.command == "study":
-            return _study(args)
-        return _video(args)
+        command = parse(argv)
+        if isinstance(command, Train):
+            return _train(command)
+        if isinstance(command, Study):
+            return _study(command)
+        return _video(command)
+    except SystemExit as exit_:  # tyro has printed the help, or what is wrong with a flag
+        return exit_.code if isinstance(exit_.code, int) else 2
     except (ConfigError, FileExistsError, FileNotFoundError, ValueError, ImportError, RunFileError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -147,27 +154,20 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
 
-def _train(args: argparse.Namespace) -> int:
-    from tsac_lite.checkpoint import CONFIG_FILE, load_json
+def _train(args: Train) -> int:
     from tsac_lite.training import train
 
-    skip = {"out", "resume", "no_progress", "command", "tensorboard"}
-    overrides = {k: v for k, v in vars(args).items() if k not in skip and v is not None}
+    if (args.out is None) == (args.resume is None):
+        raise ValueError("give exactly one of --out (a new run) and --resume (a run to continue)")
     if args.resume is not None:
-        saved_path = args.resume / CONFIG_FILE
-        if not saved_path.exists():
-            raise FileNotFoundError(f"cannot resume: {saved_path} does not exist")
-        base = config_lib.from_dict(TrainConfig, load_json(saved_path))
-        cfg = _apply_overrides(base, overrides) if overrides else None
-        out = train(cfg, args.resume, resume=True, progress=not args.no_progress, tensorboard=args.tensorboard)
+        out = train(args.config, args.resume, resume=True, progress=args.progress, tensorboard=args.tensorboard)
     else:
-        cfg = _apply_overrides(TrainConfig(), overrides)
-        out = train(cfg, args.out, progress=not args.no_progress, tensorboard=args.tensorboard)
+        out = train(args.config, args.out, progress=args.progress, tensorboard=args.tensorboard)
     print(f"run written to {out}")
     return 0
 
 
-def _video(args: argparse.Namespace) -> int:
+def _video(args: Video) -> int:
     from tsac_lite.video import film_run
 
     path = film_run(args.run, args.out, camera=args.camera, size=args.size, steps=args.steps)
@@ -175,7 +175,7 @@ def _video(args: argparse.Namespace) -> int:
     return 0
 
 
-def _study(args: argparse.Namespace) -> int:
+def _study(args: Study) -> int:
     from tsac_lite import study as study_lib
 
     if args.study is None:
@@ -200,9 +200,9 @@ def _study(args: argparse.Namespace) -> int:
         return 0
     if args.ray:
         results = study_lib.run_ray(study, out, address=args.ray_address, cpus_per_run=args.cpus_per_run,
-                                    gpus_per_run=args.gpus_per_run, progress=not args.no_progress)
+                                    gpus_per_run=args.gpus_per_run, progress=args.progress)
     else:
-        results = study_lib.run_local(study, out, workers=args.workers, progress=not args.no_progress)
+        results = study_lib.run_local(study, out, workers=args.workers, progress=args.progress)
     for r in results:
         print(f"  {r['run']:40s} {r['status']:20s} {r['steps']:,d} steps")
     print(f"study {study.name} written to {out}")
