@@ -33,7 +33,7 @@ import torch.nn.functional as F
 import tsac_lite  # noqa: F401, I001  (first: it sets the OpenMP wait policy before torch loads)
 from tsac_lite.agents import make_agent
 from tsac_lite.checkpoint import load_metrics
-from tsac_lite.config import TrainConfig
+from tsac_lite.config import PCGradConfig, TrainConfig
 from tsac_lite.envs import MultiTaskEnv
 from tsac_lite.precision import PRECISIONS, supports_bf16
 from tsac_lite.registry import ALGORITHMS
@@ -245,7 +245,12 @@ def updates_and_acting(args: argparse.Namespace) -> None:
                   "precision; tsac-care <= 2.0x mtsac)")
         print(f"  bf16 / fp32 at {threads} thread(s): " + ", ".join(
             f"{n} {rates['bf16', threads, n] / rates['fp32', threads, n]:.2f}x" for n in ALGORITHMS))
-
+    n = max(3, args.updates // 3)
+    for threads in (1, 2):
+        torch.set_num_threads(threads)
+        batched = make_agent(TrainConfig(algo="pcgrad", pcgrad=PCGradConfig(gradient_method="batched")), 49, 4, 10)
+        print(f"  pcgrad, fp32, {threads} thread(s): one backward pass per task (the default) "
+              f"{rates['fp32', threads, 'pcgrad']:.2f} updates/s, one vmapped pass {rate(batched.update, n, batch):.2f}")
 
 
 def whole_loop_and_sharing(args: argparse.Namespace, cores: int) -> None:

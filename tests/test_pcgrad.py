@@ -85,3 +85,26 @@ def test_pcgrad_update_differs_from_mtsac_when_tasks_conflict():
         dots.append(task_grads @ applied)
     assert dots[0].min() < 0  # MT-SAC's mean gradient increases one task's loss to first order
     assert dots[1].min() >= -1e-6 * dots[1].abs().max()  # PCGrad's does not (two tasks: g . g_i >= 0 for both)
+
+
+def test_both_gradient_methods_are_config_options_and_give_the_same_update():
+    from tsac_lite.agents import make_agent
+    from tsac_lite.config import ConfigError, PCGradConfig, TrainConfig
+    from tsac_lite.replay import Batch
+
+    batch = Batch(obs=torch.cat([torch.randn(6, 3), torch.eye(2).repeat_interleave(3, 0)], 1),
+                  action=torch.rand(6, 2) * 2 - 1, reward=torch.rand(6), sparse_reward=torch.zeros(6),
+                  next_obs=torch.randn(6, 5), terminal=torch.zeros(6), task=torch.arange(2).repeat_interleave(3))
+    states = []
+    for method in ("loop", "batched"):
+        torch.manual_seed(0)
+        cfg = TrainConfig(algo="pcgrad", benchmark="MT10", sac=SACConfig(hidden_sizes=(8,)),
+                          pcgrad=PCGradConfig(gradient_method=method))
+        agent = make_agent(cfg, 5, 2, 2)
+        assert agent.pcgrad.gradient_method == method
+        agent.update(batch)
+        states.append(agent.state_dict())
+    for k in states[0]:
+        torch.testing.assert_close(states[0][k], states[1][k], rtol=1e-5, atol=1e-6)
+    with pytest.raises(ConfigError, match="pcgrad.gradient_method: 'vmap'"):
+        PCGradConfig(gradient_method="vmap").validate()

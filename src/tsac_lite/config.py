@@ -238,6 +238,24 @@ def _bool(name: str, value: Any) -> None:
         raise ConfigError(f"{name}: {value!r} must be true or false")
 
 
+GRADIENT_METHODS = ("loop", "batched")
+"""How PCGrad computes per-task gradients (``tsac_lite.pcgrad.per_task_gradients``): the same numbers either way."""
+
+
+@dataclass
+class PCGradConfig:
+    """PCGrad's options (Yu et al., 2020); its networks are MT-SAC's (``sac.*``)."""
+
+    gradient_method: str = "loop"
+    """Per-task gradients by one backward pass per task ('loop') or one vmapped pass ('batched'); the same update
+    (tests/test_pcgrad.py), at speeds benchmarks/throughput.py prints."""
+
+    def validate(self) -> PCGradConfig:
+        """Raise :class:`ConfigError` on the first invalid field; return self."""
+        _one_of("pcgrad.gradient_method", self.gradient_method, list(GRADIENT_METHODS))
+        return self
+
+
 @dataclass
 class TrainConfig:
     """One training run: benchmark, horizon, data collection, evaluation and checkpoints."""
@@ -293,6 +311,8 @@ class TrainConfig:
     """CARE's encoder sizes (used by 'care' and 'tsac-care' only)."""
     softmod: SoftModConfig = field(default_factory=SoftModConfig)
     """Soft Modularization's network and loss reweighting (used by 'softmod' only)."""
+    pcgrad: PCGradConfig = field(default_factory=PCGradConfig)
+    """PCGrad's options (used by 'pcgrad' only)."""
 
     def validate(self) -> TrainConfig:
         """Raise :class:`ConfigError` on the first invalid field; return self when all are valid."""
@@ -341,6 +361,7 @@ class TrainConfig:
         self.tsac.validate()
         self.care.validate()
         self.softmod.validate()
+        self.pcgrad.validate()
         return self
 
 

@@ -6,13 +6,14 @@ original g_j. The update uses the mean of the projected gradients over tasks.
 
 Per-task gradients come from one backward pass per task (the default) or one batched vector-Jacobian product
 (``torch.autograd.grad`` with ``is_grads_batched=True``, which vmaps the backward pass over the tasks' one-hot
-rows); ``benchmarks/throughput.py`` times both.
+rows), as ``pcgrad.gradient_method`` says; ``benchmarks/throughput.py`` times both.
 """
 
 from __future__ import annotations
 
 import torch
 
+from tsac_lite.config import PCGradConfig
 from tsac_lite.sac import MTSAC, step_optimizer
 
 
@@ -60,14 +61,15 @@ def project_conflicting(grads: torch.Tensor, generator: torch.Generator | None =
 class PCGradMTSAC(MTSAC):
     """MT-SAC whose three losses each step with the PCGrad combination of the per-task gradients."""
 
-    gradient_method = "loop"
-    """How per-task gradients are computed: one backward pass per task ('loop', faster on the CPU in
-    benchmarks/throughput.py) or one vmapped pass ('batched')."""
+    def __init__(self, *args, pcgrad: PCGradConfig | None = None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.pcgrad = PCGradConfig() if pcgrad is None else pcgrad
+        """How per-task gradients are computed (``pcgrad.gradient_method``)."""
 
     def apply_loss(self, name: str, per_sample: torch.Tensor, task: torch.Tensor,
                    params: list[torch.Tensor]) -> torch.Tensor:
         task_losses = per_task_mean(per_sample, task, self.num_tasks)
-        grads = per_task_gradients(task_losses, params, self.gradient_method)
+        grads = per_task_gradients(task_losses, params, self.pcgrad.gradient_method)
         pieces = project_conflicting(grads).split([p.numel() for p in params])
         step_optimizer(self.optimizers[name], params, [g.view_as(p) for g, p in zip(pieces, params)],
                        self.grad_clip_of(name))

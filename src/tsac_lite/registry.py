@@ -29,7 +29,7 @@ ALGORITHMS: dict[str, Algorithm] = {a.name: a for a in (
     Algorithm("care", "CARE: MT-SAC on CARE's metadata-driven mixture of state encoders",
               "CARE", "sac:MTSAC", care_encoder=True),
     Algorithm("pcgrad", "PCGrad: MT-SAC with conflicting per-task gradients projected away",
-              "PCGrad", "pcgrad:PCGradMTSAC"),
+              "PCGrad", "pcgrad:PCGradMTSAC", config_sections=("pcgrad",)),
     Algorithm("softmod", "Soft Modularization: MT-SAC whose networks route between modules per task",
               "Soft-Mod", "softmod:SoftModMTSAC", config_sections=("softmod",)),
     Algorithm("tsac", "TSAC on the plain trunk: shared policy + action correction policy, sparse critic, lambda",
