@@ -250,7 +250,8 @@ def updates_and_acting(args: argparse.Namespace) -> None:
         torch.set_num_threads(threads)
         batched = make_agent(TrainConfig(algo="pcgrad", pcgrad=PCGradConfig(gradient_method="batched")), 49, 4, 10)
         print(f"  pcgrad, fp32, {threads} thread(s): one backward pass per task (the default) "
-              f"{rates['fp32', threads, 'pcgrad']:.2f} updates/s, one vmapped pass {rate(batched.update, n, batch):.2f}")
+              f"{rates['fp32', threads, 'pcgrad']:.2f} updates/s, one vmapped pass "
+              f"{rate(batched.update, n, batch):.2f}")
 
 
 def whole_loop_and_sharing(args: argparse.Namespace, cores: int) -> None:
