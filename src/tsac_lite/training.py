@@ -304,9 +304,9 @@ class Run:
         env_kwargs = dict(max_episode_steps=cfg.max_episode_steps, reward_version=cfg.reward_version,
                           vector_strategy=cfg.vector_strategy, goals=cfg.goals)
         self.env = MultiTaskEnv(cfg.benchmark, cfg.seed, **env_kwargs)
-        self.eval_env = MultiTaskEnv(cfg.benchmark, cfg.seed + EVAL_SEED_OFFSET, terminate_on_success=True,
-                                     **env_kwargs)
         try:
+            self.eval_env = MultiTaskEnv(cfg.benchmark, cfg.seed + EVAL_SEED_OFFSET, terminate_on_success=True,
+                                         **env_kwargs)
             if cfg.goals == "fixed":
                 self.eval_env.set_goals(self.env.fixed_goals())  # evaluated on the goals it trains on
             self.agent = make_agent(cfg, self.env.obs_dim, self.env.act_dim, self.env.num_tasks)
@@ -445,10 +445,10 @@ class Run:
         return row
 
     def close(self) -> None:
-        self.env.close()
-        self.eval_env.close()
-        if getattr(self, "writer", None) is not None:
-            self.writer.close()
+        """Close the envs (and the TensorBoard writer); safe on a run whose construction failed half-way."""
+        for part in ("env", "eval_env", "writer"):
+            if getattr(self, part, None) is not None:
+                getattr(self, part).close()
 
     def __enter__(self) -> Run:
         return self
