@@ -186,6 +186,7 @@ def test_variant_table_by_hand(tmp_path):
     assert t["best_mean"] == pytest.approx(0.8) and t["best_stderr"] == pytest.approx(0.1)  # bests 0.9, 0.7
     assert t["final_mean"] == pytest.approx(0.5) and t["final_stderr"] == pytest.approx(0.1)  # finals 0.4, 0.6
     assert t["first_0.8"] == 20 and t["delta_det_abs"] == pytest.approx(0.2)  # seed means 0.1, 0.8, 0.5
+    assert t["late_mean"] == pytest.approx(0.5)  # the last third (step 30 > 20): 0.4 and 0.6
     m = rows["mtsac"]
     assert m["first_0.8"] == 10 and m["best_stderr"] == 0.0 and np.isnan(m["delta_det_abs"])
     assert "0.800 ± 0.100" in results.format_table(list(rows.values()), {"method": "method", "best_mean": "best"})

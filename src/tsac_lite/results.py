@@ -217,8 +217,9 @@ DIAGNOSTICS = ("eval_success_sp", "delta_det_abs", "clip_saturation", "hinge_act
 
 def variant_table(folder: str | Path, steps: int, diagnostics: tuple[str, ...] = DIAGNOSTICS) -> list[dict]:
     """One row per (method, benchmark) of a study folder: over the runs that reached ``steps``, the mean and standard
-    error over seeds of each run's best evaluation success and of its success at the last evaluation (unsmoothed),
-    the first evaluated step at which the seed mean reached 0.8 (NaN if never), and each diagnostic's seed mean at the
+    error over seeds of each run's best evaluation success, of its success at the last evaluation (unsmoothed) and of
+    its mean success over the evaluations of the last third of the horizon ('late': steadier than the other two when
+    evaluations are all-or-nothing, as on one task with a fixed goal), the first evaluated step at which the seed mean reached 0.8 (NaN if never), and each diagnostic's seed mean at the
     last evaluation (NaN where a method does not log it). Runs short of ``steps`` are left out and counted."""
     groups: dict[tuple[str, str], list[dict[str, np.ndarray]]] = {}
     short: dict[tuple[str, str], int] = {}
@@ -237,7 +238,9 @@ def variant_table(folder: str | Path, steps: int, diagnostics: tuple[str, ...] =
         cut = [m["env_steps"] <= steps for m in runs]
         best_values = np.array([m["eval_success"][c].max() for m, c in zip(runs, cut)])[:, None]  # (seeds, 1)
         final_values = np.array([m["eval_success"][c][-1] for m, c in zip(runs, cut)])[:, None]
-        for name, values in (("best", best_values), ("final", final_values)):
+        late = [c & (m["env_steps"] > steps * 2 / 3) for m, c in zip(runs, cut)]
+        late_values = np.array([m["eval_success"][k].mean() for m, k in zip(runs, late)])[:, None]
+        for name, values in (("best", best_values), ("final", final_values), ("late", late_values)):
             mean, stderr = mean_and_stderr(values) if runs else (np.array([np.nan]), np.array([np.nan]))
             row[f"{name}_mean"], row[f"{name}_stderr"] = float(mean[0]), float(stderr[0])
         first = np.nan
