@@ -221,3 +221,23 @@ def test_start_over_if_changed_keeps_a_grown_study_and_deletes_another(tmp_path)
     assert study_lib.start_over_if_changed(tiny_study(methods=["mtsac"], steps=40,
                                                       overrides={**TINY, "sac.tau": 0.5}), out)
     assert not out.exists()
+
+
+def test_a_study_goes_on_from_its_export_on_another_machine(tmp_path):
+    import shutil
+
+    first = tmp_path / "first"
+    study_lib.run_local(tiny_study(methods=["mtsac"], steps=40), first, workers=1, progress=False)
+    study_lib.export(first, tmp_path / "export")
+    assert not (tmp_path / "export" / "reach-v3/mtsac/seed1/checkpoint.pt").exists()
+    shutil.copytree(tmp_path / "export", tmp_path / "second")
+    done = study_lib.run_local(tiny_study(methods=["mtsac"], steps=40), tmp_path / "second", workers=1,
+                               progress=False)
+    assert done[0]["status"] == "skipped (complete)"
+    # A longer horizon: the run has no checkpoint here, so it trains again from step 0.
+    done = study_lib.run_local(tiny_study(methods=["mtsac"], steps=60), tmp_path / "second", workers=1,
+                               progress=False)
+    run = tmp_path / "second" / "reach-v3/mtsac/seed1"
+    assert done[0]["status"] == "resumed" and study_lib.trained_steps(run) == 60
+    rows = study_lib.MetricsLog(run / "metrics.csv").rows()
+    assert [int(r["env_steps"]) for r in rows] == [20, 40, 60]
