@@ -47,3 +47,10 @@ def test_the_losses_import_without_meta_world():
             "print(sorted(m for m in ('metaworld', 'mujoco', 'tsac_lite.envs') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_the_algo_field_names_every_algorithm():
+    from tsac_lite import config, registry
+
+    docs = config.field_docs(config.TrainConfig)["algo"]
+    assert all(name in docs for name in registry.ALGORITHMS)

@@ -261,7 +261,8 @@ class TrainConfig:
     """One training run: benchmark, horizon, data collection, evaluation and checkpoints."""
 
     algo: str = "mtsac"
-    """Algorithm; see ``tsac_lite.registry.ALGORITHMS`` for the valid names."""
+    """Algorithm: mtsac, care, softmod, pcgrad, tsac (TSAC on the MT-SAC trunk) or tsac-care (TSAC on CARE, the
+    paper's); ``tsac_lite.registry`` describes each."""
     benchmark: str = "MT10"
     """'MT10', 'MT50', or one Meta-World v3 task name such as 'reach-v3' (MT1)."""
     steps: int = 20_000
