@@ -55,7 +55,12 @@ class TrainingDiverged(RuntimeError):
 class StopRequest:
     """Asks a run to stop at its next exact checkpoint (the next episode boundary): on SIGINT or SIGTERM, while
     training runs in the main thread, or once ``stop_file`` exists. A second signal stops at once (KeyboardInterrupt),
-    and the run then resumes from its last checkpoint."""
+    and the run then resumes from its last checkpoint. Subclasses change what a request does by overriding
+    :meth:`stop` (a study's writes its stop file)."""
+
+    message = ("finishing this episode to write an exact checkpoint, then stopping (send it again to stop at once; "
+               "the run then resumes from its last checkpoint)")
+    """What the first signal prints after its name."""
 
     def __init__(self, stop_file: str | Path | None = None):
         self.stop_file = Path(stop_file) if stop_file is not None else None
@@ -76,9 +81,12 @@ class StopRequest:
     def _handle(self, signum, frame) -> None:
         if self.reason is not None:
             raise KeyboardInterrupt  # asked twice: stop now
-        self.reason = signal.Signals(signum).name
-        tqdm.write(f"{self.reason}: finishing this episode to write an exact checkpoint, then stopping (send it "
-                   "again to stop at once; the run then resumes from its last checkpoint)", file=sys.stderr)
+        self.stop(signal.Signals(signum).name)
+        tqdm.write(f"{self.reason}: {self.message}", file=sys.stderr)
+
+    def stop(self, reason: str) -> None:
+        """Record the request."""
+        self.reason = reason
 
     def requested(self) -> str | None:
         """Why the run should stop, or None."""

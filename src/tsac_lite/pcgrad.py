@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import torch
 
-from tsac_lite.config import PCGradConfig
+from tsac_lite.config import GRADIENT_METHODS, PCGradConfig
 from tsac_lite.sac import MTSAC, step_optimizer
 
 
@@ -41,7 +41,7 @@ def per_task_gradients(task_losses: torch.Tensor, params: list[torch.Tensor], me
             out.append(torch.cat([(g if g is not None else torch.zeros_like(p)).reshape(-1)
                                   for g, p in zip(grads, params)]))
         return torch.stack(out)
-    raise ValueError(f"method={method!r} is not one of ['batched', 'loop']")
+    raise ValueError(f"method={method!r} is not one of {sorted(GRADIENT_METHODS)}")
 
 
 def project_conflicting(grads: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:

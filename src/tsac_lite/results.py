@@ -216,11 +216,12 @@ DIAGNOSTICS = ("eval_success_sp", "delta_det_abs", "clip_saturation", "hinge_act
 
 
 def variant_table(folder: str | Path, steps: int, diagnostics: tuple[str, ...] = DIAGNOSTICS) -> list[dict]:
-    """One row per (method, benchmark) of a study folder: over the runs that reached ``steps``, the mean and standard
-    error over seeds of each run's best evaluation success, of its success at the last evaluation (unsmoothed) and of
-    its mean success over the evaluations of the last third of the horizon ('late': steadier than the other two when
-    evaluations are all-or-nothing, as on one task with a fixed goal), the first evaluated step at which the seed mean reached 0.8 (NaN if never), and each diagnostic's seed mean at the
-    last evaluation (NaN where a method does not log it). Runs short of ``steps`` are left out and counted."""
+    """One row per (method, benchmark) of a study folder: over the runs that reached ``steps``, the mean and
+    standard error over seeds of each run's best evaluation success, of its success at the last evaluation
+    (unsmoothed) and of its mean success over the evaluations of the last third of the horizon ('late': steadier
+    than the other two when evaluations are all-or-nothing, as on one task with a fixed goal), the first evaluated
+    step at which the seed mean reached 0.8 (NaN if never), and each diagnostic's seed mean at the last evaluation
+    (NaN where a method does not log it). Runs short of ``steps`` are left out and counted."""
     groups: dict[tuple[str, str], list[dict[str, np.ndarray]]] = {}
     short: dict[tuple[str, str], int] = {}
     for run in study_runs(folder, METRICS_FILE):

@@ -19,10 +19,8 @@ import multiprocessing
 import os
 import platform
 import shutil
-import signal
 import subprocess
 import sys
-import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,7 +31,7 @@ from tsac_lite import config as config_lib
 from tsac_lite.checkpoint import CONFIG_FILE, METRICS_FILE, MetricsLog, load_json, run_path, save_json, study_runs
 from tsac_lite.config import ConfigError, TrainConfig
 from tsac_lite.editing import EDITING_FUNCTIONS
-from tsac_lite.faults import TrainingStopped, utc_now
+from tsac_lite.faults import StopRequest, TrainingStopped, utc_now
 
 STUDY_FILE = "study.json"
 PROVENANCE_FILE = "provenance.json"
@@ -277,35 +275,27 @@ class StudyStopped(KeyboardInterrupt):
     """A study stopped on request: every run that was training wrote a checkpoint; running it again resumes it."""
 
 
-class _StudyStop:
+class _StudyStop(StopRequest):
     """The study's own process: the first SIGINT or SIGTERM writes ``out/STOP``, so that every run stops at its next
     checkpoint and no new one starts; a second stops at once (the runs then resume from their last checkpoints)."""
 
+    message = "each run of the study stops at its next checkpoint (send it again to stop at once)"
+
     def __init__(self, study: Study, out: Path):
-        self.study, self.file, self.reason = study, out / STOP_FILE, None
-        self._previous: dict = {}
+        super().__init__()
+        self.study, self.file = study, out / STOP_FILE
 
     def __enter__(self) -> _StudyStop:
         self.file.unlink(missing_ok=True)  # left by a study killed while stopping
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._previous[sig] = signal.signal(sig, self._handle)
+        super().__enter__()
         return self
 
-    def _handle(self, signum, frame) -> None:
-        if self.reason is not None:
-            raise KeyboardInterrupt
-        self.stop(signal.Signals(signum).name)
-        tqdm.write(f"{self.reason}: each run of the study stops at its next checkpoint (send it again to stop at "
-                   "once)", file=sys.stderr)
-
     def stop(self, reason: str) -> None:
-        self.reason = reason
+        super().stop(reason)
         self.file.touch()
 
     def __exit__(self, *exc) -> None:
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+        super().__exit__(*exc)
         self.file.unlink(missing_ok=True)
 
     def raise_if_stopped(self, results: list[dict]) -> None:
