@@ -58,3 +58,37 @@ def test_every_field_has_a_docstring():
 def test_differences_lists_nested_fields():
     a, b = TrainConfig(), TrainConfig(seed=2, sac=SACConfig(tau=0.01))
     assert config_lib.differences(a, b) == ["seed: 1 -> 2", "sac.tau: 0.005 -> 0.01"]
+
+
+def test_a_config_saved_before_a_field_existed_means_what_it_meant_then():
+    data = config_lib.to_dict(TrainConfig(algo="tsac"))
+    assert data["tsac"]["acp_init_temperature"] == 0.05  # today's default, written out in full
+    del data["tsac"]["acp_init_temperature"], data["tsac"]["eval_sp_alone"]
+    old = config_lib.from_dict(TrainConfig, data)
+    # alpha_acp started at the SP's temperature, and the SP alone was not evaluated, before these fields existed
+    assert (old.tsac.acp_init_temperature, old.tsac.eval_sp_alone) == (None, False)
+    assert old.tsac.hinge_reference == "a_hat"  # a field whose default is what the code did before keeps it
+    del data["tsac"]
+    assert config_lib.from_dict(TrainConfig, data).tsac.acp_init_temperature is None  # a whole section left out
+    full = config_lib.from_dict(TrainConfig, config_lib.to_dict(TrainConfig(algo="tsac")))
+    assert (full.tsac.acp_init_temperature, full.tsac.eval_sp_alone) == (0.05, True)
+    for key in config_lib.ABSENT_FIELDS:  # every entry names a real field
+        cls, name = key.split(".")
+        assert name in {f.name for f in dataclasses.fields(getattr(config_lib, cls))}, key
+
+
+def test_resume_ignores_only_the_sections_an_algorithm_does_not_read():
+    tsac_changed = dict(tsac=config_lib.TSACConfig(budget=-0.2))
+    assert config_lib.resume_differences(TrainConfig(algo="mtsac"), TrainConfig(algo="mtsac", **tsac_changed)) == []
+    assert config_lib.resume_differences(TrainConfig(algo="tsac"), TrainConfig(algo="tsac", **tsac_changed)) == [
+        "tsac.budget: -0.5 -> -0.2"]
+    care_changed = dict(care=config_lib.CAREConfig(num_encoders=6))
+    assert config_lib.resume_differences(TrainConfig(algo="tsac"), TrainConfig(algo="tsac", **care_changed)) == []
+    assert config_lib.resume_differences(TrainConfig(algo="tsac-care"),
+                                         TrainConfig(algo="tsac-care", **care_changed)) == ["care.num_encoders: 4 -> 6"]
+    # another algorithm is a difference in itself, and then every section counts
+    assert len(config_lib.resume_differences(TrainConfig(algo="mtsac"), TrainConfig(algo="tsac", **tsac_changed))) == 2
+    # steps may grow; sac is read by everyone
+    assert config_lib.resume_differences(TrainConfig(algo="mtsac"), TrainConfig(algo="mtsac", steps=9)) == []
+    sac_changed = TrainConfig(algo="mtsac", sac=SACConfig(tau=0.01))
+    assert config_lib.resume_differences(TrainConfig(algo="mtsac"), sac_changed) == ["sac.tau: 0.005 -> 0.01"]

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from tsac_lite import checkpoint as ckpt_lib
-from tsac_lite.config import ConfigError, SACConfig, TrainConfig, TSACConfig
+from tsac_lite.config import ConfigError, SACConfig, TrainConfig, TSACConfig, with_overrides
 from tsac_lite.envs import MultiTaskEnv, RunningRewardNormalizer
 from tsac_lite.training import TIMING_COLUMNS, train
 from tsac_lite.tsac import DENSE, TSAC
@@ -140,6 +140,11 @@ def test_acp_temperature_options():
     tuned = _agent(acp_init_temperature=0.05)
     tuned.update(batch())
     assert not np.allclose(tuned.temperatures()["alpha_acp"], 0.05)
+    default = _agent()  # the default: alpha_acp from 0.05, alpha_sp from sac.init_temperature
+    np.testing.assert_allclose(default.temperatures()["alpha_acp"], [0.05, 0.05], rtol=1e-6)
+    np.testing.assert_allclose(default.temperatures()["alpha_sp"], [1.0, 1.0], rtol=1e-6)
+    as_sp = _agent(acp_init_temperature=None)  # None: the SP's initial temperature
+    np.testing.assert_allclose(as_sp.temperatures()["alpha_acp"], [1.0, 1.0], rtol=1e-6)
 
 
 @pytest.mark.parametrize("reference", ["a_hat", "uncorrected"])
@@ -191,9 +196,15 @@ def test_diagnosis_study_changes_one_thing_per_variant():
         assert {s.benchmark for s in plan(STUDIES[name])} == {benchmark}
         base = specs["tsac"]
         assert base.algo == "tsac-care" and (base.goals, base.max_episode_steps) == ("fixed", 150)
-        assert specs["mtsac"].algo == "mtsac" and len(specs) == 10
+        assert specs["mtsac"].algo == "mtsac" and len(specs) == (10 if benchmark == "reach-v3" else 3)
         for method, cfg in specs.items():
             if method in ("tsac", "mtsac"):
                 continue
             changed = {d.split(":")[0] for d in differences(base, cfg)}
             assert changed and all(c.startswith("tsac.") for c in changed), (method, changed)
+        # 'tsac' is TSAC as it was before the study (alpha_acp from the SP's 1.0); 'acp-alpha-0.05' is today's default.
+        assert base.tsac.acp_init_temperature is None and TrainConfig().sac.init_temperature == 1.0
+        study = STUDIES[name]
+        default = with_overrides(TrainConfig(), {**study.overrides, "algo": "tsac-care", "benchmark": benchmark,
+                                                 "seed": 1, "steps": study.steps})
+        assert differences(default, specs["acp-alpha-0.05"]) == []

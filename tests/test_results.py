@@ -187,6 +187,12 @@ def test_variant_table_by_hand(tmp_path):
     assert t["final_mean"] == pytest.approx(0.5) and t["final_stderr"] == pytest.approx(0.1)  # finals 0.4, 0.6
     assert t["first_0.8"] == 20 and t["delta_det_abs"] == pytest.approx(0.2)  # seed means 0.1, 0.8, 0.5
     assert t["late_mean"] == pytest.approx(0.5)  # the last third (step 30 > 20): 0.4 and 0.6
+    assert t["late_by_seed"] == pytest.approx({1: 0.4, 2: 0.6})
     m = rows["mtsac"]
-    assert m["first_0.8"] == 10 and m["best_stderr"] == 0.0 and np.isnan(m["delta_det_abs"])
-    assert "0.800 ± 0.100" in results.format_table(list(rows.values()), {"method": "method", "best_mean": "best"})
+    assert m["first_0.8"] == 10 and np.isnan(m["best_stderr"]) and np.isnan(m["delta_det_abs"])  # one seed
+    columns = {"method": "method", "best_mean": "best", "first_0.8": "first >= 0.8"}
+    text = results.format_table(list(rows.values()), columns)
+    assert "0.800 ± 0.100" in text and "1.000 ±" not in text  # one seed prints its mean alone
+    md = results.format_table(list(rows.values()), columns, markdown=True, digits=2).splitlines()
+    assert md[:2] == ["| method | best | first >= 0.8 |", "|---|---|---|"]
+    assert md[2:] == ["| mtsac | 1.00 | 10 |", "| tsac | 0.80 ± 0.10 | 20 |"]

@@ -1,12 +1,13 @@
 """Studies: planning, a two-run study on this machine and its resume, export, provenance, the CLI and Ray."""
 
 import json
+from pathlib import Path
 
 import pytest
 
 from tsac_lite import cli, results
 from tsac_lite import study as study_lib
-from tsac_lite.config import ConfigError, TrainConfig, with_overrides
+from tsac_lite.config import ConfigError, TrainConfig, from_dict, resume_differences, with_overrides
 
 TINY = {"warmup_steps": 20, "max_episode_steps": 20, "eval_every": 20, "checkpoint_every": 20, "eval_episodes": 1,
         "batch_size_per_task": 4, "buffer_capacity": 1_000, "sac.hidden_sizes": [16, 16]}
@@ -241,3 +242,22 @@ def test_a_study_goes_on_from_its_export_on_another_machine(tmp_path):
     assert done[0]["status"] == "resumed" and study_lib.trained_steps(run) == 60
     rows = study_lib.MetricsLog(run / "metrics.csv").rows()
     assert [int(r["env_steps"]) for r in rows] == [20, 40, 60]
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in (Path(__file__).parents[1] / "data/results").iterdir()
+                                        if (p / study_lib.STUDY_FILE).exists()))
+def test_published_studies_are_what_their_builtin_study_trains_today(name):
+    """A default changed since a study was published must not change what its runs are: the built-in study of the
+    same name still plans, for every published run, the config that run was trained with, and it still accepts the
+    published folder (so ``study NAME`` goes on from the export)."""
+    folder = Path(__file__).parents[1] / "data/results" / name
+    study = study_lib.STUDIES[name]
+    assert study_lib._study_changes(study, folder) == []
+    checked = 0
+    for spec in study_lib.plan(study):
+        saved = folder / spec.path / "config.json"
+        if saved.exists():
+            cfg = from_dict(TrainConfig, json.loads(saved.read_text()))
+            assert resume_differences(cfg, spec.config) == [], spec.path
+            checked += 1
+    assert checked > 0

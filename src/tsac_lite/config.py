@@ -117,8 +117,10 @@ class TSACConfig:
     """Entropy target of the SP temperatures; None means -|A|."""
     acp_target_entropy: float | None = None
     """Entropy target of the ACP temperatures; None means -|A|."""
-    acp_init_temperature: float | None = None
-    """Initial temperature alpha_acp of every task's ACP; None means sac.init_temperature (the SP's)."""
+    acp_init_temperature: float | None = 0.05
+    """Initial temperature alpha_acp of every task's ACP (our choice, from the tsac-diagnosis study: starting at the
+    SP's 1.0 keeps the ACP at maximum entropy for the first 20k steps; the paper tunes both temperatures towards
+    their entropy targets (Section III-E) and gives no initial value). None means sac.init_temperature (the SP's)."""
     acp_temperature_fixed: bool = False
     """Keep alpha_acp at acp_init_temperature instead of tuning it towards acp_target_entropy."""
     hinge_reference: str = "a_hat"
@@ -416,16 +418,33 @@ def to_dict(cfg: Any) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 
 
+ABSENT_FIELDS: dict[str, Any] = {"TSACConfig.acp_init_temperature": None, "TSACConfig.eval_sp_alone": False}
+"""What a config saved before a field existed meant by leaving it out, where that differs from the field's default
+today ('Class.field': value): alpha_acp started at the SP's temperature, and the SP alone was not evaluated. A run
+saved then resumes as it trained."""
+
+
 def from_dict(cls: type, data: dict[str, Any]) -> Any:
-    """Build ``cls`` from nested dicts, rejecting unknown keys by name (a misspelt key never does nothing)."""
+    """Build ``cls`` from nested dicts, rejecting unknown keys by name (a misspelt key never does nothing).
+
+    A field the dict leaves out takes its default, or its :data:`ABSENT_FIELDS` value where it has one (a config saved
+    before the field existed), also inside a section left out whole.
+    """
     known = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(known))
     if unknown:
         raise ConfigError(f"{cls.__name__}: unknown field(s) {unknown}; valid fields are {sorted(known)}")
     kwargs = {}
     hints = _resolved_types(cls)
-    for name, value in data.items():
+    for name in known:
         sub = hints[name]
+        if name not in data:
+            if dataclasses.is_dataclass(sub):
+                kwargs[name] = from_dict(sub, {})
+            elif f"{cls.__name__}.{name}" in ABSENT_FIELDS:
+                kwargs[name] = ABSENT_FIELDS[f"{cls.__name__}.{name}"]
+            continue
+        value = data[name]
         if dataclasses.is_dataclass(sub):
             kwargs[name] = from_dict(sub, value)
         elif isinstance(value, list):
@@ -463,8 +482,14 @@ def checkpoint_interval(eval_every: int, max_episode_steps: int) -> int:
 
 
 def resume_differences(saved: Any, cfg: Any) -> list[str]:
-    """What stops ``cfg`` from continuing a run made with ``saved``: every difference but ``steps``."""
-    return [d for d in differences(saved, cfg) if not d.startswith("steps:")]
+    """What stops ``cfg`` from continuing a run made with ``saved``: every difference but ``steps`` and, for the same
+    algorithm, those in config sections it does not read (an MT-SAC run ignores ``tsac``)."""
+    unread: tuple[str, ...] = ()
+    if isinstance(cfg, TrainConfig) and saved.algo == cfg.algo and cfg.algo in ALGORITHMS:
+        read = ALGORITHMS[cfg.algo].sections_read
+        unread = tuple(f"{f.name}." for f in dataclasses.fields(cfg)
+                       if dataclasses.is_dataclass(getattr(cfg, f.name)) and f.name not in read)
+    return [d for d in differences(saved, cfg) if not d.startswith(("steps:", *unread))]
 
 
 def differences(a: Any, b: Any, prefix: str = "") -> list[str]:

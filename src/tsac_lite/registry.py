@@ -22,6 +22,11 @@ class Algorithm:
     shared_policy: bool = False
     """Whether it is TSAC: a shared policy that can be evaluated alone (delta = 0), ``eval_success_sp``."""
 
+    @property
+    def sections_read(self) -> tuple[str, ...]:
+        """Every ``TrainConfig`` section its run reads: ``sac``, its own sections, and ``care`` for CARE's encoder."""
+        return ("sac", *self.config_sections, *(("care",) if self.care_encoder else ()))
+
 
 ALGORITHMS: dict[str, Algorithm] = {a.name: a for a in (
     Algorithm("mtsac", "MT-SAC: one actor and twin critics on [state, one-hot], a temperature per task",

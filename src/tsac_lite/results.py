@@ -219,16 +219,21 @@ def variant_table(folder: str | Path, steps: int, diagnostics: tuple[str, ...] =
     """One row per (method, benchmark) of a study folder: over the runs that reached ``steps``, the mean and
     standard error over seeds of each run's best evaluation success, of its success at the last evaluation
     (unsmoothed) and of its mean success over the evaluations of the last third of the horizon ('late': steadier
-    than the other two when evaluations are all-or-nothing, as on one task with a fixed goal), the first evaluated
+    than the other two when evaluations are all-or-nothing, as on one task with a fixed goal; also per seed,
+    ``late_by_seed``, for comparisons seed by seed: under fixed goals a seed draws the same goal for every method), the
+    first evaluated
     step at which the seed mean reached 0.8 (NaN if never), and each diagnostic's seed mean at the last evaluation
-    (NaN where a method does not log it). Runs short of ``steps`` are left out and counted."""
+    (NaN where a method does not log it). Runs short of ``steps`` are left out and counted; with one seed the
+    standard errors are NaN."""
     groups: dict[tuple[str, str], list[dict[str, np.ndarray]]] = {}
+    seeds: dict[tuple[str, str], list[int]] = {}
     short: dict[tuple[str, str], int] = {}
-    for run in study_runs(folder, METRICS_FILE):
+    for run in sorted(study_runs(folder, METRICS_FILE), key=lambda r: r.seed):
         m = load_metrics(run.path)
         key = (run.method, run.benchmark)
         if m["env_steps"][-1] >= steps:
             groups.setdefault(key, []).append(m)
+            seeds.setdefault(key, []).append(run.seed)
         else:
             short[key] = short.get(key, 0) + 1
     rows = []
@@ -241,9 +246,11 @@ def variant_table(folder: str | Path, steps: int, diagnostics: tuple[str, ...] =
         final_values = np.array([m["eval_success"][c][-1] for m, c in zip(runs, cut)])[:, None]
         late = [c & (m["env_steps"] > steps * 2 / 3) for m, c in zip(runs, cut)]
         late_values = np.array([m["eval_success"][k].mean() for m, k in zip(runs, late)])[:, None]
+        row["late_by_seed"] = dict(zip(seeds.get((method, benchmark), []), late_values[:, 0].tolist()))
         for name, values in (("best", best_values), ("final", final_values), ("late", late_values)):
             mean, stderr = mean_and_stderr(values) if runs else (np.array([np.nan]), np.array([np.nan]))
-            row[f"{name}_mean"], row[f"{name}_stderr"] = float(mean[0]), float(stderr[0])
+            row[f"{name}_mean"] = float(mean[0])
+            row[f"{name}_stderr"] = float(stderr[0]) if len(runs) > 1 else np.nan  # one seed: no error to give
         first = np.nan
         if runs:
             n = min(int(c.sum()) for c in cut)
@@ -258,19 +265,25 @@ def variant_table(folder: str | Path, steps: int, diagnostics: tuple[str, ...] =
     return rows
 
 
-def format_table(rows: list[dict], columns: dict[str, str]) -> str:
+def format_table(rows: list[dict], columns: dict[str, str], *, markdown: bool = False, digits: int = 3) -> str:
     """A plain-text table of ``rows`` with ``columns`` ({key: header}); ``x_mean`` with ``x_stderr`` prints as
-    'mean ± se' under the header given for ``x_mean``, and NaN (not run, or not reached) as '—'."""
+    'mean ± se' under the header given for ``x_mean`` (the mean alone where the stderr is NaN: one seed), and NaN
+    (not run, or not reached) as '—'. ``markdown`` writes a Markdown table instead; ``digits`` after the point."""
     def cell(row: dict, key: str) -> str:
         value = row[key]
         if key.endswith("_mean") or key == "mean":
             err = row[key.removesuffix("mean") + "stderr"]
-            return "—" if np.isnan(value) else f"{value:.3f} ± {err:.3f}"
+            if np.isnan(value):
+                return "—"
+            return f"{value:.{digits}f}" if np.isnan(err) else f"{value:.{digits}f} ± {err:.{digits}f}"
         if isinstance(value, float):
-            return "—" if np.isnan(value) else f"{value:.3f}"
+            return "—" if np.isnan(value) else f"{value:.{digits}f}"
         return f"{value:,}" if isinstance(value, int) and not isinstance(value, bool) else str(value)
 
     body = [[cell(r, k) for k in columns] for r in rows]
+    if markdown:
+        lines = ["| " + " | ".join(columns.values()) + " |", "|" + "---|" * len(columns)]
+        return "\n".join(lines + ["| " + " | ".join(b) + " |" for b in body])
     widths = [max(len(h), *(len(b[i]) for b in body)) if body else len(h) for i, h in enumerate(columns.values())]
     lines = ["  ".join(h.ljust(w) for h, w in zip(columns.values(), widths))]
     lines.append("  ".join("-" * w for w in widths))

@@ -519,20 +519,26 @@ CPU_SCALE = {"max_episode_steps": 150, "warmup_steps": 1_500, "batch_size_per_ta
 """The reduced settings of the CPU study (networks, batch and episodes as notebook 03's CPU defaults); the paper's
 settings are TrainConfig's defaults."""
 
+DIAGNOSIS_TSAC = {"algo": "tsac-care", "tsac.acp_init_temperature": None}
+"""TSAC (on CARE) as the diagnosis study trained it: alpha_acp starting at the SP's temperature, 1.0 (the default
+before the study; None pins it, so the study's runs stay what they were)."""
 DIAGNOSIS_METHODS = {
     "mtsac": {"algo": "mtsac"},
-    "tsac": {"algo": "tsac-care"},
-    "acp-alpha-0.05": {"algo": "tsac-care", "tsac.acp_init_temperature": 0.05},
-    "acp-alpha-fixed-0.05": {"algo": "tsac-care", "tsac.acp_init_temperature": 0.05,
-                             "tsac.acp_temperature_fixed": True},
-    "hinge-uncorrected": {"algo": "tsac-care", "tsac.hinge_reference": "uncorrected"},
-    "entropy-sp": {"algo": "tsac-care", "tsac.entropy_in_targets": "sp"},
-    "entropy-none": {"algo": "tsac-care", "tsac.entropy_in_targets": "none"},
-    "lambda-0": {"algo": "tsac-care", "tsac.lambda_init": 0.0, "tsac.lambda_lr": 0.0},
-    "budget-0.1": {"algo": "tsac-care", "tsac.budget": -0.1},
-    "softclip": {"algo": "tsac-care", "tsac.editing": "softclip"},
+    "tsac": DIAGNOSIS_TSAC,
+    "acp-alpha-0.05": {**DIAGNOSIS_TSAC, "tsac.acp_init_temperature": 0.05},
+    "acp-alpha-fixed-0.05": {**DIAGNOSIS_TSAC, "tsac.acp_init_temperature": 0.05, "tsac.acp_temperature_fixed": True},
+    "hinge-uncorrected": {**DIAGNOSIS_TSAC, "tsac.hinge_reference": "uncorrected"},
+    "entropy-sp": {**DIAGNOSIS_TSAC, "tsac.entropy_in_targets": "sp"},
+    "entropy-none": {**DIAGNOSIS_TSAC, "tsac.entropy_in_targets": "none"},
+    "lambda-0": {**DIAGNOSIS_TSAC, "tsac.lambda_init": 0.0, "tsac.lambda_lr": 0.0},
+    "budget-0.1": {**DIAGNOSIS_TSAC, "tsac.budget": -0.1},
+    "softclip": {**DIAGNOSIS_TSAC, "tsac.editing": "softclip"},
 }
-"""MT-SAC against TSAC (on CARE) and variants of it that each change one thing, to find why TSAC starts slower."""
+"""MT-SAC against TSAC (on CARE) and variants of it that each change one thing, to find why TSAC starts slower.
+'acp-alpha-0.05' is TSAC at today's defaults."""
+DIAGNOSIS_MT10_METHODS = ("mtsac", "tsac", "acp-alpha-0.05")
+"""The methods of the MT10 diagnosis: a TSAC run there takes over an hour here, so MT10 checks the variant the
+reach-v3 study supports against MT-SAC and TSAC; the other variants may be added later (a study may grow)."""
 
 STUDIES: dict[str, Study] = {
     "paper-short": Study(
@@ -553,10 +559,12 @@ STUDIES: dict[str, Study] = {
         description="Fig. 6: TSAC (on CARE) with each editing function on MT10, 4 seeds, 1M steps, mtrl's benchmark "
                     "setting"),
     "cpu-mt10": Study(
-        "cpu-mt10", {"tsac": {"algo": "tsac"}, "mtsac": {"algo": "mtsac"}}, ["MT10"], [1, 2, 3], 20_000,
+        "cpu-mt10", {"tsac": {"algo": "tsac", "tsac.acp_init_temperature": None, "tsac.eval_sp_alone": False},
+                     "mtsac": {"algo": "mtsac"}}, ["MT10"], [1, 2, 3], 20_000,
         overrides=CPU_SCALE,
         description="The reduced-horizon comparison in data/results/cpu-mt10: TSAC and MT-SAC on MT10, 3 seeds, "
-                    "CPU-scale settings (150-step episodes, 256x3 networks, 64 transitions per task per batch)"),
+                    "CPU-scale settings (150-step episodes, 256x3 networks, 64 transitions per task per batch); TSAC "
+                    "as it was trained then (alpha_acp from the SP's 1.0, no SP-alone evaluation)"),
     "tsac-diagnosis": Study(
         "tsac-diagnosis", DIAGNOSIS_METHODS, ["reach-v3"], [1, 2, 3], 30_000,
         overrides={**CPU_SCALE, **MTRL_BENCHMARK},
@@ -564,9 +572,11 @@ STUDIES: dict[str, Study] = {
                     "temperature, hinge reference, entropy in the targets, lambda = 0, budget -0.1, softclip), "
                     "3 seeds, 30k steps, CPU-scale settings, mtrl's benchmark setting (a run: about 10-20 min here)"),
     "tsac-diagnosis-mt10": Study(
-        "tsac-diagnosis-mt10", DIAGNOSIS_METHODS, ["MT10"], [1, 2, 3], 30_000,
+        "tsac-diagnosis-mt10", {m: DIAGNOSIS_METHODS[m] for m in DIAGNOSIS_MT10_METHODS}, ["MT10"], [1, 2, 3], 30_000,
         overrides={**CPU_SCALE, **MTRL_BENCHMARK},
-        description="The same diagnosis on MT10: 3 seeds, 30k steps per task (a TSAC run: over an hour here)"),
+        description="The diagnosis on MT10, for the variant the reach-v3 study supports: MT-SAC, TSAC (on CARE) and "
+                    "TSAC with alpha_acp starting at 0.05, 3 seeds, 30k steps per task, the same settings (a TSAC "
+                    "run: over an hour here)"),
 }
 """Built-in studies: ``python -m tsac_lite study NAME``."""
 
