@@ -118,9 +118,9 @@ class TSACConfig:
     acp_target_entropy: float | None = None
     """Entropy target of the ACP temperatures; None means -|A|."""
     acp_init_temperature: float | None = 0.05
-    """Initial temperature alpha_acp of every task's ACP (our choice, from the tsac-diagnosis study: starting at the
-    SP's 1.0 keeps the ACP at maximum entropy for the first 20k steps; the paper tunes both temperatures towards
-    their entropy targets (Section III-E) and gives no initial value). None means sac.init_temperature (the SP's)."""
+    """Initial temperature alpha_acp of every task's ACP (our choice, from the tsac-diagnosis study: from the SP's 1.0
+    the ACP stays near maximum entropy for about its first 10k steps; the paper tunes both temperatures towards their
+    entropy targets (Section III-E) and gives no initial value). None means sac.init_temperature (the SP's)."""
     acp_temperature_fixed: bool = False
     """Keep alpha_acp at acp_init_temperature instead of tuning it towards acp_target_entropy."""
     hinge_reference: str = "a_hat"

@@ -221,10 +221,9 @@ def variant_table(folder: str | Path, steps: int, diagnostics: tuple[str, ...] =
     (unsmoothed) and of its mean success over the evaluations of the last third of the horizon ('late': steadier
     than the other two when evaluations are all-or-nothing, as on one task with a fixed goal; also per seed,
     ``late_by_seed``, for comparisons seed by seed: under fixed goals a seed draws the same goal for every method), the
-    first evaluated
-    step at which the seed mean reached 0.8 (NaN if never), and each diagnostic's seed mean at the last evaluation
-    (NaN where a method does not log it). Runs short of ``steps`` are left out and counted; with one seed the
-    standard errors are NaN."""
+    first evaluated step at which the seed mean reached 0.8 (NaN if never), and each diagnostic's seed mean at the
+    last evaluation (NaN where a method does not log it). Runs short of ``steps`` are left out and counted; with one
+    seed the standard errors are NaN."""
     groups: dict[tuple[str, str], list[dict[str, np.ndarray]]] = {}
     seeds: dict[tuple[str, str], list[int]] = {}
     short: dict[tuple[str, str], int] = {}

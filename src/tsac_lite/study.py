@@ -570,7 +570,8 @@ STUDIES: dict[str, Study] = {
         overrides={**CPU_SCALE, **MTRL_BENCHMARK},
         description="Why TSAC starts slowly, on reach-v3: MT-SAC, TSAC (on CARE) and TSAC with one change each (ACP "
                     "temperature, hinge reference, entropy in the targets, lambda = 0, budget -0.1, softclip), "
-                    "3 seeds, 30k steps, CPU-scale settings, mtrl's benchmark setting (a run: about 10-20 min here)"),
+                    "3 seeds, 30k steps, CPU-scale settings, mtrl's benchmark setting (a run here: 5 min for MT-SAC, "
+                    "12-13 min for TSAC)"),
     "tsac-diagnosis-mt10": Study(
         "tsac-diagnosis-mt10", {m: DIAGNOSIS_METHODS[m] for m in DIAGNOSIS_MT10_METHODS}, ["MT10"], [1, 2, 3], 30_000,
         overrides={**CPU_SCALE, **MTRL_BENCHMARK},
