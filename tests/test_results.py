@@ -196,3 +196,31 @@ def test_variant_table_by_hand(tmp_path):
     md = results.format_table(list(rows.values()), columns, markdown=True, digits=2).splitlines()
     assert md[:2] == ["| method | best | first >= 0.8 |", "|---|---|---|"]
     assert md[2:] == ["| mtsac | 1.00 | 10 |", "| tsac | 0.80 ± 0.10 | 20 |"]
+
+
+def test_plot_variants_draws_a_bar_per_method_a_dot_per_seed_and_the_references(tmp_path):
+    import matplotlib
+    import matplotlib.collections
+
+    matplotlib.use("Agg")
+    from tsac_lite import plotting
+
+    def run(method, seed, success):
+        log = MetricsLog(tmp_path / "reach-v3" / method / f"seed{seed}" / "metrics.csv")
+        log.path.parent.mkdir(parents=True)
+        for i, s in enumerate(success):
+            log.append({"env_steps": 10 * (i + 1), "eval_success": s})
+
+    for seed, late in ((1, 1.0), (2, 0.5)):
+        run("mtsac", seed, [0.0, 0.0, late])
+    run("tsac", 1, [0.0, 0.0, 0.0])
+    rows = results.variant_table(tmp_path, steps=30)
+    fig = plotting.plot_variants(rows, labels={"mtsac": "MT-SAC"})
+    ax = fig.axes[0]
+    assert sorted(t.get_text() for t in ax.get_yticklabels()) == ["MT-SAC (n=2)", "tsac (n=1)"]
+    assert [round(b.get_width(), 6) for b in ax.patches] == [0.75, 0.0]  # the late means, in row order
+    dots = sorted(float(x) for coll in ax.collections if isinstance(coll, matplotlib.collections.PathCollection)
+                  for x, _ in coll.get_offsets())
+    assert dots == [0.0, 0.5, 1.0]  # one dot per seed
+    assert sorted(line.get_label() for line in ax.get_lines() if line.get_linestyle() == "--") == [
+        "MT-SAC: 0.75", "tsac: 0.00"]

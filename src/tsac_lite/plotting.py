@@ -133,6 +133,39 @@ def plot_curves(curves: Mapping[tuple[str, str], results.Curves], window: int = 
     return fig
 
 
+def plot_variants(rows: list[dict], references: tuple[str, ...] = ("mtsac", "tsac"), title: str | None = None,
+                  labels: Mapping[str, str] | None = None) -> plt.Figure:
+    """The rows of :func:`results.variant_table` side by side: for each method, its mean success over the last third
+    of the horizon as a bar with its standard error, and each seed's value as a dot named by its seed, with the means of
+    the ``references`` (those present) as dashed lines across; ``labels`` renames methods on the axis."""
+    labels = labels or {}
+    fig, ax = plt.subplots(figsize=(7, 0.45 * len(rows) + 1.4), constrained_layout=True)
+    y = np.arange(len(rows))[::-1]
+    means = [r["late_mean"] for r in rows]
+    errors = [0.0 if np.isnan(r["late_stderr"]) else r["late_stderr"] for r in rows]
+    ax.barh(y, means, xerr=errors, color="#c6d5e8", edgecolor="#4c72b0", capsize=3, height=0.6)
+    for yi, r in zip(y, rows):
+        seeds = r["late_by_seed"]
+        for k, (seed, value) in enumerate(seeds.items()):  # seeds one above another, so equal values stay apart
+            at = yi + 0.18 * (k - (len(seeds) - 1) / 2)
+            ax.scatter(value, at, color="black", s=14, zorder=3)
+            ax.annotate(str(seed), (value, at), xytext=(4, 0), textcoords="offset points", va="center", fontsize=6)
+    colours = iter(["#dd8452", "#55a868", "#c44e52", "#8172b3"])
+    for name in references:
+        for r in rows:
+            if r["method"] == name and not np.isnan(r["late_mean"]):
+                ax.axvline(r["late_mean"], ls="--", lw=1, color=next(colours, "grey"),
+                           label=f"{labels.get(name, name)}: {r['late_mean']:.2f}")
+    ax.set_yticks(y, [f"{labels.get(r['method'], r['method'])} (n={r['seeds']})" for r in rows])
+    ax.set(xlim=(-0.03, 1.03), xlabel="success, mean over the last third of the horizon (dots: seeds)")
+    ax.grid(axis="x", alpha=0.3)
+    if references:
+        ax.legend(loc="lower right", fontsize=8)
+    if title:
+        ax.set_title(title)
+    return fig
+
+
 def plot_task_success(curves: Mapping[tuple[str, str], results.Curves], benchmark: str,
                       step: int | None = None) -> plt.Figure:
     """Per-task success (mean over seeds) of every method on ``benchmark`` at ``step`` (default: the last
