@@ -62,4 +62,5 @@ def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
     assert "P(TSAC (MT-SAC trunk) > MT-SAC) at step 20,000" in text and "max_episode_steps: 500 -> 150" in text
     assert "has no study.json: check by hand" in text
     assert "tsac-diagnosis: 30,000 steps per task, seeds [1, 2, 3]" in text  # 6.5 reads the committed diagnosis
+    assert "tsac-diagnosis-mt10: 30,000 steps per task, seeds [1, 2, 3]" in text  # and its MT10 part
     assert "acp-alpha-0.05" in text
