@@ -21,7 +21,8 @@ def agent_class(algorithm: registry.Algorithm) -> type[Agent]:
 
 
 def make_agent(cfg: TrainConfig, obs_dim: int, act_dim: int, num_tasks: int) -> Agent:
-    """The agent named by ``cfg.algo``, built for the benchmark's dimensions on ``cfg.device``."""
+    """The agent named by ``cfg.algo``, built for the benchmark's dimensions on ``cfg.device``: its networks read the
+    one-hot task id unless ``cfg.one_hot_input`` is False, and start as ``cfg.sac.init`` says."""
     algorithm = registry.get(cfg.algo)
     encoder = None
     if algorithm.care_encoder:
@@ -32,6 +33,12 @@ def make_agent(cfg: TrainConfig, obs_dim: int, act_dim: int, num_tasks: int) -> 
         if len(names) != num_tasks:
             raise ValueError(f"{cfg.benchmark} has {len(names)} tasks, the agent was asked for {num_tasks}")
         encoder = CAREEncoder(obs_dim, task_metadata(names), cfg.care)
+    elif not cfg.one_hot_input:
+        from tsac_lite.sac import StateOnlyEncoder
+
+        encoder = StateOnlyEncoder(obs_dim, num_tasks)
     sections = {name: getattr(cfg, name) for name in algorithm.config_sections}
-    return agent_class(algorithm)(obs_dim, act_dim, num_tasks, cfg.sac, device=torch.device(cfg.device),
-                                  encoder=encoder, precision=cfg.precision, **sections)
+    agent = agent_class(algorithm)(obs_dim, act_dim, num_tasks, cfg.sac, device=torch.device(cfg.device),
+                                   encoder=encoder, precision=cfg.precision, **sections)
+    agent.initialise(cfg.sac.init)
+    return agent

@@ -18,6 +18,7 @@ from typing import Any
 import torch
 
 from tsac_lite.editing import DISTANCES, EDITING_FUNCTIONS
+from tsac_lite.networks import INITIALISATIONS
 from tsac_lite.precision import PRECISIONS
 from tsac_lite.registry import ALGORITHMS
 from tsac_lite.replay import SAMPLING_MODES
@@ -59,6 +60,9 @@ class SACConfig:
     """Global-norm gradient clipping for actor and critic; None disables it (mtrl)."""
     reward_scale: float = 1.0
     """Dense rewards are multiplied by this before the TD target (Meta-World v2 rewards lie in [0, 10])."""
+    init: str = "torch"
+    """Initialisation of every linear layer of the agent's networks: 'torch' (PyTorch's default, U(+-1/sqrt(fan_in))
+    on weights and biases) or 'xavier' (Xavier-uniform weights and zero biases, per ensemble member: mtrl's)."""
 
     def validate(self) -> SACConfig:
         """Raise :class:`ConfigError` on the first invalid field; return self."""
@@ -79,6 +83,7 @@ class SACConfig:
             _positive_float("sac.grad_clip", self.grad_clip)
         if self.target_entropy is not None and not math.isfinite(self.target_entropy):
             raise ConfigError(f"sac.target_entropy: {self.target_entropy} must be finite or None")
+        _one_of("sac.init", self.init, list(INITIALISATIONS))
         return self
 
 
@@ -240,6 +245,9 @@ def _bool(name: str, value: Any) -> None:
         raise ConfigError(f"{name}: {value!r} must be true or false")
 
 
+TASK_ID_OPTIONAL = ("mtsac", "pcgrad")
+"""The algorithms that can train without the one-hot task id in their input (``one_hot_input=False``)."""
+
 GRADIENT_METHODS = ("loop", "batched")
 """How PCGrad computes per-task gradients (``tsac_lite.pcgrad.per_task_gradients``): the same numbers either way."""
 
@@ -280,6 +288,9 @@ class TrainConfig:
     state, outputs, targets and losses; for CPUs with AMX/AVX512-bf16 and CUDA). Acting and evaluation run in fp32."""
     warmup_steps: int = 1_500
     """Steps per task with uniformly random actions before the policy acts and updates start (mtrl: 1,500)."""
+    warmup_updates: int = 0
+    """Gradient updates run at once on the first update step, in place of that step's utd_ratio updates: mtrl runs
+    1,500 when its 1,500 warm-up steps end. 0 starts at utd_ratio updates per step."""
     utd_ratio: float = 1.0
     """Gradient updates per step (update-to-data ratio); 0.5 updates every other step."""
     batch_size_per_task: int = 128
@@ -292,6 +303,14 @@ class TrainConfig:
     """Episode length; Meta-World v3 uses 500, mtrl (Meta-World v1) used 150."""
     reward_version: str = "v2"
     """Meta-World dense reward: 'v2' (default of v3) or 'v1' (the 2019 rewards, as mtrl's Meta-World v1 envs)."""
+    success: str = "standard"
+    """Success test of evaluation and of the sparse reward R^s: 'standard' (Meta-World v3's, in every reward version)
+    or 'reward_version' (Meta-World 3.1.1's test on the chosen reward's distances, which under v1 changes meaning on
+    most MT10 tasks; what runs saved without this field used)."""
+    one_hot_input: bool = True
+    """Whether the networks read the one-hot task id appended to the state. False feeds MT-SAC and PCGrad the state
+    alone, as mtrl's MT-SAC: only the per-task temperatures tell tasks apart. CARE, Soft Modularization and TSAC need
+    the task id and refuse False."""
     goals: str = "random"
     """'random' (Meta-World v3: a new goal, one of the task's 50, at every reset) or 'fixed' (one goal per task for the
     whole run, drawn from the seed, as mtrl; evaluation then uses the training goals)."""
@@ -334,6 +353,13 @@ class TrainConfig:
         if self.torch_threads < 0:
             raise ConfigError(f"torch_threads: {self.torch_threads} is negative; use 0 for torch's default or a count")
         _int("warmup_steps", self.warmup_steps)
+        _int("warmup_updates", self.warmup_updates)
+        if self.warmup_updates < 0:
+            raise ConfigError(f"warmup_updates: {self.warmup_updates} is negative; use 0 for no burst of updates")
+        _bool("one_hot_input", self.one_hot_input)
+        if not self.one_hot_input and self.algo not in TASK_ID_OPTIONAL:
+            raise ConfigError(f"one_hot_input: False is only for {list(TASK_ID_OPTIONAL)}; algo {self.algo!r} needs "
+                              "the task id")
         if not 0 <= self.warmup_steps < self.steps:
             raise ConfigError(f"warmup_steps: {self.warmup_steps} must be >= 0 and shorter than the run "
                               f"(steps = {self.steps}), or no update would ever happen")
@@ -352,6 +378,10 @@ class TrainConfig:
             raise ConfigError(f"max_episode_steps: {self.max_episode_steps} exceeds Meta-World's limit of "
                               f"{envs.MAX_EPISODE_STEPS}")
         _one_of("reward_version", self.reward_version, list(envs.REWARD_VERSIONS))
+        _one_of("success", self.success, list(envs.SUCCESS_CRITERIA))
+        if self.success == "standard" and self.reward_version != "v2" and self.vector_strategy != "sync":
+            raise ConfigError(f"success: 'standard' with reward_version {self.reward_version!r} needs vector_strategy "
+                              "'sync' (the success test is replaced inside each task's env)")
         _one_of("goals", self.goals, list(envs.GOALS))
         _one_of("reward_normalization", self.reward_normalization, list(envs.REWARD_NORMALIZATIONS))
         _one_of("vector_strategy", self.vector_strategy, list(envs.VECTOR_STRATEGIES))
@@ -418,10 +448,11 @@ def to_dict(cfg: Any) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 
 
-ABSENT_FIELDS: dict[str, Any] = {"TSACConfig.acp_init_temperature": None, "TSACConfig.eval_sp_alone": False}
+ABSENT_FIELDS: dict[str, Any] = {"TSACConfig.acp_init_temperature": None, "TSACConfig.eval_sp_alone": False,
+                                  "TrainConfig.success": "reward_version"}
 """What a config saved before a field existed meant by leaving it out, where that differs from the field's default
-today ('Class.field': value): alpha_acp started at the SP's temperature, and the SP alone was not evaluated. A run
-saved then resumes as it trained."""
+today ('Class.field': value): alpha_acp started at the SP's temperature, the SP alone was not evaluated, and success
+was the reward version's test. A run saved then resumes as it trained."""
 
 
 def from_dict(cls: type, data: dict[str, Any]) -> Any:
@@ -482,13 +513,16 @@ def checkpoint_interval(eval_every: int, max_episode_steps: int) -> int:
 
 
 def resume_differences(saved: Any, cfg: Any) -> list[str]:
-    """What stops ``cfg`` from continuing a run made with ``saved``: every difference but ``steps`` and, for the same
-    algorithm, those in config sections it does not read (an MT-SAC run ignores ``tsac``)."""
+    """What stops ``cfg`` from continuing a run made with ``saved``: every difference but ``steps``, ``success`` under
+    v2 rewards (where both success tests are the same) and, for the same algorithm, those in config sections it does
+    not read (an MT-SAC run ignores ``tsac``)."""
     unread: tuple[str, ...] = ()
     if isinstance(cfg, TrainConfig) and saved.algo == cfg.algo and cfg.algo in ALGORITHMS:
         read = ALGORITHMS[cfg.algo].sections_read
         unread = tuple(f"{f.name}." for f in dataclasses.fields(cfg)
                        if dataclasses.is_dataclass(getattr(cfg, f.name)) and f.name not in read)
+    if saved.reward_version == cfg.reward_version == "v2":  # both success tests are v2's own: the same
+        unread += ("success:",)
     return [d for d in differences(saved, cfg) if not d.startswith(("steps:", *unread))]
 
 

@@ -32,6 +32,11 @@ VECTOR_STRATEGIES = ("sync", "async")
 MAX_EPISODE_STEPS = 500
 """Meta-World v3's episode length; its environments refuse to step past it."""
 REWARD_VERSIONS = ("v2", "v1")
+SUCCESS_CRITERIA = ("standard", "reward_version")
+"""'standard': Meta-World v3's own success test (the distances of its v2 reward) whatever the reward version, for
+evaluation, termination on success and the sparse reward R^s; 'reward_version': the test Meta-World 3.1.1 computes from
+the chosen reward version's distances (under v1 that is a test that exists nowhere else: the 2019 distances with v3's
+thresholds, e.g. drawer-open's |y difference| instead of its 3-D handle error)."""
 GOALS = ("random", "fixed")
 """'random': Meta-World v3's default, a new goal (one of the task's 50) at every reset; 'fixed': one goal per task for
 the whole run, as mtrl's Meta-World set-up (one train task per env, set once at construction)."""
@@ -117,6 +122,7 @@ class MultiTaskEnv:
         terminate_on_success: bool = False,
         goals: str = "random",
         goal_seed: int | None = None,
+        success: str = "standard",
         render: bool = False,
         camera: str = "corner",
         width: int = 480,
@@ -131,6 +137,12 @@ class MultiTaskEnv:
             raise ValueError(f"vector_strategy={vector_strategy!r} is not one of {list(VECTOR_STRATEGIES)}")
         if goals not in GOALS:
             raise ValueError(f"goals={goals!r} is not one of {list(GOALS)}")
+        if success not in SUCCESS_CRITERIA:
+            raise ValueError(f"success={success!r} is not one of {list(SUCCESS_CRITERIA)}")
+        standard_success = success == "standard" and reward_version != "v2"
+        if standard_success and vector_strategy != "sync":
+            raise ValueError(f"success='standard' with reward_version={reward_version!r} needs vector_strategy='sync' "
+                             "(the success test is replaced in each task's env, which an async worker holds)")
         if render and camera not in CAMERAS:
             raise ValueError(f"camera={camera!r} is not one of {list(CAMERAS)}")
         if render and vector_strategy != "sync":
@@ -159,6 +171,10 @@ class MultiTaskEnv:
                 make_one = partial(metaworld.make_mt_envs, benchmark, env_id=0, num_tasks=1, **kwargs)
                 vector_cls = gym.vector.SyncVectorEnv if vector_strategy == "sync" else gym.vector.AsyncVectorEnv
                 self.vec = vector_cls([make_one], autoreset_mode=AutoresetMode.DISABLED)
+        if standard_success:
+            for env in self.vec.envs:  # type: ignore[attr-defined]
+                _use_standard_success(env.unwrapped)
+        self.success = success
         if render:
             for env in self.vec.envs:  # type: ignore[attr-defined]
                 quality = env.unwrapped.model.vis.quality
@@ -263,6 +279,31 @@ class MultiTaskEnv:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _use_standard_success(task_env) -> None:
+    """Make one Meta-World task env report v3's standard success whatever its reward version.
+
+    Meta-World's ``evaluate_state`` computes reward and ``success`` from the same branch of ``compute_reward``. The
+    replacement evaluates the state twice: once as configured (reward and every other info entry), once with the v2
+    branch, whose ``success`` it keeps; the env's attributes are put back as they were after the second evaluation, so
+    the configured reward's own bookkeeping (the v1 branches set flags such as ``pickCompleted``) is untouched. Set on
+    the instance, so Meta-World's classes and the env's checkpoint identity stay as they are.
+    """
+    evaluate = type(task_env).evaluate_state
+
+    def evaluate_state(obs, action):
+        reward, info = evaluate(task_env, obs, action)
+        attributes = dict(vars(task_env))
+        task_env.reward_function_version = "v2"
+        try:
+            _, standard = evaluate(task_env, obs, action)
+        finally:
+            vars(task_env).clear()
+            vars(task_env).update(attributes)
+        return reward, {**info, "success": standard["success"]}
+
+    task_env.evaluate_state = evaluate_state
 
 
 class _TaskRenderer:

@@ -132,6 +132,33 @@ class SquashedGaussianActor(nn.Module):
         return torch.tanh(self(x)[0])
 
 
+INITIALISATIONS = ("torch", "xavier")
+"""How the linear layers of a network start: PyTorch's default, or mtrl's Xavier-uniform weights with zero biases."""
+
+
+def xavier_initialise(module: nn.Module) -> None:
+    """Give every linear layer in ``module`` Xavier-uniform weights and zero biases, in place (mtrl's ``weight_init``).
+
+    An :class:`EnsembleLinear` is initialised member by member, each as the ``in -> out`` layer it is:
+    U(+-sqrt(6 / (in + out))). Any other module that holds parameters of its own raises a TypeError, so that no layer
+    is left at another initialisation unnoticed.
+    """
+    for sub in module.modules():
+        if isinstance(sub, nn.Linear):
+            nn.init.xavier_uniform_(sub.weight)
+            if sub.bias is not None:
+                nn.init.zeros_(sub.bias)
+        elif isinstance(sub, EnsembleLinear):
+            _, fan_in, fan_out = sub.weight.shape
+            bound = math.sqrt(6.0 / (fan_in + fan_out))
+            with torch.no_grad():
+                sub.weight.uniform_(-bound, bound)
+                sub.bias.zero_()
+        elif any(True for _ in sub.parameters(recurse=False)):
+            raise TypeError(f"xavier_initialise: {type(sub).__name__} holds parameters of its own and is not a linear "
+                            "layer")
+
+
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """Polyak averaging: target <- (1 - tau) target + tau source."""
     with torch.no_grad():

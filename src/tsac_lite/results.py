@@ -91,6 +91,8 @@ def paper_results(path: str | Path = PAPER_RESULTS) -> list[dict[str, str]]:
 
 PAPER_LABELS = {"tsac": "TSAC", "care": "CARE", "mtsac": "MT-SAC", "softmod": "Soft-Mod", "pcgrad": "PCGrad"}
 """The paper studies' method names -> the paper's method names (as in paper_results.csv)."""
+MTSAC_LABELS = {"mtsac": {False: "MT-SAC, no task id, as in mtrl", True: "MT-SAC with one-hot task id"}}
+"""MT-SAC's labels by whether its input carries the task id (``one_hot_input``)."""
 PLAIN_TRUNK_LABEL = registry.ALGORITHMS["tsac"].label
 """The label of runs of algorithm 'tsac' (TSAC without CARE's encoder): not the paper's TSAC, which builds upon CARE."""
 CHECKPOINT_STEPS = {"150k": 150_000, "0.8M": 800_000, "1M": 1_000_000}
@@ -113,14 +115,30 @@ class Curves:
     """(S, E, T) success of each task."""
     algo: str | None = None
     """The algorithm the runs trained (from their config.json; None where it is missing)."""
+    one_hot_input: bool = True
+    """Whether the runs' networks read the one-hot task id (their config.json's ``one_hot_input``)."""
 
     @property
     def label(self) -> str:
-        """A paper method's runs are named by the algorithm they trained ('tsac' runs are not the paper's TSAC);
-        any other method (a study's variant) by its own name."""
+        """A paper method's runs are named by the algorithm they trained ('tsac' runs are not the paper's TSAC, and
+        MT-SAC with and without the task id are told apart); any other method (a study's variant) by its own name."""
         if self.method in PAPER_LABELS and self.algo in registry.ALGORITHMS:
+            if self.algo in MTSAC_LABELS:
+                return MTSAC_LABELS[self.algo][self.one_hot_input]
             return registry.ALGORITHMS[self.algo].label
         return PAPER_LABELS.get(self.method, self.method)
+
+    @property
+    def paper_method(self) -> str | None:
+        """The paper's method these runs stand for in its tables, or None: the paper's MT-SAC is mtrl's, without the
+        task id, so one-hot MT-SAC runs fill no paper cell; TSAC on the plain trunk is not the paper's TSAC. Runs
+        without a config.json are taken for the paper method their study names."""
+        if self.algo not in registry.ALGORITHMS:  # no config.json: the study's method name is all there is
+            return PAPER_LABELS.get(self.method)
+        label = self.label
+        if label == MTSAC_LABELS["mtsac"][False]:
+            return PAPER_LABELS["mtsac"]
+        return label if label in PAPER_LABELS.values() else None
 
 
 def load_curves(folder: str | Path) -> dict[tuple[str, str], Curves]:
@@ -148,8 +166,9 @@ def load_curves(folder: str | Path) -> dict[tuple[str, str], Curves]:
         per_task = np.array([[m[f"eval_success/{t}"][:length] for t in tasks] for _, m in runs]).transpose(0, 2, 1)
         success = np.array([m["eval_success"][:length] for _, m in runs])
         config_path = folder / run_path(key[1], key[0], runs[0][0]) / CONFIG_FILE
-        algo = json.loads(config_path.read_text()).get("algo") if config_path.exists() else None
-        out[key] = Curves(key[0], key[1], [s for s, _ in runs], steps, success, tasks, per_task, algo)
+        saved = json.loads(config_path.read_text()) if config_path.exists() else {}
+        out[key] = Curves(key[0], key[1], [s for s, _ in runs], steps, success, tasks, per_task, saved.get("algo"),
+                          saved.get("one_hot_input", True))
     return out
 
 
@@ -190,7 +209,7 @@ def beside_paper(curves: dict[tuple[str, str], Curves], table_id: str, window: i
         raise ValueError(f"table {table_id!r} is not in {path}; tables are "
                          f"{sorted({r['table'] for r in paper_results(path)})}")
     horizon = max(CHECKPOINT_STEPS[r["checkpoint"]] for r in published if r["checkpoint"] in CHECKPOINT_STEPS)
-    by_label = {(c.label, c.benchmark): c for c in curves.values()}
+    by_label = {(c.paper_method, c.benchmark): c for c in curves.values() if c.paper_method is not None}
     rows = []
     for p in published:
         c = by_label.get((p["method"], p["benchmark"]))

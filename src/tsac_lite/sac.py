@@ -17,7 +17,7 @@ from torch import nn
 
 from tsac_lite import precision as precision_lib
 from tsac_lite.config import SACConfig
-from tsac_lite.networks import Critic, SquashedGaussianActor, soft_update
+from tsac_lite.networks import INITIALISATIONS, Critic, SquashedGaussianActor, soft_update, xavier_initialise
 from tsac_lite.replay import Batch
 
 
@@ -117,6 +117,21 @@ class Agent(nn.Module):
         """What the critic loss trains: the critic ensemble and the encoder."""
         return list(self.critic.parameters()) + list(self.encoder.parameters())
 
+    def initialise(self, scheme: str) -> None:
+        """Re-initialise every network's linear layers by ``scheme`` (``networks.INITIALISATIONS``) and copy the
+        result into the target critic and encoder, which start equal to their sources. 'torch' leaves the agent as
+        its constructor made it (PyTorch's default draws) and draws no random numbers."""
+        if scheme not in INITIALISATIONS:
+            raise ValueError(f"initialisation {scheme!r} is not one of {list(INITIALISATIONS)}")
+        if scheme == "torch":
+            return
+        targets = (self.critic_target, self.encoder_target)
+        for child in self.children():
+            if all(child is not t for t in targets):
+                xavier_initialise(child)
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.encoder_target.load_state_dict(self.encoder.state_dict())
+
     def update_targets(self) -> None:
         soft_update(self.critic_target, self.critic, self.cfg.tau)
         if any(True for _ in self.encoder.parameters()):
@@ -192,6 +207,20 @@ class IdentityEncoder(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return obs
+
+
+class StateOnlyEncoder(nn.Module):
+    """Features = the state without its one-hot task id (the last ``num_tasks`` numbers of the observation): the
+    input of mtrl's MT-SAC, which tells tasks apart only by their temperatures."""
+
+    def __init__(self, obs_dim: int, num_tasks: int):
+        super().__init__()
+        if not 0 < num_tasks < obs_dim:
+            raise ValueError(f"obs_dim={obs_dim} leaves no state beside a one-hot of {num_tasks} tasks")
+        self.out_dim = obs_dim - num_tasks
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return obs[..., : self.out_dim]
 
 
 def target_entropy(cfg: SACConfig, act_dim: int) -> float:

@@ -506,14 +506,28 @@ def export(out: str | Path, dest: str | Path) -> Path:
     return dest
 
 
-PAPER_METHODS = {"tsac": {"algo": "tsac-care"}, "care": {"algo": "care"}, "mtsac": {"algo": "mtsac"},
+PAPER_METHODS = {"tsac": {"algo": "tsac-care"}, "care": {"algo": "care"},
+                 "mtsac": {"algo": "mtsac", "one_hot_input": False},
                  "softmod": {"algo": "softmod"}, "pcgrad": {"algo": "pcgrad"}}
-"""The paper's five methods; its TSAC "builds upon CARE, leveraging its representation-sharing module" (Section V-B),
-so the method 'tsac' of the paper studies trains ``tsac-care``."""
+"""The paper's five methods. Its TSAC "builds upon CARE, leveraging its representation-sharing module" (Section V-B),
+so the method 'tsac' of the paper studies trains ``tsac-care``; its MT-SAC is mtrl's, whose input carries no task id
+(only the per-task temperatures tell tasks apart)."""
+MTSAC_ONE_HOT = {"algo": "mtsac"}
+"""MT-SAC with the one-hot task id in its input (Meta-World+'s and this package's default): a stronger baseline than
+the paper's, kept beside it under its own label."""
 MTRL_BENCHMARK = {"goals": "fixed", "reward_normalization": "running_std", "reward_version": "v1",
-                  "max_episode_steps": 150}
-"""Meta-World as mtrl (the paper's baselines' code) ran it: V1 rewards divided by a running standard deviation, one
-goal per task for the whole run, 150-step episodes. The paper studies use it."""
+                  "max_episode_steps": 150, "success": "standard", "warmup_updates": 1_500, "sac.init": "xavier",
+                  "eval_episodes": 1}
+"""Meta-World as mtrl (the paper's baselines' code) ran it, on v3's models: V1 rewards divided by a running standard
+deviation, one goal per task for the whole run, 150-step episodes, 1,500 updates at once when the 1,500 warm-up steps
+end, Xavier-uniform layers with zero biases. Success is v3's standard test (a V1 success on v3 models exists nowhere
+else). With one goal per task and a deterministic policy every evaluation episode of a task is the same episode
+(tests/test_mtrl_setting.py), so one per task is evaluated, as mtrl did. The paper studies use it."""
+DIAGNOSIS_BENCHMARK = {"goals": "fixed", "reward_normalization": "running_std", "reward_version": "v1",
+                       "max_episode_steps": 150, "success": "reward_version"}
+"""The benchmark setting the diagnosis studies trained on (exported in data/results/): mtrl's of
+:data:`MTRL_BENCHMARK` without its warm-up burst and initialisation, with the V1 reward's own success test and five
+evaluation episodes per task. Pinned, so that those studies' runs stay what they were."""
 CPU_SCALE = {"max_episode_steps": 150, "warmup_steps": 1_500, "batch_size_per_task": 64,
              "sac.hidden_sizes": [256, 256, 256], "eval_every": 1_500, "eval_episodes": 5, "checkpoint_every": 1_500}
 """The reduced settings of the CPU study (networks, batch and episodes as notebook 03's CPU defaults); the paper's
@@ -534,11 +548,13 @@ DIAGNOSIS_METHODS = {
     "budget-0.1": {**DIAGNOSIS_TSAC, "tsac.budget": -0.1},
     "softclip": {**DIAGNOSIS_TSAC, "tsac.editing": "softclip"},
 }
-"""MT-SAC against TSAC (on CARE) and variants of it that each change one thing, to find why TSAC starts slower.
-'acp-alpha-0.05' is TSAC at today's defaults."""
+"""MT-SAC (with the one-hot task id) against TSAC (on CARE) and variants of it that each change one thing, to find why
+TSAC starts slower. 'acp-alpha-0.05' is TSAC at today's defaults."""
 DIAGNOSIS_MT10_METHODS = ("mtsac", "tsac", "acp-alpha-0.05")
-"""The methods of the MT10 diagnosis: a TSAC run there takes over an hour here, so MT10 checks the variant the
-reach-v3 study supports against MT-SAC and TSAC; the other variants may be added later (a study may grow)."""
+"""The methods of the MT10 diagnosis: MT-SAC, TSAC and the variant the reach-v3 study supports (a TSAC run on MT10
+takes over an hour here)."""
+TABLE1_METHODS = {"tsac": PAPER_METHODS["tsac"], "care": PAPER_METHODS["care"], "mtsac": PAPER_METHODS["mtsac"]}
+"""Table I's MT10 methods that the CPU study trains: TSAC on CARE, CARE and MT-SAC as mtrl ran it."""
 
 STUDIES: dict[str, Study] = {
     "paper-short": Study(
@@ -567,17 +583,23 @@ STUDIES: dict[str, Study] = {
                     "as it was trained then (alpha_acp from the SP's 1.0, no SP-alone evaluation)"),
     "tsac-diagnosis": Study(
         "tsac-diagnosis", DIAGNOSIS_METHODS, ["reach-v3"], [1, 2, 3], 30_000,
-        overrides={**CPU_SCALE, **MTRL_BENCHMARK},
+        overrides={**CPU_SCALE, **DIAGNOSIS_BENCHMARK},
         description="Why TSAC starts slowly, on reach-v3: MT-SAC, TSAC (on CARE) and TSAC with one change each (ACP "
                     "temperature, hinge reference, entropy in the targets, lambda = 0, budget -0.1, softclip), "
                     "3 seeds, 30k steps, CPU-scale settings, mtrl's benchmark setting (a run here: 5 min for MT-SAC, "
                     "12-13 min for TSAC)"),
     "tsac-diagnosis-mt10": Study(
         "tsac-diagnosis-mt10", {m: DIAGNOSIS_METHODS[m] for m in DIAGNOSIS_MT10_METHODS}, ["MT10"], [1, 2, 3], 30_000,
-        overrides={**CPU_SCALE, **MTRL_BENCHMARK},
+        overrides={**CPU_SCALE, **DIAGNOSIS_BENCHMARK},
         description="The diagnosis on MT10, for the variant the reach-v3 study supports: MT-SAC, TSAC (on CARE) and "
                     "TSAC with alpha_acp starting at 0.05, 3 seeds, 30k steps per task, the same settings (a TSAC "
                     "run: over an hour here)"),
+    "table1-mt10-cpu": Study(
+        "table1-mt10-cpu", TABLE1_METHODS, ["MT10"], [1, 2, 3], 150_000,
+        overrides={**CPU_SCALE, **MTRL_BENCHMARK, "eval_every": 3_000, "checkpoint_every": 1_500},
+        description="Table I's MT10 cells at the paper's horizon: TSAC (on CARE), CARE and MT-SAC (no task id, as in "
+                    "mtrl), 3 seeds, 150k steps per task, CPU-scale networks and batch, mtrl's benchmark setting (a "
+                    "TSAC run: about 4.5 h here on one core)"),
 }
 """Built-in studies: ``python -m tsac_lite study NAME``."""
 

@@ -302,7 +302,7 @@ class Run:
         self.rng = seed_everything(cfg.seed)
         """Warm-up actions and mini-batch draws."""
         env_kwargs = dict(max_episode_steps=cfg.max_episode_steps, reward_version=cfg.reward_version,
-                          vector_strategy=cfg.vector_strategy, goals=cfg.goals)
+                          vector_strategy=cfg.vector_strategy, goals=cfg.goals, success=cfg.success)
         self.env = MultiTaskEnv(cfg.benchmark, cfg.seed, **env_kwargs)
         try:
             self.eval_env = MultiTaskEnv(cfg.benchmark, cfg.seed + EVAL_SEED_OFFSET, terminate_on_success=True,
@@ -394,12 +394,15 @@ class Run:
         self.step += 1
 
     def learn(self) -> None:
-        """The updates due after this step: ``utd_ratio`` per step once the warm-up is over."""
+        """The updates due after this step: ``utd_ratio`` per step once the warm-up is over, and on the first of
+        those steps ``warmup_updates`` instead where that is set (mtrl's burst at the end of its warm-up)."""
         cfg, step = self.cfg, self.step
         if step <= cfg.warmup_steps:
             return
         due = math.floor((step - cfg.warmup_steps) * cfg.utd_ratio) - math.floor((step - 1 - cfg.warmup_steps)
                                                                                  * cfg.utd_ratio)
+        if cfg.warmup_updates and step == cfg.warmup_steps + 1:
+            due = cfg.warmup_updates
         for _ in range(due):
             batch = self.buffer.sample(cfg.batch_size_per_task, self.rng, cfg.sampling)
             self.train_stats.add(self.agent.update(batch))
