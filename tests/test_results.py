@@ -1,3 +1,4 @@
+import json
 import re
 from pathlib import Path
 
@@ -224,3 +225,67 @@ def test_plot_variants_draws_a_bar_per_method_a_dot_per_seed_and_the_references(
     assert dots == [0.0, 0.5, 1.0]  # one dot per seed
     assert sorted(line.get_label() for line in ax.get_lines() if line.get_linestyle() == "--") == [
         "MT-SAC: 0.75", "tsac: 0.00"]
+
+
+def _write_config(folder, benchmark, method, seed, **fields):
+    (folder / benchmark / method / f"seed{seed}" / "config.json").write_text(json.dumps(fields))
+
+
+def test_mtsac_labels_tell_the_task_id_apart_and_only_mtrls_fills_the_papers_cell(tmp_path):
+    steps = [150_000]
+    for method, one_hot in (("mtsac", False), ("mtsac-one-hot", True)):
+        _write_run(tmp_path, "MT10", method, 1, steps, [(0.5, 0.5)])
+        _write_config(tmp_path, "MT10", method, 1, algo="mtsac", one_hot_input=one_hot)
+    curves = results.load_curves(tmp_path)
+    assert curves["mtsac", "MT10"].label == "MT-SAC, no task id, as in mtrl"
+    assert curves["mtsac", "MT10"].paper_method == "MT-SAC"
+    # A study's own method name: not a paper method, so named as the study names it, and no paper cell.
+    assert curves["mtsac-one-hot", "MT10"].label == "mtsac-one-hot"
+    assert curves["mtsac-one-hot", "MT10"].paper_method is None
+    filled = [r for r in results.beside_paper(curves, "I", window=1) if not np.isnan(r["ours_mean"])]
+    assert [(r["method"], r["ours_mean"]) for r in filled] == [("MT-SAC", 0.5)]
+    # Under a paper method's name, one-hot MT-SAC runs say so and fill no paper cell.
+    _write_config(tmp_path, "MT10", "mtsac", 1, algo="mtsac", one_hot_input=True)
+    c = results.load_curves(tmp_path)["mtsac", "MT10"]
+    assert c.label == "MT-SAC with one-hot task id" and c.paper_method is None
+
+
+def _table1_runs(folder, steps, tsac, care, mtsac, seeds=(1, 2, 3)):
+    """Per-task success (two tasks) at every step for each method, the same for every seed."""
+    for seed in seeds:
+        for method, per_task in (("tsac", tsac), ("care", care), ("mtsac", mtsac)):
+            _write_run(folder, "MT10", method, seed, steps, [per_task] * len(steps))
+
+
+def test_table1_cells_read_150k_and_the_last_evaluations_so_far(tmp_path):
+    steps = [3_000 * k for k in range(1, 8)]  # 21k of 150k
+    _write_run(tmp_path, "MT10", "tsac", 1, steps, [(0, 0), (0, 0), (1, 0), (1, 1), (0, 1), (1, 1), (1, 1)])
+    _write_run(tmp_path, "MT10", "tsac", 2, steps[:6], [(0, 0)] * 6)
+    _write_run(tmp_path, "MT10", "care", 1, steps, [(0, 0)] * 7)
+    rows = {r["paper_method"]: r for r in results.table1_cells(results.load_curves(tmp_path), last=3)}
+    tsac = rows["TSAC"]
+    assert not tsac["reached"] and np.isnan(tsac["at_150k_mean"]) and tsac["step"] == 18_000 and tsac["seeds"] == 2
+    # last 3 evaluations up to 18k: seed 1 -> (1, 0.5, 1) mean 5/6, seed 2 -> 0; over seeds 5/12 +- 5/12
+    assert tsac["last_mean"] == pytest.approx(5 / 12) and tsac["last_stderr"] == pytest.approx(5 / 12)
+    assert tsac["paper_mean"] == 0.39 and rows["CARE"]["paper_mean"] == 0.26
+    outcome = results.table1_outcome(results.load_curves(tmp_path), reps=200)
+    assert outcome["outcome"] == "not yet" and "MT-SAC" in outcome["text"]
+
+
+@pytest.mark.parametrize("tsac, care, mtsac, expected", [
+    ((1, 1), (0, 0), (0, 0), "confirms"),
+    ((0, 0), (1, 1), (0, 0), "contradicts"),
+    ((1, 1), (0, 0), (1, 1), "partly confirms"),
+    ((0.5, 0.5), (0.5, 0.5), (0.5, 0.5), "neither confirms nor contradicts"),
+])
+def test_table1_outcome_at_150k(tmp_path, tsac, care, mtsac, expected):
+    steps = [145_000, 150_000]
+    _table1_runs(tmp_path, steps, tsac, care, mtsac)
+    curves = results.load_curves(tmp_path)
+    outcome = results.table1_outcome(curves, reps=200)
+    assert outcome["outcome"] == expected, outcome["text"]
+    assert outcome["text"].startswith(expected) and len(outcome["comparisons"]) == 2
+    rows = results.table1_cells(curves, window=2)
+    assert [r["paper_method"] for r in rows] == ["TSAC", "CARE", "MT-SAC"]
+    assert all(r["reached"] and r["step"] == 150_000 for r in rows)
+    assert rows[0]["at_150k_mean"] == pytest.approx(np.mean(tsac))

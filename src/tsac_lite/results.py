@@ -364,3 +364,80 @@ def probability_of_improvement(x: Curves, y: Curves, step: int | None = None, re
     point, interval = rly.get_interval_estimates(pair, rly_metrics.probability_of_improvement, reps=reps)
     return {"x": x.label, "y": y.label, "step": step, "value": float(np.ravel(point["x,y"])[0]),
             "low": float(np.ravel(interval["x,y"])[0]), "high": float(np.ravel(interval["x,y"])[1])}
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Table I's MT10 cells from a study at CPU scale, as far as it has come, and what they say about the paper's claim.
+
+TABLE1_METHODS = ("TSAC", "CARE", "MT-SAC")
+"""The paper methods of Table I that the CPU study trains, by their paper names."""
+
+
+def table1_cells(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10", window: int = 5, last: int = 5,
+                 path: str | Path = PAPER_RESULTS) -> list[dict]:
+    """One row per group of runs on ``benchmark``: the paper's Table I cell (150k) beside ours.
+
+    Ours: the smoothed success at 150k (as :func:`table` reads it; nan until every seed is there) and the mean of the
+    unsmoothed success over the ``last`` evaluations up to 150k (or up to the last evaluation every seed has, while the
+    runs are short of it), each as mean and standard error over seeds; ``step`` is where the latter ends. Groups that
+    stand for no paper method (MT-SAC with the one-hot id, a variant) get no paper numbers.
+    """
+    horizon = CHECKPOINT_STEPS["150k"]
+    published = {(r["method"], r["benchmark"]): r for r in paper_results(path)
+                 if r["table"] == "I" and r["checkpoint"] == "150k"}
+    rows = []
+    for c in curves.values():
+        if c.benchmark != benchmark:
+            continue
+        paper = published.get((c.paper_method, benchmark))
+        reached = int(c.steps[-1]) >= horizon and horizon in c.steps
+        at = at_step(c.steps, smooth(c.success, window), horizon) if reached else Summary(np.nan, np.nan, 0)
+        end = int(np.searchsorted(c.steps, horizon, side="right"))
+        tail = c.success[:, max(0, end - last):end].mean(axis=1)
+        tail_mean, tail_stderr = mean_and_stderr(tail[:, None])
+        rows.append({"method": c.label, "paper_method": c.paper_method, "seeds": len(c.seeds),
+                     "step": int(c.steps[end - 1]), "reached": reached,
+                     "paper_mean": float(paper["mean"]) if paper else np.nan,
+                     "paper_stderr": float(paper["stderr"]) if paper else np.nan,
+                     "at_150k_mean": at.mean, "at_150k_stderr": at.stderr,
+                     "last_mean": float(tail_mean[0]), "last_stderr": float(tail_stderr[0])})
+    order = {m: i for i, m in enumerate(TABLE1_METHODS)}
+    return sorted(rows, key=lambda r: (order.get(r["paper_method"], len(order)), r["method"]))
+
+
+def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10", reps: int = 2000) -> dict:
+    """Whether our runs confirm Table I's claim that TSAC beats CARE and MT-SAC at 150k steps per task, in one line.
+
+    The test is rliable's probability of improvement P(TSAC > baseline) over tasks at 150k, with its 95% bootstrap
+    interval: a baseline is beaten where the interval lies above 0.5 and beats TSAC where it lies below. "confirms":
+    both baselines beaten; "contradicts": a baseline beats TSAC; "partly confirms": one beaten, the other not;
+    otherwise the intervals span 0.5 and the runs "neither confirm nor contradict" it (the text then says which
+    method ranks first on the mean). Until every run has reached 150k the outcome is "not yet".
+    """
+    horizon = CHECKPOINT_STEPS["150k"]
+    groups = {c.paper_method: c for c in curves.values() if c.benchmark == benchmark and c.paper_method}
+    missing = [m for m in TABLE1_METHODS if m not in groups]
+    if missing:
+        return {"outcome": "not yet", "text": f"no runs of {', '.join(missing)} on {benchmark}", "comparisons": []}
+    short = [f"{m} at {int(groups[m].steps[-1]):,}" for m in TABLE1_METHODS if int(groups[m].steps[-1]) < horizon]
+    if short:
+        return {"outcome": "not yet", "comparisons": [],
+                "text": f"not yet at 150k steps per task ({'; '.join(short)}): nothing to state about Table I"}
+    tsac = groups["TSAC"]
+    comparisons = [probability_of_improvement(tsac, groups[m], step=horizon, reps=reps) for m in TABLE1_METHODS[1:]]
+    beaten = [p["low"] > 0.5 for p in comparisons]
+    beats_tsac = [p["high"] < 0.5 for p in comparisons]
+    mean_at = {m: float(task_success(groups[m], horizon).mean()) for m in TABLE1_METHODS}
+    if all(beaten):
+        outcome = "confirms"
+    elif any(beats_tsac):
+        outcome = "contradicts"
+    elif any(beaten):
+        outcome = "partly confirms"
+    else:
+        outcome = "neither confirms nor contradicts"
+    detail = "; ".join(f"P(TSAC > {p['y']}) = {p['value']:.2f} [{p['low']:.2f}, {p['high']:.2f}]" for p in comparisons)
+    means = ", ".join(f"{m} {mean_at[m]:.2f}" for m in sorted(TABLE1_METHODS, key=lambda m: -mean_at[m]))
+    return {"outcome": outcome, "comparisons": comparisons,
+            "text": f"{outcome} Table I at 150k steps per task (mean success {means}; {detail}; 95% bootstrap "
+                    "intervals)"}
