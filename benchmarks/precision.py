@@ -22,7 +22,6 @@ from pathlib import Path
 import torch
 from throughput import synthetic_batch
 
-import tsac_lite  # noqa: F401, I001  (first: it sets the OpenMP wait policy before torch loads)
 from tsac_lite.agents import make_agent
 from tsac_lite.checkpoint import load_metrics
 from tsac_lite.config import TrainConfig

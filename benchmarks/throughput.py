@@ -8,9 +8,13 @@
 4. the whole loop (acting, env steps, buffer, updates) of mtsac, care and tsac-care at the paper's settings on MT10
    (3 x 400, 128 per task, 500-step episodes), 2 threads, and the hours a 150k-step run would take at that rate;
 5. sharing the two cores: one run on 2 threads against two runs at once on 1 thread each (the machine's total
-   steps/s both ways), and two runs at once at the default threads against a lone run.
+   steps/s both ways), and two runs at once at the default threads against a lone run;
+6. the thread policy (``tsac_lite.threads``): lone runs of the command line, one task (batch 128) and MT10 (batch
+   1,280), under OpenMP's own waiting (the package's), ``OMP_WAIT_POLICY=ACTIVE`` (spinning) and ``PASSIVE``; then
+   two one-task runs started together, each as a user would start it, against the lone figure.
 
     python benchmarks/throughput.py [--env-steps 1500] [--updates 15] [--loop-steps 150] [--skip-env] [--skip-loop]
+    python benchmarks/throughput.py --only-threads   # section 6 alone (about 8 minutes here)
 """
 
 from __future__ import annotations
@@ -21,6 +25,8 @@ import dataclasses
 import multiprocessing as mp
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -30,7 +36,6 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-import tsac_lite  # noqa: F401, I001  (first: it sets the OpenMP wait policy before torch loads)
 from tsac_lite.agents import make_agent
 from tsac_lite.checkpoint import load_metrics
 from tsac_lite.config import PCGradConfig, TrainConfig
@@ -190,12 +195,17 @@ def main() -> None:
     p.add_argument("--skip-env", action="store_true", help="skip the env and collection rates")
     p.add_argument("--skip-loop", action="store_true", help="skip the whole-loop and sharing figures")
     p.add_argument("--only-sharing", action="store_true", help="only the whole-loop and sharing figures")
+    p.add_argument("--only-threads", action="store_true", help="only the thread-policy figures (section 6)")
+    p.add_argument("--skip-threads", action="store_true", help="skip the thread-policy figures")
     args = p.parse_args()
     cores = len(os.sched_getaffinity(0))
     bf16 = supports_bf16(torch.device("cpu"))
     print(f"machine: {cores} cores, torch {torch.__version__}, bf16 matmuls native: {bf16}"
           f", OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', '(unset)')}")
 
+    if args.only_threads:
+        thread_policy()
+        return
     if args.only_sharing:
         args.skip_env = True
     if not args.skip_env:
@@ -210,6 +220,8 @@ def main() -> None:
         updates_and_acting(args)
     if not args.skip_loop:
         whole_loop_and_sharing(args, cores)
+    if not args.skip_threads:
+        thread_policy()
 
 
 def updates_and_acting(args: argparse.Namespace) -> None:
@@ -274,6 +286,59 @@ def whole_loop_and_sharing(args: argparse.Namespace, cores: int) -> None:
     both = concurrent_rates([("tsac-care", cores, args.loop_steps, precision)] * 2)
     print(f"  2 runs x {cores} threads at once: {both[0]:.1f} and {both[1]:.1f} steps/s, each "
           f"{min(both) / solo:.0%} of a lone run (target >= 40%)")
+
+
+LONE_TASK = ("drawer-close-v3", 4_500, 3_000)
+"""A one-task run of the command line (batch 128, 3 x 400): benchmark, steps, evaluation interval. Its figure is the
+loop's own steps/s between the evaluation at 3,000 steps and the end (evaluation time not counted)."""
+LONE_MT10 = ("MT10", 1_800, 1_650)
+"""An MT10 run (batch 1,280, 3 x 400), timed over its last 150 steps the same way."""
+
+
+def _cli_run(benchmark: str, steps: int, eval_every: int, policy: str | None, folder: Path) -> subprocess.Popen:
+    """``python -m tsac_lite train`` as a user starts it (torch's default threads), with OMP_WAIT_POLICY set to
+    ``policy`` (None: unset, OpenMP's own waiting)."""
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    if policy is not None:
+        env["OMP_WAIT_POLICY"] = policy
+    args = [sys.executable, "-m", "tsac_lite", "train", "--algo", "mtsac", "--benchmark", benchmark, "--steps",
+            str(steps), "--eval-every", str(eval_every), "--eval-episodes", "1", "--max-episode-steps", "150",
+            "--checkpoint-every", str(steps - steps % 150), "--seed", "5", "--out", str(folder), "--no-progress"]
+    return subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def _last_rate(process: subprocess.Popen, folder: Path) -> float:
+    _, err = process.communicate()
+    if process.returncode != 0:
+        raise RuntimeError(f"training in {folder} failed:\n{err[-2000:]}")
+    return float(load_metrics(folder / "metrics.csv")["steps_per_second"][-1])
+
+
+def thread_policy() -> None:
+    """Section 6: lone runs under each wait policy, then two one-task runs started together."""
+    root = Path(tempfile.mkdtemp())
+    try:
+        print("\nthread policy: lone command-line runs (mtsac, 3 x 400, torch's default threads), steps/s:")
+        lone: dict[tuple[str, str | None], float] = {}
+        for benchmark, steps, every in (LONE_TASK, LONE_MT10):
+            for policy in (None, "ACTIVE", "PASSIVE"):
+                folder = root / f"{benchmark}-{policy}"
+                lone[benchmark, policy] = _last_rate(_cli_run(benchmark, steps, every, policy, folder), folder)
+            active = lone[benchmark, "ACTIVE"]
+            print(f"  {benchmark:>15}: OpenMP's own waiting {lone[benchmark, None]:6.1f} "
+                  f"({lone[benchmark, None] / active:.0%} of ACTIVE, target >= 95%), ACTIVE {active:6.1f}, "
+                  f"PASSIVE {lone[benchmark, 'PASSIVE']:6.1f}")
+        benchmark, steps, every = LONE_TASK
+        folders = [root / f"together-{k}" for k in range(2)]
+        first = _cli_run(benchmark, steps, every, None, folders[0])
+        time.sleep(1.0)  # the second starts while the first is setting up, as two commands typed one after the other
+        second = _cli_run(benchmark, steps, every, None, folders[1])
+        rates = [_last_rate(first, folders[0]), _last_rate(second, folders[1])]
+        solo = lone[benchmark, None]
+        print(f"  two {benchmark} runs started together: {rates[0]:.1f} and {rates[1]:.1f} steps/s, each "
+              f"{min(rates) / solo:.0%} of the lone run (target >= 50%)")
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
 
 
 if __name__ == "__main__":

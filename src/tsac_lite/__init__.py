@@ -1,11 +1,9 @@
-"""tsac_lite: Task-Specific Action Correction (TSAC) and the multi-task SAC baselines on Meta-World v3."""
+"""tsac_lite: Task-Specific Action Correction (TSAC) and the multi-task SAC baselines on Meta-World v3.
 
-import os as _os
-
-# OpenMP threads that wait for work sleep instead of spinning. With spinning (libgomp's default), two trainings on
-# the same cores slowed each other 20-30x; sleeping costs a lone run nothing measurable (benchmarks/throughput.py).
-# It must be set before torch loads its OpenMP runtime, so it takes effect when tsac_lite is imported before torch;
-# an OMP_WAIT_POLICY already set is left as it is.
-_os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+Threads: a training alone on the machine uses torch's default, a thread per core, with OpenMP's own waiting policy
+(threads spin briefly between parallel regions, then sleep); one that starts while another training of this package
+runs takes one thread (``tsac_lite.threads``), and a study's parallel workers take one thread each and let theirs
+sleep while they wait (``OMP_WAIT_POLICY=PASSIVE``). ``benchmarks/throughput.py`` measures each case.
+"""
 
 __version__ = "0.1.0"

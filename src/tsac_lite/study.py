@@ -352,6 +352,9 @@ def run_local(study: Study, out: str | Path, *, workers: int | None = None, prog
         results = [_summary(s, out / s.path, "skipped (complete)") for s in specs if str(s.path) in complete]
         todo = [s for s in specs if str(s.path) not in complete]
         threads = max(1, (os.cpu_count() or 1) // workers)
+        # Workers share the cores, each on its own threads: theirs sleep while they wait for work, so that a worker
+        # between two parallel regions never holds a core another needs. Read when a worker's torch loads.
+        os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
         context = multiprocessing.get_context("spawn")  # a fresh interpreter per worker: no forked torch or MuJoCo
         pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=context)
         try:
@@ -446,7 +449,8 @@ def run_ray(study: Study, out: str | Path, *, address: str | None = None, cpus_p
         os.environ.setdefault("RAY_worker_niceness", "0")
     if started_here:
         ray.init(address=address, include_dashboard=False, log_to_driver=False,
-                 runtime_env={"env_vars": {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}})
+                 runtime_env={"env_vars": {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+                                           "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY", "PASSIVE")}})
     try:
         task = ray.remote(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=0)(_execute_logged)
         threads = max(1, int(cpus_per_run))

@@ -15,6 +15,7 @@ and ``failure.json`` written (:class:`TrainingDiverged`); damaged or unwritable 
 
 from __future__ import annotations
 
+import contextlib
 import math
 import random
 import shutil
@@ -28,7 +29,7 @@ import torch
 from tqdm.auto import tqdm
 
 from tsac_lite import config as config_lib
-from tsac_lite import registry
+from tsac_lite import registry, threads
 from tsac_lite.agents import make_agent
 from tsac_lite.checkpoint import (
     CHECKPOINT_FILE,
@@ -196,9 +197,7 @@ def train(cfg: TrainConfig | None, out: str | Path, *, resume: bool = False, pro
     if tensorboard:
         _tensorboard_writer_class()  # a missing package fails here, before anything is written
     cfg, ckpt = _prepare_run_dir(cfg, out, resume)
-    if cfg.torch_threads:
-        torch.set_num_threads(cfg.torch_threads)
-    with Run(cfg, out) as run:
+    with threads.training_slot(cfg.torch_threads) as thread_count, _torch_threads(thread_count), Run(cfg, out) as run:
         if ckpt is not None:
             run.load_state_dict(ckpt)
             if run.log.truncate(run.step):
@@ -210,6 +209,19 @@ def train(cfg: TrainConfig | None, out: str | Path, *, resume: bool = False, pro
         with StopRequest(stop_file) as stop:
             _loop(run, stop, progress)
     return out
+
+
+@contextlib.contextmanager
+def _torch_threads(count: int | None):
+    """torch's CPU threads set to ``count`` inside the block (None: left as they are), and put back after it."""
+    before = torch.get_num_threads()
+    if count is not None:
+        torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        if torch.get_num_threads() != before:
+            torch.set_num_threads(before)
 
 
 def train_or_resume(cfg: TrainConfig, out: str | Path, *, fresh: bool = True, **kwargs) -> Path:
