@@ -103,7 +103,7 @@ def test_local_study_runs_skips_resumes_and_exports(tmp_path):
     a, b = results.load_curves(out), results.load_curves(dest)
     assert a.keys() == b.keys() and all((a[k].success == b[k].success).all() for k in a)
     assert [r["steps"] for r in study_lib.provenance_table(dest)] == [60, 60]
-    assert "max_episode_steps: 500 -> 20" in study_lib.reduced_settings(dest)
+    assert "max_episode_steps: 150 -> 20" in study_lib.reduced_settings(dest)
 
 
 def _states(study, out):

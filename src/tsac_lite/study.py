@@ -490,14 +490,19 @@ def load_study(spec: str | Path) -> Study:
     return Study.from_dict(data)
 
 
-def export(out: str | Path, dest: str | Path) -> Path:
+def export(out: str | Path, dest: str | Path, *, weights: bool = False) -> Path:
     """Copy a study's small files (study.json, and each run's config, provenance and metrics) to ``dest``.
 
-    Checkpoints stay behind. The copy is what data/results/ holds and what ``results.load_curves`` reads.
+    Checkpoints stay behind. The copy is what data/results/ holds and what ``results.load_curves`` reads. With
+    ``weights=True`` each run that has a checkpoint also gets the policy of its last one, as ``policy.safetensors``
+    beside ``policy.json`` (``tsac_lite.policy``: the networks the policy acts with, no critic, no replay buffer),
+    which :func:`tsac_lite.policy.load_policy` rebuilds.
     """
     out, dest = Path(out), Path(dest)
     if not (out / STUDY_FILE).exists():
         raise FileNotFoundError(f"{out / STUDY_FILE} does not exist: {out} is not a study folder")
+    if weights:
+        from tsac_lite.policy import export_run_policy
     dest.mkdir(parents=True, exist_ok=True)
     shutil.copy2(out / STUDY_FILE, dest / STUDY_FILE)
     for run in study_runs(out):
@@ -507,6 +512,8 @@ def export(out: str | Path, dest: str | Path) -> Path:
         for name in (CONFIG_FILE, PROVENANCE_FILE, METRICS_FILE):
             if (run_dir / name).exists():
                 shutil.copy2(run_dir / name, target / name)
+        if weights:
+            export_run_policy(run_dir, target)
     return dest
 
 
@@ -632,9 +639,17 @@ def read_study(folder: str | Path) -> Study:
     return Study.from_dict(load_json(path))
 
 
+def paper_settings() -> TrainConfig:
+    """The paper's settings as far as they are known: TrainConfig's defaults (mtrl's networks, optimiser and batch)
+    on the benchmark as mtrl ran it (:data:`MTRL_BENCHMARK`)."""
+    return config_lib.with_overrides(TrainConfig(), MTRL_BENCHMARK)
+
+
 def reduced_settings(folder: str | Path) -> list[str]:
-    """How a study's runs differ from the paper's settings (TrainConfig's defaults), beyond method, task, seed,
-    horizon (``steps``, which the paper varies itself), device and checkpoint cadence."""
+    """How a study's runs differ from the paper's settings (:func:`paper_settings`), beyond method, task, seed,
+    horizon (``steps``, which the paper varies itself), the task id of MT-SAC (a method's own), device, and the
+    cadence of checkpoints and evaluations (the paper gives none)."""
     spec = plan(read_study(folder))[0]
-    ignore = ("algo:", "benchmark:", "seed:", "steps:", "device:", "torch_threads:", "checkpoint_every:")
-    return [d for d in config_lib.differences(TrainConfig(), spec.config) if not d.startswith(ignore)]
+    ignore = ("algo:", "benchmark:", "seed:", "steps:", "device:", "torch_threads:", "checkpoint_every:",
+              "eval_every:", "one_hot_input:")
+    return [d for d in config_lib.differences(paper_settings(), spec.config) if not d.startswith(ignore)]
