@@ -7,6 +7,12 @@ What is guaranteed, and how:
 - ``checkpoint.pt`` carries a format version and a SHA-256 of its content, and the one before it is kept as
   ``checkpoint.prev.pt``. :func:`find_checkpoint` loads the newest one whose checksum holds and says why it passed over
   another; a damaged checkpoint is never loaded as if whole.
+- Loading a checkpoint runs no code from the file. It is read by torch's safe loader (``weights_only=True``), which
+  builds tensors, numbers, strings, lists and dicts and refuses everything else; numpy arrays and scalars are stored as
+  tensors. Files of formats 1 and 2, which hold numpy arrays as numpy pickles them, are read through an allow-list of
+  numpy's array and dtype types. Meta-World's task descriptions inside the env states are pickles that Meta-World
+  unpickles on its next reset; each is checked to hold only numpy arrays, numbers and the name of a Meta-World env
+  class before the checkpoint is returned. A file that holds anything else is a :class:`CheckpointError`, unloaded.
 - ``metrics.csv`` is appended row by row. A last row cut short (the process died while writing it) is left out by
   the readers, with a warning that names the file; a resume rewrites the file without it. A damaged row elsewhere is a
   :class:`MetricsError` that names the file and the line.
@@ -14,13 +20,17 @@ What is guaranteed, and how:
 
 from __future__ import annotations
 
+import base64
 import csv
 import hashlib
 import io
 import json
 import math
 import os
+import pickle
+import re
 import warnings
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,10 +43,13 @@ METRICS_FILE = "metrics.csv"
 CHECKPOINT_FILE = "checkpoint.pt"
 PREVIOUS_CHECKPOINT_FILE = "checkpoint.prev.pt"
 """The checkpoint before the last one, kept so that a damaged last checkpoint costs one interval, not the run."""
-CHECKPOINT_VERSION = 2
-"""Version 2: a header line (magic, version, SHA-256 and length of the payload) before ``torch.save``'s bytes.
-Version 1 (no header) is read too."""
+CHECKPOINT_VERSION = 3
+"""Version 3: a header line (magic, version, SHA-256 and length of the payload) before ``torch.save``'s bytes, which
+hold no numpy object (arrays and scalars are stored as tagged tensors). Read too: version 2 (the same header, numpy
+arrays pickled by numpy) and version 1 (version 2's payload without the header)."""
 _MAGIC = b"TSAC-LITE-CHECKPOINT"
+ENV_STATE_KEYS = ("env_rng", "eval_env_rng")
+"""The keys of a run's checkpoint that hold Meta-World env states, whose task descriptions are pickles."""
 
 
 class RunFileError(RuntimeError):
@@ -83,7 +96,7 @@ def save_checkpoint(path: Path, state: dict) -> None:
     failed write at any point leaves at least one whole checkpoint."""
     path = Path(path)
     buffer = io.BytesIO()
-    torch.save(state, buffer)
+    torch.save(_storable(state, "state"), buffer)
     payload = buffer.getbuffer()
     header = b"%s %d sha256=%s bytes=%d\n" % (_MAGIC, CHECKPOINT_VERSION,
                                               hashlib.sha256(payload).hexdigest().encode(), len(payload))
@@ -101,7 +114,8 @@ def save_checkpoint(path: Path, state: dict) -> None:
 
 
 def load_checkpoint(path: Path) -> dict:
-    """One checkpoint file, checked against its checksum; :class:`CheckpointError` if it is not whole."""
+    """One checkpoint file, checked against its checksum and read without running code from it;
+    :class:`CheckpointError` if it is not whole or holds anything a checkpoint of this package never holds."""
     path = Path(path)
     try:
         data = path.read_bytes()
@@ -124,12 +138,191 @@ def load_checkpoint(path: Path) -> dict:
             raise CheckpointError(f"{path} is damaged: its content does not match its checksum")
         source = io.BytesIO(payload)
     else:
-        source = io.BytesIO(data)  # format 1: torch.save's bytes alone, no checksum
+        version, source = 1, io.BytesIO(data)  # format 1: torch.save's bytes alone, no checksum
+    allowed = [] if version >= 3 else _numpy_pickle_globals()
     try:
-        # The file is one this package wrote: it holds numpy arrays and RNG states besides tensors.
-        return torch.load(source, map_location="cpu", weights_only=False)
-    except Exception as err:  # a torn format-1 file fails inside the unpickler, with any of several errors
+        with torch.serialization.safe_globals(allowed):
+            state = torch.load(source, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:
+        refused = _refusal(str(err))
+        if refused is None:
+            raise CheckpointError(f"{path} cannot be loaded (UnpicklingError: {err})") from None
+        raise CheckpointError(f"{path} is refused, unloaded: it holds what torch's safe loader does not build "
+                              f"({refused}). A tsac_lite checkpoint holds tensors, numbers, strings, lists and dicts "
+                              "(and, before format 3, numpy arrays); unpickling anything else could run code. Do "
+                              "not load this file by other means unless you know who wrote it") from None
+    except Exception as err:  # a torn format-1 file fails inside the loader, with any of several errors
         raise CheckpointError(f"{path} cannot be loaded ({type(err).__name__}: {err})") from None
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{path} is not a checkpoint: it holds a {type(state).__name__}, not a dict")
+    if version >= 3:
+        try:
+            state = _from_storable(state)
+        except (KeyError, TypeError, AttributeError) as err:
+            raise CheckpointError(f"{path} is damaged: a stored numpy value cannot be read back ({err})") from None
+    _check_env_tasks(state, path)
+    return state
+
+
+# --- what a checkpoint may hold --------------------------------------------------------------------------------------
+
+_NUMPY_TAG = "__numpy__"
+"""In a format-3 checkpoint, ``{_NUMPY_TAG: 'array' | 'scalar', 'data': tensor}`` stands for a numpy array or scalar
+of the tensor's dtype."""
+_NUMPY_ARRAY_MODULES = ("numpy.core.multiarray", "numpy._core.multiarray")
+"""Where numpy 1 and numpy 2 pickle their array constructor from."""
+_LEAF_TYPES = (bool, int, float, complex, str, bytes, type(None), torch.dtype, torch.device)
+"""What a checkpoint holds besides tensors and containers: the values torch's safe loader builds."""
+
+
+def _storable(value, where: str):
+    """``value`` with every numpy array and scalar in it replaced by a tagged tensor (see :data:`_NUMPY_TAG`).
+
+    Dicts, lists and tuples are rebuilt only where something inside them changed, so a module's state dict keeps its
+    type and metadata. Anything the safe loader would refuse is a TypeError that names where it is in the state.
+    """
+    if isinstance(value, torch.Tensor) or type(value) in _LEAF_TYPES:
+        return value
+    if isinstance(value, (np.ndarray, np.generic)):
+        return _tagged_tensor(value, where)
+    if type(value) in (dict, OrderedDict):
+        changed = {}
+        for key, item in value.items():
+            if type(key) not in (str, int):
+                raise TypeError(f"checkpoint {where} has the key {key!r}, a {type(key).__qualname__}: keys are "
+                                "str or int")
+            stored = _storable(item, f"{where}[{key!r}]")
+            if stored is not item:
+                changed[key] = stored
+        if not changed:
+            return value
+        copy = value.copy()
+        copy.update(changed)
+        return copy
+    if type(value) in (list, tuple, torch.Size):
+        items = [_storable(item, f"{where}[{i}]") for i, item in enumerate(value)]
+        return value if all(a is b for a, b in zip(items, value)) else type(value)(items)
+    raise TypeError(f"checkpoint {where} is a {type(value).__module__}.{type(value).__qualname__}, which torch's safe "
+                    "loader does not build: store it as tensors, numbers, strings, lists and dicts")
+
+
+def _tagged_tensor(value: np.ndarray | np.generic, where: str) -> dict:
+    """A numpy array or scalar as a tagged tensor of its dtype (in the machine's byte order), sharing its memory where
+    it is contiguous and writable."""
+    array = np.asarray(value)
+    if array.dtype.kind not in "biufc":
+        raise TypeError(f"checkpoint {where} is a numpy value of dtype {array.dtype}: only booleans and numbers are "
+                        "stored")
+    if not array.dtype.isnative:
+        array = array.astype(array.dtype.newbyteorder("="))
+    if not (array.flags.c_contiguous and array.flags.writeable):
+        array = np.array(array, order="C")
+    try:
+        tensor = torch.from_numpy(array)
+    except TypeError as err:
+        raise TypeError(f"checkpoint {where}: numpy dtype {array.dtype} has no torch dtype ({err})") from None
+    return {_NUMPY_TAG: "scalar" if isinstance(value, np.generic) else "array", "data": tensor}
+
+
+def _from_storable(value):
+    """The inverse of :func:`_storable`: each tagged tensor back as the numpy array or scalar it stands for."""
+    if type(value) in (dict, OrderedDict):
+        if _NUMPY_TAG in value:
+            kind, array = value[_NUMPY_TAG], value["data"].numpy()
+            if kind not in ("array", "scalar"):
+                raise TypeError(f"{_NUMPY_TAG} is {kind!r}, not 'array' or 'scalar'")
+            return array[()] if kind == "scalar" else array
+        changed = {key: restored for key, item in value.items() if (restored := _from_storable(item)) is not item}
+        if not changed:
+            return value
+        copy = value.copy()
+        copy.update(changed)
+        return copy
+    if type(value) in (list, tuple):
+        items = [_from_storable(item) for item in value]
+        return value if all(a is b for a, b in zip(items, value)) else type(value)(items)
+    return value
+
+
+def _numpy_pickle_globals() -> list:
+    """What formats 1 and 2 hold besides what the safe loader builds: numpy arrays and their dtypes, as numpy pickles
+    them (numpy 1 and 2 name the array constructor's module differently)."""
+    reconstruct = np.empty(0).__reduce__()[0]
+    dtypes = {type(np.dtype(code)) for code in "?bhilqBHILQefdFD"}
+    names = (f"{module}._reconstruct" for module in _NUMPY_ARRAY_MODULES)
+    return [np.ndarray, np.dtype, *dtypes, *((reconstruct, name) for name in names)]
+
+
+def _refusal(message: str) -> str | None:
+    """What torch's safe loader refused, from its error message; None if the error is not a refusal."""
+    found = re.search(r"WeightsUnpickler error:\s*(.+?)(?:\s+Please use|\n\s*\n|$)", message, re.S)
+    return None if found is None else " ".join(found.group(1).split()).rstrip(".")
+
+
+class _EnvClassName:
+    """Stands for a Meta-World env class while a task description is checked: calling it or building on it fails."""
+
+    __slots__ = ("name",)
+
+    def __init__(self, name: str):
+        self.name = name
+
+    def __call__(self, *args, **kwargs):
+        raise pickle.UnpicklingError(f"it calls {self.name}, where a task description only names its env class")
+
+    def __setstate__(self, state):
+        raise pickle.UnpicklingError(f"it builds on {self.name}, where a task description only names its env class")
+
+
+class _TaskDataCheck(pickle.Unpickler):
+    """Unpickles a Meta-World task description with no callable but numpy's array and dtype constructors; an env
+    class is named by an :class:`_EnvClassName`, so a pickle that calls one or builds on one fails."""
+
+    _NUMPY = {("numpy", "ndarray"): np.ndarray, ("numpy", "dtype"): np.dtype,
+              **{(module, "_reconstruct"): np.empty(0).__reduce__()[0] for module in _NUMPY_ARRAY_MODULES}}
+
+    def find_class(self, module: str, name: str):
+        if (module, name) in self._NUMPY:
+            return self._NUMPY[module, name]
+        if module.startswith("metaworld.envs.") and name.isidentifier():
+            return _EnvClassName(f"{module}.{name}")
+        raise pickle.UnpicklingError(f"it names {module}.{name}, which a task description never holds")
+
+    def persistent_load(self, pid):
+        raise pickle.UnpicklingError("it holds a persistent reference, which a task description never holds")
+
+
+def _check_env_tasks(state: dict, path: Path) -> None:
+    """Refuse a checkpoint whose env states hold a task description that could run code when Meta-World unpickles it.
+
+    Meta-World restores an env's tasks from ``{"env_name": ..., "data": base64 of a pickle}`` and unpickles the data
+    when it next sets a task; every such entry of every env state is checked here, in the layout Meta-World reads.
+    """
+    for key in ENV_STATE_KEYS:
+        if key not in state:
+            continue
+        envs = state[key]
+        if not isinstance(envs, (list, tuple)):
+            raise CheckpointError(f"{path} is damaged: {key} is a {type(envs).__name__}, not a list of env states")
+        for i, entry in enumerate(envs):
+            if not (isinstance(entry, (list, tuple)) and len(entry) == 2 and isinstance(entry[1], dict)):
+                raise CheckpointError(f"{path} is damaged: {key}[{i}] is not an (env id, state) pair")
+            tasks = entry[1].get("tasks", [])
+            if not isinstance(tasks, (list, tuple)):
+                raise CheckpointError(f"{path} is damaged: {key}[{i}]'s tasks are a {type(tasks).__name__}")
+            for j, task in enumerate(tasks):
+                where = f"{key}[{i}] task {j}"
+                if not (isinstance(task, dict) and isinstance(task.get("data"), str)):
+                    raise CheckpointError(f"{path} is damaged: {where} is not a task description")
+                try:
+                    description = _TaskDataCheck(io.BytesIO(base64.b64decode(task["data"]))).load()
+                    if not isinstance(description, dict):
+                        raise pickle.UnpicklingError(f"it is a {type(description).__name__}, not a dict")
+                except Exception as err:
+                    reason = err if isinstance(err, pickle.UnpicklingError) else f"{type(err).__name__}: {err}"
+                    raise CheckpointError(f"{path} is refused, unloaded: {where} ({task.get('env_name')!r}) is not a "
+                                          f"plain task description ({reason}); Meta-World would unpickle it on its "
+                                          "next reset, which could run code") from None
 
 
 def find_checkpoint(run_dir: str | Path) -> tuple[dict | None, Path | None, list[str]]:

@@ -1,0 +1,326 @@
+"""Loading runs no code from a file: checkpoints go through torch's safe loader, task descriptions inside them are
+checked before Meta-World unpickles them, and published policies are safetensors beside a JSON config.
+
+``tests/data/format2-run`` is a tiny TSAC-on-CARE run (reward normalisation on, 40 steps) whose ``checkpoint.pt`` is
+format 2, numpy arrays pickled by numpy: what runs trained before format 3 hold, and must still resume from.
+"""
+
+import base64
+import csv
+import hashlib
+import io
+import pickle
+import re
+import shutil
+from collections import OrderedDict
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from conftest import tiny_config
+from safetensors.torch import load_file, save_file
+
+from tsac_lite import checkpoint as ckpt_lib
+from tsac_lite import cli
+from tsac_lite import config as config_lib
+from tsac_lite import study as study_lib
+from tsac_lite.agents import make_agent
+from tsac_lite.config import TrainConfig
+from tsac_lite.policy import (
+    POLICY_CONFIG_FILE,
+    POLICY_WEIGHTS_FILE,
+    PolicyFileError,
+    export_run_policy,
+    load_policy,
+    policy_modules,
+    save_policy,
+)
+from tsac_lite.training import TIMING_COLUMNS, load_run, train
+
+FORMAT2_RUN = Path(__file__).resolve().parent / "data" / "format2-run"
+SOURCE = Path(__file__).resolve().parents[1] / "src" / "tsac_lite"
+
+
+class _WritesAFile:
+    """Unpickled in full, this writes ``path``: the stand-in for a file that runs code when it is loaded."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def __reduce__(self):
+        return Path.write_text, (Path(self.path), "code from the file ran")
+
+
+class _BuildsAnEnv:
+    """Unpickled in full, this builds a Meta-World env: a task description that calls what it names."""
+
+    def __reduce__(self):
+        from metaworld.envs.sawyer_reach_v3 import SawyerReachEnvV3
+
+        return SawyerReachEnvV3, ()
+
+
+def _with_header(payload: bytes, version: int) -> bytes:
+    """A checkpoint file as ``save_checkpoint`` lays it out: the header line with a true checksum, then the payload."""
+    digest = hashlib.sha256(payload).hexdigest()
+    return f"TSAC-LITE-CHECKPOINT {version} sha256={digest} bytes={len(payload)}\n".encode() + payload
+
+
+def _torch_bytes(obj) -> bytes:
+    buffer = io.BytesIO()
+    torch.save(obj, buffer)
+    return buffer.getvalue()
+
+
+def _assert_same(a, b, where="state"):
+    """Equal values of equal types, all the way down (numpy and torch dtypes included)."""
+    assert type(a) is type(b), f"{where}: {type(a)} != {type(b)}"
+    if isinstance(a, dict):
+        assert list(a) == list(b), where
+        for key in a:
+            _assert_same(a[key], b[key], f"{where}[{key!r}]")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            _assert_same(x, y, f"{where}[{i}]")
+    elif isinstance(a, torch.Tensor):
+        assert a.dtype == b.dtype and torch.equal(a, b), where
+    elif isinstance(a, (np.ndarray, np.generic)):
+        assert a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b), where
+    else:
+        assert a == b, where
+
+
+def _rows(run: Path) -> list[dict[str, str]]:
+    with (run / "metrics.csv").open(newline="") as f:
+        return [{k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in csv.DictReader(f)]
+
+
+# --- checkpoints -----------------------------------------------------------------------------------------------------
+
+
+def test_a_checkpoint_round_trips_exactly_and_holds_nothing_but_what_the_safe_loader_builds(tmp_path):
+    state = {
+        "step": 40, "wall_time": 1.5, "name": "reach-v3", "none": None, "flag": True,
+        "big": 2**127 + 5,  # a PCG64 state
+        "tensor": torch.arange(6, dtype=torch.float32).reshape(2, 3), "rng": torch.get_rng_state(),
+        "modules": OrderedDict(w=torch.ones(3)),
+        "arrays": {"f32": np.arange(12, dtype=np.float32).reshape(1, 3, 4), "f64": np.array([0.1, 2.0]),
+                   "bool": np.array([True, False]), "int": np.arange(3), "zero_d": np.array(3.5),
+                   "empty": np.zeros((1, 0, 4), dtype=np.float32), "strided": np.arange(10.0)[::2]},
+        "scalars": [np.float32(0.25), np.float64(1e-3), np.int64(7), np.bool_(True)],
+        "pairs": [("env", {"tasks": [], "state": {"inc": 3}})],
+        "optimizer": {"state": {0: {"step": torch.tensor(3.0)}}, "param_groups": [{"betas": (0.9, 0.999)}]},
+    }
+    path = tmp_path / "checkpoint.pt"
+    ckpt_lib.save_checkpoint(path, state)
+    _assert_same(state, ckpt_lib.load_checkpoint(path))
+    payload = path.read_bytes().split(b"\n", 1)[1]
+    assert path.read_bytes().startswith(b"TSAC-LITE-CHECKPOINT %d " % ckpt_lib.CHECKPOINT_VERSION)
+    assert torch.serialization.get_unsafe_globals_in_checkpoint(io.BytesIO(payload)) == []
+
+
+@pytest.mark.parametrize(("value", "named"), [
+    ({"a": {"b": object()}}, r"state\['a'\]\['b'\] is a builtins.object"),
+    ({"a": [1, np.array(["x"])]}, r"state\['a'\]\[1\] is a numpy value of dtype <U1"),
+    ({"a": {np.int64(1): 2}}, r"state\['a'\] has the key [^,]*1\)?, a int64"),
+])
+def test_saving_what_the_safe_loader_would_refuse_is_an_error_naming_where_it_is(tmp_path, value, named):
+    with pytest.raises(TypeError, match=named):
+        ckpt_lib.save_checkpoint(tmp_path / "checkpoint.pt", value)
+    assert not (tmp_path / "checkpoint.pt").exists()
+
+
+def test_the_crafted_payloads_do_run_code_when_unpickled_in_full(tmp_path):
+    """What the refusals below guard against: the same bytes, loaded as an unsafe loader (or Meta-World) would."""
+    torch.load(io.BytesIO(_torch_bytes({"x": _WritesAFile(tmp_path / "torch")})), weights_only=False)
+    assert (tmp_path / "torch").read_text() == "code from the file ran"
+    pickle.loads(pickle.dumps(_WritesAFile(tmp_path / "metaworld")))  # what Meta-World's set_task does with a task
+    assert (tmp_path / "metaworld").exists()
+
+
+def test_a_checkpoint_that_would_run_code_is_refused_unloaded_as_raw_torch_bytes(tmp_path):
+    marker, path = tmp_path / "ran", tmp_path / "checkpoint.pt"
+    path.write_bytes(_torch_bytes({"step": 1, "payload": _WritesAFile(marker)}))  # format 1: no header
+    with pytest.raises(ckpt_lib.CheckpointError, match=r"checkpoint.pt is refused, unloaded: .*getattr"):
+        ckpt_lib.load_checkpoint(path)
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_checkpoint_that_would_run_code_is_refused_unloaded_behind_a_valid_header(tmp_path, version):
+    """Format 2 is read with numpy's array types allowed; neither format lets anything else in."""
+    marker, path = tmp_path / "ran", tmp_path / "checkpoint.pt"
+    payload = {"step": 1, "array": np.zeros(2), "payload": _WritesAFile(marker)}
+    path.write_bytes(_with_header(_torch_bytes(payload), version))
+    with pytest.raises(ckpt_lib.CheckpointError, match="is refused, unloaded") as err:
+        ckpt_lib.load_checkpoint(path)
+    assert "checksum" not in str(err.value)
+    assert not marker.exists()
+
+
+def test_a_checkpoint_written_through_save_checkpoint_that_would_run_code_stops_a_resume(tmp_path, monkeypatch,
+                                                                                          capsys):
+    """The file as ``save_checkpoint`` writes it (header, checksum, the previous one kept), in a run's folder."""
+    run, marker = tmp_path / "run", tmp_path / "ran"
+    run.mkdir()
+    ckpt_lib.save_json(run / ckpt_lib.CONFIG_FILE, config_lib.to_dict(tiny_config(steps=80)))
+    with monkeypatch.context() as patch:
+        patch.setattr(ckpt_lib, "_storable", lambda state, where: state)  # a writer that stores any object
+        for _ in range(2):
+            ckpt_lib.save_checkpoint(run / ckpt_lib.CHECKPOINT_FILE, {"step": 40, "payload": _WritesAFile(marker)})
+    assert (run / ckpt_lib.PREVIOUS_CHECKPOINT_FILE).exists()
+    assert cli.main(["train", "--resume", str(run), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: no checkpoint of the run can be loaded") and "Traceback" not in err
+    assert "checkpoint.pt is refused, unloaded" in err and "checkpoint.prev.pt is refused, unloaded" in err
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize("description", ["writes a file", "builds an env", "not base64 of a pickle"])
+def test_a_task_description_that_meta_world_would_unpickle_into_code_is_refused(tmp_path, description):
+    marker = tmp_path / "ran"
+    state = ckpt_lib.load_checkpoint(FORMAT2_RUN / "checkpoint.pt")
+    data = {"writes a file": base64.b64encode(pickle.dumps(_WritesAFile(marker))).decode(),
+            "builds an env": base64.b64encode(pickle.dumps(_BuildsAnEnv())).decode(),
+            "not base64 of a pickle": "bm90IGEgcGlja2xl"}[description]
+    state["eval_env_rng"][0][1]["tasks"][3]["data"] = data
+    path = tmp_path / "checkpoint.pt"
+    ckpt_lib.save_checkpoint(path, state)
+    with pytest.raises(ckpt_lib.CheckpointError, match=r"refused, unloaded: eval_env_rng\[0\] task 3 \('reach-v3'\)"):
+        ckpt_lib.load_checkpoint(path)
+    assert not marker.exists()
+
+
+# --- a checkpoint of format 2 -----------------------------------------------------------------------------------------
+
+
+def test_a_format_2_checkpoint_loads_through_the_safe_loader_and_round_trips_in_format_3(tmp_path):
+    path = FORMAT2_RUN / "checkpoint.pt"
+    assert path.read_bytes().startswith(b"TSAC-LITE-CHECKPOINT 2 ")
+    state = ckpt_lib.load_checkpoint(path)
+    assert state["step"] == 40 and state["task_names"] == ["reach-v3"]
+    assert state["buffer"]["obs"].dtype == np.float32 and state["reward_normalizer"]["mean"].dtype == np.float64
+    ckpt_lib.save_checkpoint(tmp_path / "checkpoint.pt", state)
+    _assert_same(state, ckpt_lib.load_checkpoint(tmp_path / "checkpoint.pt"))
+
+
+def test_a_run_resumes_from_a_format_2_checkpoint_exactly(tmp_path):
+    """Resumed from the format-2 checkpoint at step 40, the run writes what a run trained straight to 80 writes."""
+    cfg = config_lib.from_dict(TrainConfig, ckpt_lib.load_json(FORMAT2_RUN / "config.json"))
+    cfg.steps = 80
+    straight = train(cfg, tmp_path / "straight", progress=False)
+    resumed = tmp_path / "resumed"
+    shutil.copytree(FORMAT2_RUN, resumed)
+    train(cfg, resumed, resume=True, progress=False)
+    assert [row["env_steps"] for row in _rows(resumed)] == ["40", "80"]
+    assert _rows(resumed) == _rows(straight)
+    assert (resumed / "checkpoint.pt").read_bytes().startswith(b"TSAC-LITE-CHECKPOINT 3 ")
+
+
+def test_no_module_of_the_package_unpickles_in_full():
+    for path in SOURCE.glob("*.py"):
+        text = path.read_text()
+        assert "weights_only=False" not in text, path
+        assert "pickle.load(" not in text and "pickle.loads(" not in text, path
+        for call in re.findall(r"torch\.load\([^)]*\)", text):
+            assert "weights_only=True" in call, (path, call)
+
+
+# --- published policies ----------------------------------------------------------------------------------------------
+
+
+def _observations(obs_dim: int, num_tasks: int) -> np.ndarray:
+    obs = np.random.default_rng(0).uniform(-1, 1, size=(num_tasks, obs_dim)).astype(np.float32)
+    obs[:, -num_tasks:] = np.eye(num_tasks)
+    return obs
+
+
+@pytest.mark.parametrize("algo", ["mtsac", "care", "pcgrad", "softmod", "tsac", "tsac-care"])
+def test_a_policy_saved_as_safetensors_acts_as_the_agent_did(tmp_path, algo):
+    benchmark = "MT10" if algo in ("care", "tsac-care") else "reach-v3"
+    cfg = tiny_config(algo=algo, benchmark=benchmark, one_hot_input=algo != "mtsac")
+    dims = {"obs_dim": 39 + 10, "act_dim": 4, "num_tasks": 10} if benchmark == "MT10" else \
+        {"obs_dim": 40, "act_dim": 4, "num_tasks": 1}
+    agent = make_agent(cfg, **dims)
+    save_policy(agent, cfg, tmp_path, dims=dims, task_names=[f"task{i}" for i in range(dims["num_tasks"])], step=9)
+    names = set(load_file(tmp_path / POLICY_WEIGHTS_FILE))
+    assert {name.split(".", 1)[0] for name in names} == set(policy_modules(algo)) - (
+        set() if algo in ("care", "tsac-care") else {"encoder"})  # an encoder without parameters holds no tensor
+    rng = torch.get_rng_state()
+    policy = load_policy(tmp_path)
+    assert torch.equal(torch.get_rng_state(), rng)  # rebuilding the networks left the caller's stream alone
+    assert policy.step == 9 and policy.config == cfg and len(policy.task_names) == dims["num_tasks"]
+    obs = _observations(dims["obs_dim"], dims["num_tasks"])
+    np.testing.assert_array_equal(policy.agent.act(obs, deterministic=True), agent.act(obs, deterministic=True))
+
+
+def _saved_policy(tmp_path: Path) -> Path:
+    cfg = tiny_config(algo="tsac")
+    dims = {"obs_dim": 40, "act_dim": 4, "num_tasks": 1}
+    return save_policy(make_agent(cfg, **dims), cfg, tmp_path / "policy", dims=dims, task_names=["reach-v3"], step=1)
+
+
+def test_a_missing_tensor_is_an_error_naming_it(tmp_path):
+    folder = _saved_policy(tmp_path)
+    tensors = load_file(folder / POLICY_WEIGHTS_FILE)
+    name = next(n for n in sorted(tensors) if n.startswith("acp."))
+    del tensors[name]
+    save_file(tensors, folder / POLICY_WEIGHTS_FILE)
+    with pytest.raises(PolicyFileError, match=rf"policy.safetensors does not fit policy.json: tensor '{name}' is "
+                                              r"missing \(the tsac policy's acp needs it"):
+        load_policy(folder)
+
+
+def test_a_misshapen_or_extra_tensor_is_an_error_naming_it(tmp_path):
+    folder = _saved_policy(tmp_path)
+    tensors = load_file(folder / POLICY_WEIGHTS_FILE)
+    name = next(n for n in sorted(tensors) if n.startswith("sp.") and tensors[n].ndim == 2)
+    rows, cols = tensors[name].shape
+    tensors[name] = torch.zeros(rows, cols + 1)
+    tensors["critic.w"] = torch.zeros(2)
+    save_file(tensors, folder / POLICY_WEIGHTS_FILE)
+    with pytest.raises(PolicyFileError) as err:
+        load_policy(folder)
+    message = str(err.value)
+    assert f"tensor '{name}' has shape [{rows}, {cols + 1}], the config's network needs [{rows}, {cols}]" in message
+    assert "tensor 'critic.w' (shape [2]) belongs to no network" in message
+
+
+def test_damaged_or_missing_policy_files_are_clear_errors(tmp_path):
+    folder = _saved_policy(tmp_path)
+    weights = folder / POLICY_WEIGHTS_FILE
+    weights.write_bytes(weights.read_bytes()[:50])
+    with pytest.raises(PolicyFileError, match="policy.safetensors is not a whole safetensors file"):
+        load_policy(folder)
+    weights.unlink()
+    with pytest.raises(PolicyFileError, match="policy.safetensors does not exist"):
+        load_policy(folder)
+    (folder / POLICY_CONFIG_FILE).write_text('{"format": 1, "algo": "tsac"}')
+    with pytest.raises(PolicyFileError, match="policy.json: field 'modules' is None, where a list belongs"):
+        load_policy(folder)
+
+
+def test_a_study_exports_each_runs_policy_as_safetensors_and_json(tmp_path):
+    study = tmp_path / "study"
+    run = study / "reach-v3" / "tsac" / "seed1"
+    shutil.copytree(FORMAT2_RUN, run)
+    untrained = study / "reach-v3" / "mtsac" / "seed1"
+    untrained.mkdir(parents=True)
+    shutil.copy2(FORMAT2_RUN / "config.json", untrained / "config.json")
+    (study / study_lib.STUDY_FILE).write_text("{}")
+    dest = study_lib.export(study, tmp_path / "export", weights=True)
+    exported = dest / "reach-v3" / "tsac" / "seed1"
+    assert sorted(p.name for p in exported.iterdir()) == ["config.json", "metrics.csv", POLICY_CONFIG_FILE,
+                                                         POLICY_WEIGHTS_FILE]
+    assert sorted(p.name for p in (dest / "reach-v3" / "mtsac" / "seed1").iterdir()) == ["config.json"]
+    names = load_file(exported / POLICY_WEIGHTS_FILE)
+    assert {name.split(".", 1)[0] for name in names} == {"encoder", "sp", "acp"}  # CARE's encoder, no critic
+    policy, trained = load_policy(exported), load_run(run)
+    assert policy.step == trained.step == 40 and policy.task_names == trained.task_names
+    obs = _observations(40, 1)
+    np.testing.assert_array_equal(policy.agent.act(obs, deterministic=True), trained.agent.act(obs, deterministic=True))
+    np.testing.assert_array_equal(policy.agent.act_sp_alone(obs), trained.agent.act_sp_alone(obs))
+    assert not (tmp_path / "export" / "reach-v3" / "tsac" / "seed1" / "checkpoint.pt").exists()
+    assert export_run_policy(untrained, tmp_path / "none") is None
