@@ -42,3 +42,28 @@ def test_a_fresh_process_reads_our_mp4_after_importing_the_package(tmp_path):
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "(3, 16, 16, 3)", proc.stdout
+
+
+def test_film_policy_films_as_the_run_was_evaluated_and_labels_each_outcome(tmp_path, monkeypatch):
+    from tsac_lite import video
+    from tsac_lite.config import TrainConfig
+    from tsac_lite.envs import MultiTaskEnv, ScriptedPolicy
+
+    cfg = TrainConfig(benchmark="reach-v3", seed=3, max_episode_steps=60, goals="fixed", reward_version="v1")
+    path, solved = video.film_policy(ScriptedPolicy("reach-v3"), cfg, ["reach-v3"], tmp_path / "v.mp4", size=32)
+    assert solved.tolist() == [True]  # the expert reaches its goal
+    assert mediapy.read_video(path).shape == (60, 32, 32, 3)
+    # A random policy fails, and under fixed goals the film shows the goal the run trained on.
+    filmed = []
+
+    class Recording(MultiTaskEnv):
+        def reset(self, mask=None):
+            obs = super().reset(mask)
+            filmed.append(obs[0, 36:39].copy())
+            return obs
+
+    monkeypatch.setattr(video, "MultiTaskEnv", Recording)
+    _, solved = video.film_policy(RandomPolicy(seed=0), cfg, ["reach-v3"], tmp_path / "r.mp4", size=32)
+    assert solved.tolist() == [False]
+    with MultiTaskEnv("reach-v3", cfg.seed, goals="fixed", max_episode_steps=60) as train_env:
+        np.testing.assert_array_equal(filmed[0], train_env.reset()[0, 36:39])

@@ -67,6 +67,9 @@ class Study:
     """List the built-in studies, or the runs of STUDY and their states, and exit."""
     export: Path | None = None
     """Copy the study's small files (study.json; each run's config, provenance, metrics) to this folder and exit."""
+    weights: bool = False
+    """With --export: also each run's final policy weights, from its last checkpoint (policy.safetensors, and
+    policy.json with the config; no critics, no replay buffer)."""
     progress: bool = True
     """Show a progress bar."""
 
@@ -191,7 +194,7 @@ def _study(args: Study) -> int:
         study = dataclasses.replace(study, overrides={**study.overrides, "device": args.device})
     out = args.out or Path("runs/study") / study.name
     if args.export is not None:
-        print(f"exported {out} to {study_lib.export(out, args.export)}")
+        print(f"exported {out} to {study_lib.export(out, args.export, weights=args.weights)}")
         return 0
     if args.list:
         print(f"{study.name}: {study.description}\nfolder: {out}")

@@ -32,21 +32,24 @@ except RuntimeError:  # no binary for this platform: mediapy keeps looking for f
     pass
 
 
-def rollout_frames(agent, benchmark: str, seed: int, *, steps: int | None = None, camera: str = "corner",
-                   size: int = 240, max_episode_steps: int = 500, deterministic: bool = True) -> np.ndarray:
-    """Frames of one rollout per task, shape (T, N, size, size, 3), the first frame the reset state.
+def rollout(agent, benchmark: str, seed: int, *, steps: int | None = None, camera: str = "corner", size: int = 240,
+            max_episode_steps: int = 500, deterministic: bool = True, **env_options) -> tuple[np.ndarray, np.ndarray]:
+    """Frames of one rollout per task, shape (T, N, size, size, 3), the first frame the reset state, and whether
+    each task's episode succeeded at any step of it, shape (N,).
 
     The rollout lasts ``steps`` frames (default: one episode); each task keeps its last frame once its episode
-    has ended.
+    has ended. ``env_options`` go to :class:`~tsac_lite.envs.MultiTaskEnv` (reward version, goals, success test).
     """
     steps = max_episode_steps if steps is None else steps
     with MultiTaskEnv(benchmark, seed, max_episode_steps=max_episode_steps, render=True, camera=camera,
-                      width=size, height=size) as env:
+                      width=size, height=size, **env_options) as env:
         obs = env.reset()
         frames = [env.frames()]
         ended = np.zeros(env.num_tasks, dtype=bool)
+        solved = np.zeros(env.num_tasks, dtype=bool)
         for _ in range(steps - 1):
             step = env.step(agent.act(obs, deterministic=deterministic))
+            solved |= (step.sparse_reward > 0) & ~ended
             current = env.frames()
             current[ended] = frames[-1][ended]
             frames.append(current)
@@ -56,7 +59,28 @@ def rollout_frames(agent, benchmark: str, seed: int, *, steps: int | None = None
             obs = step.obs
             if step.done.any():
                 obs = env.reset(step.done)
-    return np.stack(frames)
+    return np.stack(frames), solved
+
+
+def rollout_frames(agent, benchmark: str, seed: int, **kwargs) -> np.ndarray:
+    """The frames of :func:`rollout` alone."""
+    return rollout(agent, benchmark, seed, **kwargs)[0]
+
+
+def film_policy(agent, cfg, task_names: list[str], out: str | Path, *, camera: str = "corner", size: int = 240,
+                steps: int | None = None, fps: int = 30) -> tuple[Path, np.ndarray]:
+    """Film ``agent`` on every task of ``cfg.benchmark`` as its run was evaluated (episode length, reward version,
+    success test and goals of ``cfg``: under fixed goals the run's own), each tile labelled with its task and whether
+    that episode succeeded; return the mp4's path and the per-task success."""
+    from tsac_lite.training import EVAL_SEED_OFFSET
+
+    # Fixed goals are drawn from the training env's seed; random ones from the evaluation env's, as in training.
+    seed = cfg.seed if cfg.goals == "fixed" else cfg.seed + EVAL_SEED_OFFSET
+    frames, solved = rollout(agent, cfg.benchmark, seed, steps=steps, camera=camera, size=size,
+                             max_episode_steps=cfg.max_episode_steps, reward_version=cfg.reward_version,
+                             goals=cfg.goals, success=cfg.success)
+    labels = [f"{name} {'solved' if ok else 'not solved'}" for name, ok in zip(task_names, solved)]
+    return write_video(out, tile(frames, labels), fps=fps), solved
 
 
 def tile(frames: np.ndarray, labels: list[str] | None = None, columns: int | None = None) -> np.ndarray:
@@ -96,12 +120,11 @@ def write_video(path: str | Path, frames: np.ndarray, fps: int = 30) -> Path:
 
 def film_run(run_dir: str | Path, out: str | Path | None = None, *, camera: str = "corner", size: int = 240,
              steps: int | None = None, fps: int = 30) -> Path:
-    """Film the policy saved in a run directory on every task of its benchmark; return the mp4's path."""
-    from tsac_lite.training import EVAL_SEED_OFFSET, load_run
+    """Film the policy saved in a run directory (its last checkpoint) on every task of its benchmark, as the run was
+    evaluated (:func:`film_policy`); return the mp4's path."""
+    from tsac_lite.training import load_run
 
     run_dir = Path(run_dir)
     run = load_run(run_dir)
-    cfg = run.config
-    frames = rollout_frames(run.agent, cfg.benchmark, cfg.seed + EVAL_SEED_OFFSET, steps=steps, camera=camera,
-                            size=size, max_episode_steps=cfg.max_episode_steps)
-    return write_video(out or run_dir / "rollout.mp4", tile(frames, run.task_names), fps=fps)
+    return film_policy(run.agent, run.config, run.task_names, out or run_dir / "rollout.mp4", camera=camera,
+                       size=size, steps=steps, fps=fps)[0]
