@@ -2,6 +2,7 @@
 #   make demo   train TSAC (and MT-SAC) on MT10 at a short horizon; leaves the executed notebook, curves and
 #               video in runs/demo/ (DEMO_NOTEBOOK=01_sac_single_task for the single-task chapter)
 #   make test   the whole test suite, notebooks included
+#   make lab    JupyterLab on notebooks/ (also as root), and where to open it
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -32,8 +33,16 @@ setup: system-deps $(STAMP)
 test: setup
 	$(BIN)/python -m pytest -q
 
-lab: setup  # JupyterLab on the notebooks, in the project's environment
-	MUJOCO_GL=$${MUJOCO_GL:-egl} $(BIN)/jupyter lab notebooks/
+# JupyterLab on the notebooks, in the project's environment. As root (most containers) it adds --allow-root, which
+# jupyter otherwise demands. LAB_ARGS go to jupyter, e.g. LAB_ARGS='--ip=0.0.0.0 --no-browser' to reach it from
+# outside a container (publish LAB_PORT there).
+LAB_PORT ?= 8888
+LAB_ARGS ?=
+lab: setup
+	@echo "JupyterLab on notebooks/: open the http://127.0.0.1:$(LAB_PORT)/lab?token=... address it prints below"
+	@echo "(from another machine or outside a container: LAB_ARGS='--ip=0.0.0.0 --no-browser', then that host's address)"
+	MUJOCO_GL=$${MUJOCO_GL:-egl} $(BIN)/jupyter lab notebooks/ --port=$(LAB_PORT) \
+	  $$(if [ "$$(id -u)" = 0 ]; then echo --allow-root; fi) $(LAB_ARGS)
 
 DEMO_NOTEBOOK ?= 03_tsac_mt10
 demo: setup

@@ -1,5 +1,7 @@
-"""Every notebook runs top to bottom under papermill at a tiny horizon (one test per notebook)."""
+"""Every notebook runs top to bottom under papermill at a tiny horizon (one test per notebook), and prints what it
+teaches: its tables, labels and expected values."""
 
+import re
 from pathlib import Path
 
 import nbformat
@@ -21,7 +23,7 @@ TINY = {
     # benchmarks/all_algorithms.py, the pool of workers by test_study, film_run by 01 and 03.
     "05_mt50.ipynb": dict({k: v for k, v in _SHORT.items() if k != "batch_size_per_task"}, steps=40, seeds=[1],
                           batch_size_per_task=2, methods=["tsac"], workers=1, film=False),
-    "06_results.ipynb": dict(reps=50),  # plus the folders test_results_notebook makes
+    "06_results.ipynb": dict(reps=50, video_size=24),  # plus the folders test_results_notebook makes
 }
 """Parameters that make each notebook finish in seconds to a minute (the notebooks' defaults are the real runs)."""
 
@@ -36,31 +38,170 @@ def test_every_notebook_has_a_tiny_parameter_set_and_no_outputs():
         assert len(tagged) == 1, f"{name} needs exactly one cell tagged 'parameters'"
 
 
-@pytest.mark.parametrize("name", sorted(set(TINY) - {"06_results.ipynb"}))
-def test_notebook_executes(tmp_path, name):
+CHAPTERS = sorted(set(TINY) - {"06_results.ipynb"})
+
+EXPECTED = {
+    "01_sac_single_task.ipynb": [
+        r"largest entropy of a 4-d tanh-squashed Gaussian: 2\.735 nats",
+        r"sampled there with networks\.squashed_sample: -mean log pi = 2\.7\d\d",  # the sampler agrees
+        r"random actions .* steps in the goal region 0",
+        r"terminal d +\[0\. 0\. 0\. 0\. 0\. 0\. 0\. 0\.\]",  # time limits are bootstrapped
+        r"reward_version: 'v1' -> 'v2'",  # how the run differs from the paper's setting
+        r"tsac-diagnosis: MT-SAC with one-hot task id, 3 seeds, 30,000 steps differs from this run in: .*goals",
+        r"SAC +60 steps per task in",
+    ],
+    "02_baselines_mt10.ipynb": [
+        r"row sums: 1\.0000 to 1\.0000 \(expected 1\); weights 0\.2\d\d to 0\.2\d\d \(uniform: 0\.25\)",  # CARE
+        r"row sums: 1\.0000 to 1\.0000 \(expected 1\)\n",  # Soft Modularization's routing
+        r"plain mean: \[0\.0, 0\.5\]   PCGrad: \[0\.25, 0\.75\]",
+        r"(?m)^MT-SAC +0\.00", r"(?m)^CARE +0\.00", r"(?m)^Soft-Mod +0\.00", r"(?m)^PCGrad +0\.00",
+        r"tsac-diagnosis: MT-SAC with one-hot task id, 3 seeds, 30,000 steps\n +differs from MT-SAC here in",
+        r"(?m)^PCGrad +40 steps per task in",
+    ],
+    "03_tsac_mt10.ipynb": [
+        r" 0\.60   \[\+0\.20, \+1\.00\] +delta in \[-1\.00, -0\.21\] +0\.60",  # from 1/2 on: inward only
+        r" 1\.00   \[\+1\.00, \+1\.00\] +none +1\.00",  # only |a_hat| = 1 ignores delta
+        r"fresh SP log-std -\d+\.\d \(expected -9",
+        r"expected y = r - gamma x \d+\.\d = -\d+\.\d on average; computed mean y = -\d+\.\d",
+        r"sp_loss +-?\d+\.\d+ +yes +no +no",  # each loss reaches its own policy, neither the critic
+        r"acp_loss +-?\d+\.\d+ +no +yes +no",
+        r"first batch \(no success\): Lambda = mean R_s \+ c = -0\.50, lambda 1\.00 -> 1\.25",
+        r"algo: 'tsac-care' -> 'tsac'",
+        r"'tsac\.budget': -0\.5, 'tsac\.lambda_init': 1\.0",  # the package's choices, named
+        r"(?m)^TSAC \(MT-SAC trunk\) +0\.00",  # the success table names the trunk
+        r"(?m)^MT-SAC +0\.00",
+        r"cpu-mt10: TSAC \(MT-SAC trunk\), 3 seeds, 20,000 steps \(reached 40 steps after",
+        r"differs from TSAC \(MT-SAC trunk\) here in: .*tsac\.acp_init_temperature: 0\.05 -> None",
+    ],
+    "04_ablation_editing.ipynb": [
+        r"sp_dominated +0\.25 +0\.50\n", r"acp_dominated +0\.67 +0\.50\n", r"equal +0\.42 +0\.25\n",
+        r"softclip +0\.24 +0\.00\n",  # 4.1: authority and share at the bound
+        r"tsac-diagnosis: softclip, 3 seeds, 30,000 steps \(softclip\)\n +differs from the softclip run",
+        r"at the last evaluation:\nediting +delta_det_abs +delta_abs +hinge_active +clip_saturation +acp_entropy\n"
+        r"sp_dominated .*\nacp_dominated .*\nequal .*\nsoftclip .*\n",
+    ],
+    "05_mt50.ipynb": [
+        r"MT10: 10 tasks, a batch of 20 transitions \(2 to 2 per task\)",
+        r"MT50: 50 tasks, a batch of 100 transitions \(2 to 2 per task\)",
+        r"MT50 / MT10 per update: \d+\.\dx",
+        r"MT50/tsac/seed1 +new +0 / 40 steps",
+        r"committed MT50 runs to compare with: none yet",
+        r"TSAC \(MT-SAC trunk\) +final",
+        r"tsac seed 1 +40 steps per task in",
+    ],
+}
+"""What each chapter must print at the TINY parameters (regular expressions, searched in its text outputs)."""
+
+
+def _text_outputs(path: Path) -> str:
+    nb = nbformat.read(path, as_version=4)
+    return "".join(o.get("text", "") for c in nb.cells for o in c.get("outputs", []))
+
+
+@pytest.mark.parametrize("name", CHAPTERS)
+def test_notebook_executes_and_prints_what_it_teaches(tmp_path, name):
     params = dict(TINY[name], out_dir=str(tmp_path / "run"))
     papermill.execute_notebook(str(NOTEBOOKS / name), str(tmp_path / name), parameters=params, cwd=str(tmp_path),
                                progress_bar=False, kernel_name="python3")
     assert list((tmp_path / "run").rglob("metrics.csv")), "the notebook trained nothing"
+    text = _text_outputs(tmp_path / name)
+    missing = [pattern for pattern in EXPECTED[name] if not re.search(pattern, text)]
+    assert not missing, f"{name} did not print {missing}"
+    nb = nbformat.read(tmp_path / name, as_version=4)
+    results = [o.get("data", {}).get("text/plain", "") for c in nb.cells for o in c.get("outputs", [])
+               if o.get("output_type") == "execute_result"]
+    assert not [r for r in results if "torch._C.Generator" in r], "a cell shows a stray return value"
+
+
+def _markdown(name: str) -> list[str]:
+    return [c.source for c in nbformat.read(NOTEBOOKS / name, as_version=4).cells if c.cell_type == "markdown"]
+
+
+@pytest.mark.parametrize("name", CHAPTERS)
+def test_each_chapter_says_what_it_teaches_how_long_it_takes_and_has_exercises(name):
+    first = _markdown(name)[0]
+    for heading in ("**What you will learn**", "**What it runs**", "**How long**", "**The paper's horizon**"):
+        assert heading in first, f"{name}'s first cell lacks {heading}"
+    assert re.search(r"\*\*How long\*\*[^\n]*2-core[^*]*?\d+(\.\d+)? (s|min)\b", first), "no measured run time"
+    exercises = next(m for m in _markdown(name) if m.startswith("## Exercises"))
+    items = re.findall(r"(?m)^\d\. \*\*", exercises)
+    assert 2 <= len(items) <= 3 and exercises.count("<summary>Answer</summary>") == len(items)
+
+
+def test_quoted_code_is_the_librarys():
+    """A ```python block under a named module (`src/tsac_lite/x.py`) repeats that module's lines verbatim."""
+    root = NOTEBOOKS.parent
+    quoted = 0
+    for name in CHAPTERS:
+        for source in _markdown(name):
+            for module, block in re.findall(r"`(src/tsac_lite/\w+\.py)`[^`]*(?:`[^`]*`[^`]*)*?:\n\n```python\n(.*?)```",
+                                            source, flags=re.S):
+                lines = {line.strip() for line in (root / module).read_text().splitlines()}
+                stale = [line for line in block.splitlines() if line.strip() and line.strip() not in lines]
+                assert not stale, f"{name} quotes lines that {module} no longer has: {stale}"
+                quoted += 1
+    assert quoted >= 3  # CARE, Soft Modularization, PCGrad
+
+
+def _table1_study(folder):
+    """A Table I study folder as the study writes it, at 150k: TSAC solves both tasks, CARE one, MT-SAC none, and
+    the first TSAC seed's final policy exported (an untrained agent's weights: the video is what is checked)."""
+    import json
+
+    from tsac_lite import study as study_lib
+    from tsac_lite.agents import make_agent
+    from tsac_lite.config import to_dict
+    from tsac_lite.envs import task_names
+    from tsac_lite.policy import save_policy
+
+    folder.mkdir(parents=True)
+    (folder / study_lib.STUDY_FILE).write_text(json.dumps(study_lib.STUDIES["table1-mt10-cpu"].to_dict()))
+    specs = {(s.method, s.seed): s for s in study_lib.plan(study_lib.STUDIES["table1-mt10-cpu"])}
+    tasks = ("reach-v3", "push-v3")
+    for (method, _), spec in specs.items():
+        per_task = {"tsac": (1.0, 1.0), "care": (1.0, 0.0), "mtsac": (0.0, 0.0)}[method]
+        run = folder / spec.path
+        log = MetricsLog(run / "metrics.csv")
+        log.path.parent.mkdir(parents=True)
+        for step in (147_000, 150_000):
+            log.append({"env_steps": step, "eval_success": sum(per_task) / 2,
+                        **{f"eval_success/{t}": v for t, v in zip(tasks, per_task)}})
+        (run / "config.json").write_text(json.dumps(to_dict(spec.config)))
+    spec = specs["tsac", 1]
+    agent = make_agent(spec.config, 49, 4, 10)
+    save_policy(agent, spec.config, folder / spec.path, dims={"obs_dim": 49, "act_dim": 4, "num_tasks": 10},
+                task_names=task_names("MT10"), step=150_000)
 
 
 def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
-    """06 reads the committed reduced-horizon study, and a study folder at the paper's horizon (a synthetic one)."""
+    """06 leads with a Table I study (a synthetic one at 150k), then reads the committed reduced-horizon study and a
+    study folder at the paper's horizon (a synthetic one)."""
     paper_horizon = tmp_path / "paper-short"
     for seed, success in ((1, 0.5), (2, 0.3)):
         log = MetricsLog(paper_horizon / "MT10" / "tsac" / f"seed{seed}" / "metrics.csv")
         log.path.parent.mkdir(parents=True)
         for step in (75_000, 150_000):
             log.append({"env_steps": step, "eval_success": success, "eval_success/reach-v3": success})
+    _table1_study(tmp_path / "table1")
     name = "06_results.ipynb"
-    params = dict(TINY[name], runs_dir=str(paper_horizon), window=1)  # results_dir: the committed data/results
+    params = dict(TINY[name], runs_dir=str(paper_horizon), table1_dir=str(tmp_path / "table1"), window=1,
+                  out_dir=str(tmp_path / "out"))  # results_dir: the committed data/results
     papermill.execute_notebook(str(NOTEBOOKS / name), str(tmp_path / name), parameters=params, cwd=str(tmp_path),
                                progress_bar=False, kernel_name="python3")
     text = "".join(o.get("text", "") for c in nbformat.read(tmp_path / name, as_version=4).cells
                    for o in c.get("outputs", []))
+    # 6.1, the Table I study: its settings, the cells beside the paper's, the outcome in one line, the video.
+    assert "batch_size_per_task: 128 -> 64" in text and "sac.hidden_sizes: (400, 400, 400) -> (256, 256, 256)" in text
+    assert re.search(r"^TSAC +0\.390 ± 0\.115 +1\.000 ± 0\.000 +1\.000 ± 0\.000 +150,000 +3", text, re.M)
+    assert "MT-SAC, no task id, as in mtrl  0.198 ± 0.068" in text
+    assert "outcome: confirms Table I at 150k steps per task (mean success TSAC 1.00, CARE 0.50, MT-SAC 0.00" in text
+    assert "P(TSAC > CARE) at step 150,000" in text
+    assert "seed1 at step 150,000: solved" in text and (tmp_path / "out" / "table1_tsac.mp4").exists()
+    # 6.2 onwards.
     assert "0.390 ± 0.115  0.400 ± 0.100" in text  # Table I, TSAC on MT10: the paper's cell, then ours
-    assert "P(TSAC (MT-SAC trunk) > MT-SAC) at step 20,000" in text and "max_episode_steps: 500 -> 150" in text
+    assert "P(TSAC (MT-SAC trunk) > MT-SAC with one-hot task id) at step 20,000" in text
+    assert "max_episode_steps: 150 -> 500" not in text and "reward_version: 'v1' -> 'v2'" in text
     assert "has no study.json: check by hand" in text
-    assert "tsac-diagnosis: 30,000 steps per task, seeds [1, 2, 3]" in text  # 6.5 reads the committed diagnosis
+    assert "tsac-diagnosis: 30,000 steps per task, seeds [1, 2, 3]" in text  # the appendix reads the diagnosis
     assert "tsac-diagnosis-mt10: 30,000 steps per task, seeds [1, 2, 3]" in text  # and its MT10 part
     assert "acp-alpha-0.05" in text

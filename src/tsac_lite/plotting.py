@@ -12,7 +12,7 @@ from tsac_lite import results
 from tsac_lite.checkpoint import load_metrics
 
 _PANELS = (
-    ("Evaluation success", ["eval_success"], "success rate"),
+    ("Evaluation success", ["eval_success", "eval_success_sp"], "success rate"),
     ("Returns", ["eval_return", "train_return"], "episode return"),
     ("Critic loss", ["critic_loss"], "loss"),
     ("Actor loss", ["actor_loss"], "loss"),
@@ -21,8 +21,35 @@ _PANELS = (
 )
 
 
+_LABELS = {"eval_success_sp": "eval_success_sp (SP alone, delta = 0)"}
+TEMPERATURE_PREFIX = "alpha"
+"""Per-task temperature columns are ``alpha/<task>`` (SAC) and ``alpha_sp/<task>``, ``alpha_acp/<task>`` (TSAC)."""
+
+
 def _prefixed(metrics: Mapping[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:
     return {k[len(prefix):]: v for k, v in metrics.items() if k.startswith(prefix)}
+
+
+def temperature_sets(columns) -> list[str]:
+    """The per-task temperature sets among metrics.csv ``columns`` (``alpha``, ``alpha_sp``, ``alpha_acp``); per-task
+    success columns such as ``eval_success_sp/<task>`` are not temperatures."""
+    return sorted({k.split("/")[0] for k in columns if "/" in k and k.split("/")[0].startswith(TEMPERATURE_PREFIX)})
+
+
+REFERENCE_COLOURS = ("0.55", "#c9a26b", "#8fb3c9", "#b79fcb", "#9cc49c", "#d39a9a")
+"""Muted colours of committed reference curves, so that the short runs drawn over them stand out."""
+Line = float | tuple[np.ndarray, np.ndarray]
+"""An expected value drawn across a panel: a constant, or a curve (steps, values)."""
+
+
+def _expected_lines(ax: plt.Axes, lines: Mapping[str, Line]) -> None:
+    for k, (label, value) in enumerate(lines.items()):
+        style = dict(color="black", lw=1, ls=(":", "--", "-.")[k % 3], label=label, zorder=1)
+        if isinstance(value, tuple):
+            ax.plot(*value, **style)
+        else:
+            ax.axhline(value, **style)
+
 
 
 def plot_run(run_dir: str | Path, save: str | Path | None = None, title: str | None = None) -> plt.Figure:
@@ -33,8 +60,8 @@ def plot_run(run_dir: str | Path, save: str | Path | None = None, title: str | N
     m = load_metrics(run_dir)
     x = m["env_steps"]
     panels = [p for p in _PANELS if any(c in m for c in p[1])]
-    temperature_sets = sorted({k.split("/")[0] for k in m if "/" in k and not k.startswith("eval_success/")})
-    n = len(panels) + len(temperature_sets) + 1
+    temperatures = temperature_sets(m)
+    n = len(panels) + len(temperatures) + 1
     cols = 3
     rows = int(np.ceil(n / cols))
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.0 * rows), squeeze=False, constrained_layout=True)
@@ -44,22 +71,23 @@ def plot_run(run_dir: str | Path, save: str | Path | None = None, title: str | N
         ax = axes[i]
         for c in columns:
             if c in m:
-                ax.plot(x, m[c], marker="o", ms=3, label=c)
+                ax.plot(x, m[c], marker="o", ms=3, label=_LABELS.get(c, c))
         if title_ == "Evaluation success":
             ax.set_ylim(-0.03, 1.03)
-        if len(columns) > 1:
+        if sum(c in m for c in columns) > 1:
             ax.legend(fontsize=7)
         ax.set(title=title_, ylabel=ylabel)
         i += 1
     per_task = _prefixed(m, "eval_success/")
     ax = axes[i]
-    _per_task_heatmap(ax, x, per_task)
+    image = _per_task_heatmap(ax, x, per_task)
+    fig.colorbar(image, ax=ax, label="success rate", shrink=0.9)
     i += 1
-    for name in temperature_sets:
+    for name in temperatures:
         ax = axes[i]
         for task, values in _prefixed(m, name + "/").items():
             ax.plot(x, values, lw=1, label=task)
-        ax.set(title=f"Temperatures ({name}) per task", yscale="log", ylabel=name)
+        ax.set(title=f"Temperatures ({name}) per task", yscale="log", ylabel=f"{name} (log scale)")
         if len(per_task) <= 10:
             ax.legend(fontsize=6, ncol=2)
         i += 1
@@ -74,16 +102,35 @@ def plot_run(run_dir: str | Path, save: str | Path | None = None, title: str | N
     return fig
 
 
-def _per_task_heatmap(ax: plt.Axes, x: np.ndarray, per_task: dict[str, np.ndarray]) -> None:
+def _per_task_heatmap(ax: plt.Axes, x: np.ndarray, per_task: dict[str, np.ndarray], fontsize: float | None = None):
     names = list(per_task)
-    grid = np.array([per_task[t] for t in names])
-    ax.imshow(grid, aspect="auto", vmin=0, vmax=1, cmap="viridis", interpolation="nearest",
-              extent=(-0.5, len(x) - 0.5, len(names) - 0.5, -0.5))
-    ax.set_yticks(range(len(names)), [t.removesuffix("-v3") for t in names], fontsize=6 if len(names) <= 10 else 3)
+    grid = np.array([per_task[t] for t in names]).reshape(len(names), len(x))
+    image = ax.imshow(grid, aspect="auto", vmin=0, vmax=1, cmap="viridis", interpolation="nearest",
+                      extent=(-0.5, len(x) - 0.5, len(names) - 0.5, -0.5))
+    if fontsize is None:
+        fontsize = 6 if len(names) <= 10 else 3
+    ax.set_yticks(range(len(names)), [t.removesuffix("-v3") for t in names], fontsize=fontsize)
     ticks = np.linspace(0, len(x) - 1, min(len(x), 5)).round().astype(int)
     ax.set_xticks(ticks, [f"{int(x[t]):,}" for t in ticks])
     ax.set_title("Success per task (evaluations)")
     ax.grid(False)
+    return image
+
+
+def plot_task_evaluations(run_dir: str | Path, column: str = "eval_success", title: str | None = None) -> plt.Figure:
+    """Every task's success at every evaluation of one run, as a heatmap with tasks down (one readable row each,
+    also at MT50's 50) and evaluations across, with a colour bar from 0 to 1; ``column`` picks the per-task columns
+    (``eval_success`` or, for TSAC, ``eval_success_sp``)."""
+    m = load_metrics(run_dir)
+    per_task = _prefixed(m, column + "/")
+    if not per_task:
+        raise ValueError(f"{run_dir} has no {column}/<task> columns")
+    fig, ax = plt.subplots(figsize=(max(5.0, 0.25 * len(m["env_steps"]) + 3.5), 0.17 * len(per_task) + 1.6),
+                           constrained_layout=True)
+    image = _per_task_heatmap(ax, m["env_steps"], per_task, fontsize=7)
+    ax.set(xlabel="steps per task (evaluation)", title=title or f"{column} per task")
+    fig.colorbar(image, ax=ax, label="success rate (fraction of evaluation episodes)", shrink=0.6)
+    return fig
 
 
 def plot_success(runs: Mapping[str, str | Path | list[str | Path]], ax: plt.Axes | None = None,
@@ -114,9 +161,10 @@ def _mean_band(ax: plt.Axes, x: np.ndarray, y: np.ndarray, label: str, **kwargs)
 
 
 def plot_curves(curves: Mapping[tuple[str, str], results.Curves], window: int = 5,
-                title: str | None = None) -> plt.Figure:
+                title: str | None = None, lines: Mapping[str, Line] | None = None) -> plt.Figure:
     """Fig. 4 of the paper for a study: one panel per benchmark, success smoothed (trailing mean over ``window``
-    evaluations) with the mean over seeds and its standard error, one line per method."""
+    evaluations) with the mean over seeds and its standard error, one line per method; ``lines`` ({label: value})
+    are drawn across every panel as reference values."""
     benchmarks = list(dict.fromkeys(b for _, b in curves))
     fig, axes = plt.subplots(1, len(benchmarks), figsize=(6 * len(benchmarks), 4), squeeze=False,
                              constrained_layout=True)
@@ -124,6 +172,7 @@ def plot_curves(curves: Mapping[tuple[str, str], results.Curves], window: int = 
         for (_, b), c in curves.items():
             if b == benchmark:
                 _mean_band(ax, c.steps, results.smooth(c.success, window), c.label)
+        _expected_lines(ax, lines or {})
         ax.set(title=benchmark, xlabel="steps per task", ylabel=f"success (smoothed over {window} evaluations)",
                ylim=(-0.03, 1.03))
         ax.grid(alpha=0.3)
@@ -169,25 +218,32 @@ def plot_variants(rows: list[dict], references: tuple[str, ...] = ("mtsac", "tsa
 def plot_task_success(curves: Mapping[tuple[str, str], results.Curves], benchmark: str,
                       step: int | None = None) -> plt.Figure:
     """Per-task success (mean over seeds) of every method on ``benchmark`` at ``step`` (default: the last
-    evaluation of each), as an annotated heatmap: methods down, tasks across."""
+    evaluation of each), as an annotated heatmap: methods down and tasks across, or, beyond 20 tasks (MT50), tasks
+    down and methods across, one readable row per task."""
     group = [c for (_, b), c in curves.items() if b == benchmark]
     if not group:
         raise ValueError(f"no runs on {benchmark!r}; benchmarks are {sorted({b for _, b in curves})}")
     tasks = group[0].tasks
     grid = np.array([results.task_success(c, step).mean(0) for c in group])
-    width = max(6.0, 0.45 * len(tasks) + 2)
-    fig, ax = plt.subplots(figsize=(width, 0.5 * len(group) + 1.8), constrained_layout=True)
+    methods = [f"{c.label} (n={len(c.seeds)})" for c in group]
+    names = [t.removesuffix("-v3") for t in tasks]
+    tall = len(tasks) > 20
+    if tall:
+        grid = grid.T
+        fig, ax = plt.subplots(figsize=(1.6 * len(group) + 3.5, 0.17 * len(tasks) + 1.8), constrained_layout=True)
+    else:
+        fig, ax = plt.subplots(figsize=(max(6.0, 0.45 * len(tasks) + 2), 0.5 * len(group) + 1.8),
+                               constrained_layout=True)
     image = ax.imshow(grid, vmin=0, vmax=1, cmap="viridis", aspect="auto")
-    ax.set_yticks(range(len(group)), [f"{c.label} (n={len(c.seeds)})" for c in group])
-    ax.set_xticks(range(len(tasks)), [t.removesuffix("-v3") for t in tasks], rotation=60, ha="right",
-                  fontsize=8 if len(tasks) <= 10 else 5)
-    if len(tasks) <= 20:
-        for i, j in np.ndindex(grid.shape):
-            ax.text(j, i, f"{grid[i, j]:.2f}", ha="center", va="center", fontsize=7,
-                    color="black" if grid[i, j] > 0.6 else "white")
+    rows, columns = (names, methods) if tall else (methods, names)
+    ax.set_yticks(range(len(rows)), rows, fontsize=7 if tall else None)
+    ax.set_xticks(range(len(columns)), columns, rotation=30 if tall else 60, ha="right", fontsize=8)
+    for i, j in np.ndindex(grid.shape):
+        ax.text(j, i, f"{grid[i, j]:.2f}", ha="center", va="center", fontsize=6 if tall else 7,
+                color="black" if grid[i, j] > 0.6 else "white")
     at = "the last evaluation" if step is None else f"step {step:,}"
     ax.set_title(f"{benchmark}: success per task at {at} (mean over seeds)")
-    fig.colorbar(image, ax=ax, shrink=0.8)
+    fig.colorbar(image, ax=ax, shrink=0.8 if not tall else 0.4, label="success rate")
     return fig
 
 
@@ -231,15 +287,73 @@ def plot_aggregates(rows: list[dict], title: str = "") -> plt.Figure:
     return fig
 
 
-def plot_columns(run_dir: str | Path, columns: Mapping[str, str], ncols: int = 3) -> plt.Figure:
-    """One panel per metrics.csv column of a run, titled by ``columns`` ({column: title})."""
+def _reference_band(ax: plt.Axes, steps: np.ndarray, values: np.ndarray, label: str, colour: str) -> None:
+    """A reference's seed mean as a thin line, its standard error as a light band (NaNs, e.g. before the warm-up
+    ends, are gaps)."""
+    finite = np.isfinite(values).all(0)
+    if not finite.any():
+        return
+    mean, stderr = results.mean_and_stderr(np.where(np.isfinite(values), values, 0.0))
+    mean, stderr = np.where(finite, mean, np.nan), np.where(finite, stderr, np.nan)
+    ax.plot(steps, mean, color=colour, lw=1.3, label=label, zorder=2)
+    if len(values) > 1:
+        ax.fill_between(steps, mean - stderr, mean + stderr, color=colour, alpha=0.25, lw=0, zorder=2)
+
+
+def plot_over_reference(runs: Mapping[str, str | Path], references: list[results.Reference] = (),
+                        column: str = "eval_success", ax: plt.Axes | None = None, window: int = 1,
+                        lines: Mapping[str, Line] | None = None, title: str | None = None,
+                        ylabel: str | None = None) -> plt.Axes:
+    """Short runs drawn over committed longer ones: each reference (:func:`results.committed_references`) as its mean
+    over seeds with a standard-error band in a muted colour, each run as a bold line with markers, a dotted vertical
+    line where the runs end, and ``lines`` ({label: value or (steps, values)}) as expected values in black. Values are
+    smoothed by a trailing mean over ``window`` evaluations (1: none); success columns get the axis 0..1."""
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7.5, 4), constrained_layout=True)
+    for ref, colour in zip(references, REFERENCE_COLOURS * 4):
+        steps, values = ref.column(column)
+        _reference_band(ax, steps, results.smooth(values, window) if window > 1 else values, ref.label, colour)
+    _expected_lines(ax, lines or {})
+    end = 0
+    for label, run_dir in runs.items():
+        m = load_metrics(run_dir)
+        if column not in m:
+            continue
+        values = results.smooth(m[column], window) if window > 1 else m[column]
+        ax.plot(m["env_steps"], values, marker="o", ms=4, lw=2.2, label=label, zorder=4)
+        end = max(end, int(m["env_steps"][-1]))
+    if end and references:
+        ax.axvline(end, color="black", ls=":", lw=0.8, zorder=1)
+        ax.annotate("short runs end", (end, 1.0), xycoords=("data", "axes fraction"), xytext=(3, -10),
+                    textcoords="offset points", fontsize=7)
+    if column.startswith("eval_success") or column.startswith("train_success"):
+        ax.set_ylim(-0.03, 1.03)
+    smoothed = f" (trailing mean over {window} evaluations)" if window > 1 else ""
+    ax.set(xlabel="steps per task", ylabel=(ylabel or column.replace("_", " ")) + smoothed, title=title or column)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    return ax
+
+
+def plot_columns(run_dir: str | Path, columns: Mapping[str, str], ncols: int = 3,
+                 references: list[results.Reference] = (),
+                 lines: Mapping[str, Mapping[str, Line]] | None = None) -> plt.Figure:
+    """One panel per metrics.csv column of a run, titled by ``columns`` ({column: title}), drawn over the same
+    column of committed ``references`` (where they log it) and with the expected values of ``lines`` ({column:
+    {label: value or (steps, values)}})."""
     m = load_metrics(run_dir)
+    lines = lines or {}
     rows = int(np.ceil(len(columns) / ncols))
     fig, axes = plt.subplots(rows, ncols, figsize=(4.2 * ncols, 3.0 * rows), squeeze=False, constrained_layout=True)
     for ax, (column, title) in zip(axes.ravel(), columns.items()):
-        ax.plot(m["env_steps"], m[column], marker="o", ms=3)
+        for ref, colour in zip(references, REFERENCE_COLOURS * 4):
+            _reference_band(ax, *ref.column(column), ref.label, colour)
+        _expected_lines(ax, lines.get(column, {}))
+        ax.plot(m["env_steps"], m[column], marker="o", ms=3, color="C0", label="this run", zorder=4)
         ax.set(title=title, xlabel="steps per task")
         ax.grid(alpha=0.3)
+        if references or column in lines:
+            ax.legend(fontsize=6)
     for ax in axes.ravel()[len(columns):]:
         ax.axis("off")
     return fig

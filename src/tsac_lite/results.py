@@ -441,3 +441,89 @@ def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10
     return {"outcome": outcome, "comparisons": comparisons,
             "text": f"{outcome} Table I at 150k steps per task (mean success {means}; {detail}; 95% bootstrap "
                     "intervals)"}
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Committed studies as yardsticks for shorter runs (the notebooks draw their runs over them).
+
+COMMITTED_STUDIES = ("table1-mt10-cpu", "tsac-diagnosis-mt10", "tsac-diagnosis", "cpu-mt10")
+"""The study exports under ``data/results/`` that a short run can be drawn over, longest horizon first (a folder that
+is not there yet is skipped)."""
+IGNORED_IN_COMPARISONS = ("seed:", "steps:", "device:", "torch_threads:", "checkpoint_every:")
+"""Config fields that never make two runs' curves incomparable: which seed, how far, where, and checkpoint cadence."""
+
+
+@dataclass
+class Reference:
+    """One method of a committed study on one benchmark, over its seeds: what a shorter run is drawn over."""
+
+    study: str
+    folder: Path
+    curves: Curves
+
+    @property
+    def label(self) -> str:
+        """'<study>: <method label>, <n> seeds, <steps> steps'."""
+        c = self.curves
+        return f"{self.study}: {c.label}, {len(c.seeds)} seeds, {int(c.steps[-1]):,} steps"
+
+    def run_dirs(self) -> list[Path]:
+        return [self.folder / run_path(self.curves.benchmark, self.curves.method, s) for s in self.curves.seeds]
+
+    def column(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """(steps, values) of one metrics.csv column: values (seeds, evaluations) on the evaluations every seed has,
+        NaN where a run does not log the column."""
+        steps = self.curves.steps
+        rows = []
+        for run_dir in self.run_dirs():
+            m = load_metrics(run_dir)
+            rows.append(m[name][:len(steps)] if name in m else np.full(len(steps), np.nan))
+        return steps, np.array(rows, dtype=float)
+
+    def wall_time_at(self, step: int) -> float:
+        """Seconds the reference's runs took to reach ``step`` (their mean over seeds, interpolated between
+        evaluations; NaN past their horizon): the time a run of the same settings takes on the machine they ran on."""
+        steps, seconds = self.column("wall_time")
+        if step > steps[-1]:
+            return float("nan")
+        return float(np.mean([np.interp(step, np.r_[0, steps], np.r_[0.0, s]) for s in seconds]))
+
+    def config(self):
+        """The TrainConfig its first seed trained with (fields saved before they existed read as they trained)."""
+        from tsac_lite import config as config_lib
+        from tsac_lite.checkpoint import load_json
+
+        return config_lib.from_dict(config_lib.TrainConfig, load_json(self.run_dirs()[0] / CONFIG_FILE))
+
+    def differences(self, cfg) -> list[str]:
+        """How this reference's runs were configured unlike ``cfg`` (a TrainConfig), as 'field: ours -> theirs',
+        leaving out :data:`IGNORED_IN_COMPARISONS`, config sections neither algorithm reads, and the success test
+        under v2 rewards (where both tests are the same)."""
+        from tsac_lite import config as config_lib
+
+        theirs = self.config()
+        read = set(registry.get(cfg.algo).sections_read) | set(registry.get(theirs.algo).sections_read)
+        skip = IGNORED_IN_COMPARISONS + tuple(f"{s}." for s in ("sac", "tsac", "care", "softmod", "pcgrad")
+                                              if s not in read)
+        if cfg.reward_version == theirs.reward_version == "v2":
+            skip += ("success:",)
+        return [d for d in config_lib.differences(cfg, theirs) if not d.startswith(skip)]
+
+
+def committed_references(benchmark: str, methods: dict[str, list[str]] | None = None,
+                         root: str | Path | None = None) -> list[Reference]:
+    """The committed runs on ``benchmark`` to draw a short run over: for each study of ``methods`` ({study folder
+    name: [method, ...]}; default every method of every :data:`COMMITTED_STUDIES` folder), the methods it holds, in
+    the order asked. Studies or methods not (yet) in ``root`` (default ``data/results``) are skipped."""
+    root = DATA_DIR / "results" if root is None else Path(root)
+    wanted = methods if methods is not None else {s: None for s in COMMITTED_STUDIES}
+    found = []
+    for study, names in wanted.items():
+        folder = root / study
+        if not any(folder.glob(f"{benchmark}/*/seed*/{METRICS_FILE}")):
+            continue
+        curves = {m: c for (m, b), c in load_curves(folder).items() if b == benchmark}
+        for name in (names if names is not None else sorted(curves)):
+            if name in curves:
+                found.append(Reference(study, folder, curves[name]))
+    return found

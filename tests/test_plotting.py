@@ -1,0 +1,134 @@
+"""The figures the notebooks draw: panels named for what they hold, short runs over committed references, heatmaps
+readable at fifty tasks."""
+
+import json
+
+import matplotlib
+import numpy as np
+import pytest
+
+from tsac_lite import plotting, results
+from tsac_lite.checkpoint import MetricsLog
+from tsac_lite.config import TrainConfig, to_dict
+
+matplotlib.use("Agg")
+
+TASKS = ("reach-v3", "push-v3")
+
+
+def _run(path, steps, success=0.5, **columns):
+    """A run folder with config.json and metrics.csv: one row per step of ``steps``."""
+    log = MetricsLog(path / "metrics.csv")
+    path.mkdir(parents=True, exist_ok=True)
+    for i, step in enumerate(steps):
+        row = {"env_steps": step, "wall_time": 10.0 * (i + 1), "steps_per_second": 5.0, "eval_success": success}
+        row.update({f"eval_success/{t}": success for t in TASKS})
+        row.update({k: (v[i] if isinstance(v, (list, tuple)) else v) for k, v in columns.items()})
+        log.append(row)
+    return path
+
+
+def _tsac_columns():
+    columns = {"eval_success_sp": 0.25, "lambda": 1.0, "delta_abs": 0.5, "critic_loss": 1.0}
+    for name in ("alpha_sp", "alpha_acp"):
+        columns[name] = 0.5
+        columns.update({f"{name}/{t}": 0.5 for t in TASKS})
+    columns.update({f"eval_success_sp/{t}": 0.25 for t in TASKS})
+    return columns
+
+
+def test_temperature_sets_are_the_alpha_columns_only():
+    columns = ["alpha", "alpha/reach-v3", "alpha_sp/reach-v3", "alpha_acp/push-v3", "eval_success/reach-v3",
+               "eval_success_sp/reach-v3", "eval_success_sp"]
+    assert plotting.temperature_sets(columns) == ["alpha", "alpha_acp", "alpha_sp"]
+
+
+def test_plot_run_draws_the_sp_alone_as_success_and_only_alphas_as_temperatures(tmp_path):
+    run = _run(tmp_path / "tsac", [10, 20, 30], **_tsac_columns())
+    fig = plotting.plot_run(run, title="TSAC")
+    titles = [ax.get_title() for ax in fig.axes]
+    assert "Temperatures (alpha_sp) per task" in titles and "Temperatures (alpha_acp) per task" in titles
+    assert not [t for t in titles if "eval_success" in t]  # success columns are no temperature panel
+    success = fig.axes[titles.index("Evaluation success")]
+    assert [line.get_label() for line in success.get_lines()] == ["eval_success",
+                                                                   "eval_success_sp (SP alone, delta = 0)"]
+    assert "success rate" in [ax.get_ylabel() for ax in fig.axes]  # the heatmap's colour bar
+    temperature = fig.axes[titles.index("Temperatures (alpha_sp) per task")]
+    assert temperature.get_yscale() == "log" and "log scale" in temperature.get_ylabel()
+
+
+def _reference_study(root, name="ref-study", method="mtsac", steps=(100, 200, 300, 400)):
+    for seed, success in ((1, 0.2), (2, 0.4)):
+        run = _run(root / name / "reach-v3" / method / f"seed{seed}", steps, success=success)
+        cfg = TrainConfig(algo=method, benchmark="reach-v3", seed=seed, steps=steps[-1], max_episode_steps=100)
+        (run / "config.json").write_text(json.dumps(to_dict(cfg)))
+    return root
+
+
+def test_committed_references_read_a_study_and_say_how_it_differs(tmp_path):
+    root = _reference_study(tmp_path)
+    refs = results.committed_references("reach-v3", {"ref-study": ["mtsac", "absent"], "no-such-study": None},
+                                        root=root)
+    assert [r.label for r in refs] == ["ref-study: MT-SAC with one-hot task id, 2 seeds, 400 steps"]
+    ref = refs[0]
+    steps, success = ref.column("eval_success")
+    assert steps.tolist() == [100, 200, 300, 400] and success.shape == (2, 4)
+    assert np.isnan(ref.column("not-logged")[1]).all()
+    assert ref.wall_time_at(150) == pytest.approx(15.0) and np.isnan(ref.wall_time_at(500))
+    mine = TrainConfig(algo="mtsac", benchmark="reach-v3", seed=7, steps=50, max_episode_steps=100, eval_every=25)
+    assert ref.differences(mine) == ["eval_every: 25 -> 5000"]  # seed and steps never count
+    assert results.committed_references("MT10", root=root) == []
+
+
+def test_plot_over_reference_draws_runs_above_references_with_expected_lines(tmp_path):
+    refs = results.committed_references("reach-v3", {"ref-study": ["mtsac"]}, root=_reference_study(tmp_path))
+    run = _run(tmp_path / "short", [50, 100], success=0.1)
+    ax = plotting.plot_over_reference({"this run": run}, refs, lines={"paper: 0.39": 0.39}, title="t")
+    labels = [line.get_label() for line in ax.get_lines()]
+    assert labels[:3] == [refs[0].label, "paper: 0.39", "this run"]
+    reference, _, mine = ax.get_lines()[:3]
+    assert reference.get_ydata() == pytest.approx([0.3] * 4)  # the mean over the two seeds
+    assert mine.get_linewidth() > reference.get_linewidth()
+    assert [t.get_text() for t in ax.texts] == ["short runs end"]
+    assert ax.get_ylim() == pytest.approx((-0.03, 1.03))
+
+
+def test_plot_columns_draws_references_and_expected_curves(tmp_path):
+    refs = results.committed_references("reach-v3", {"ref-study": ["mtsac"]}, root=_reference_study(tmp_path))
+    run = _run(tmp_path / "tsac", [10, 20, 30], **_tsac_columns())
+    t = np.array([0.0, 30.0])
+    fig = plotting.plot_columns(run, {"lambda": "lambda", "delta_abs": "|delta|"}, ncols=2, references=refs,
+                                lines={"lambda": {"no success": (t, 1 + t)}, "delta_abs": {"maximum": 0.51}})
+    lam, delta = fig.axes[:2]
+    assert [line.get_label() for line in lam.get_lines()] == ["no success", "this run"]  # refs log no lambda
+    assert [line.get_label() for line in delta.get_lines()] == ["maximum", "this run"]
+    assert lam.get_title() == "lambda"
+
+
+def test_task_heatmaps_stay_readable_at_fifty_tasks(tmp_path):
+    tasks = [f"task{i}-v3" for i in range(50)]
+    log = MetricsLog(tmp_path / "mt50" / "metrics.csv")
+    log.path.parent.mkdir(parents=True)
+    for step in (500, 1000, 1500):
+        log.append({"env_steps": step, "eval_success": 0.1, **{f"eval_success/{t}": 0.1 for t in tasks}})
+    fig = plotting.plot_task_evaluations(tmp_path / "mt50")
+    heatmap, colourbar = fig.axes
+    assert [t.get_text() for t in heatmap.get_yticklabels()] == [t.removesuffix("-v3") for t in tasks]
+    assert min(t.get_fontsize() for t in heatmap.get_yticklabels()) >= 7
+    assert "success rate" in colourbar.get_ylabel()
+
+    curves = {("tsac", "MT50"): results.Curves("tsac", "MT50", [1], np.array([1500]), np.array([[0.1]]), tasks,
+                                               np.full((1, 1, 50), 0.1), "tsac")}
+    fig = plotting.plot_task_success(curves, "MT50")
+    ax = fig.axes[0]
+    assert len(ax.get_yticklabels()) == 50 and [t.get_text() for t in ax.get_xticklabels()] == [
+        "TSAC (MT-SAC trunk) (n=1)"]  # tasks down, methods across
+    assert fig.axes[1].get_ylabel() == "success rate"
+
+
+def test_plot_curves_draws_reference_lines_on_every_panel():
+    curves = {("mtsac", b): results.Curves("mtsac", b, [1], np.array([10, 20]), np.array([[0.0, 0.5]]), ["x-v3"],
+                                           np.zeros((1, 2, 1)), "mtsac") for b in ("MT10", "MT50")}
+    fig = plotting.plot_curves(curves, window=1, lines={"paper: 0.2": 0.2})
+    for ax in fig.axes:
+        assert "paper: 0.2" in [line.get_label() for line in ax.get_lines()]
