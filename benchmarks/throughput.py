@@ -291,8 +291,8 @@ def whole_loop_and_sharing(args: argparse.Namespace, cores: int) -> None:
 LONE_TASK = ("drawer-close-v3", 4_500, 3_000)
 """A one-task run of the command line (batch 128, 3 x 400): benchmark, steps, evaluation interval. Its figure is the
 loop's own steps/s between the evaluation at 3,000 steps and the end (evaluation time not counted)."""
-LONE_MT10 = ("MT10", 1_800, 1_650)
-"""An MT10 run (batch 1,280, 3 x 400), timed over its last 150 steps the same way."""
+LONE_MT10 = ("MT10", 2_400, 1_800)
+"""An MT10 run (batch 1,280, 3 x 400), timed over its last 600 steps the same way."""
 
 
 def _cli_run(benchmark: str, steps: int, eval_every: int, policy: str | None, folder: Path) -> subprocess.Popen:
@@ -311,7 +311,7 @@ def _last_rate(process: subprocess.Popen, folder: Path) -> float:
     _, err = process.communicate()
     if process.returncode != 0:
         raise RuntimeError(f"training in {folder} failed:\n{err[-2000:]}")
-    return float(load_metrics(folder / "metrics.csv")["steps_per_second"][-1])
+    return float(load_metrics(folder)["steps_per_second"][-1])
 
 
 def thread_policy() -> None:

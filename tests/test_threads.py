@@ -1,5 +1,6 @@
-"""The thread policy: a lone training keeps torch's default threads, one that starts beside another takes one, and
-a run's thread count is put back when it ends."""
+"""The thread policy: a lone training keeps the threads it started with, one beside another training of the package
+takes one thread (and goes back when it is alone again), a run's own count is kept, and the count is put back when
+the run ends."""
 
 import os
 import subprocess
@@ -8,35 +9,46 @@ import sys
 import pytest
 import torch
 
-from tsac_lite import threads
+from tsac_lite import threads, training
 from tsac_lite.training import train
 
 
+def _sleeper():
+    return subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+
+
 def test_choose_threads():
-    assert threads.choose_threads(3, cores=2, others=5) == 3  # asked for: always that
-    assert threads.choose_threads(0, cores=2, others=0) is None  # alone: torch's default
-    assert threads.choose_threads(0, cores=2, others=1) == 1
-    assert threads.choose_threads(0, cores=1, others=1) is None  # one core: one thread anyway
+    assert threads.choose_threads(3, base=2, others=5) == 3  # asked for: always that
+    assert threads.choose_threads(0, base=2, others=0) == 2  # alone: what it started with
+    assert threads.choose_threads(0, base=2, others=1) == 1
 
 
 def test_a_training_registers_and_sees_only_live_others(tmp_path):
-    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    sleeper = _sleeper()
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
+    before = torch.get_num_threads()
     try:
+        torch.set_num_threads(2)
         tmp_path.joinpath(str(dead.pid)).touch()  # left by a training that died without cleaning up
         tmp_path.joinpath("notes.txt").touch()
-        with threads.training_slot(0, registry=tmp_path) as count:
-            assert count is None  # the dead one does not count
+        with threads.training_slot(0, registry=tmp_path) as slot:
+            assert slot.threads() == 2 and torch.get_num_threads() == 2  # the dead one does not count
             assert tmp_path.joinpath(str(os.getpid())).exists()
             assert not tmp_path.joinpath(str(dead.pid)).exists()
+            tmp_path.joinpath(str(sleeper.pid)).touch()  # another training starts
+            assert slot.apply() == 1 and torch.get_num_threads() == 1
+            tmp_path.joinpath(str(sleeper.pid)).unlink()  # and ends
+            assert slot.apply() == 2 and torch.get_num_threads() == 2
         tmp_path.joinpath(str(sleeper.pid)).touch()
-        with threads.training_slot(0, registry=tmp_path) as count:
-            assert count == 1 and threads.other_trainings(tmp_path) == [sleeper.pid]
-        with threads.training_slot(2, registry=tmp_path) as count:
-            assert count == 2
+        with threads.training_slot(0, registry=tmp_path) as slot:
+            assert torch.get_num_threads() == 1 and threads.other_trainings(tmp_path) == [sleeper.pid]
+        assert torch.get_num_threads() == 2  # put back
+        with threads.training_slot(2, registry=tmp_path) as slot:
+            assert slot.apply() == 2  # a set count is kept beside others
         assert sorted(p.name for p in tmp_path.iterdir()) == sorted([str(sleeper.pid), "notes.txt"])
     finally:
+        torch.set_num_threads(before)
         sleeper.kill()
         sleeper.wait()
 
@@ -44,35 +56,41 @@ def test_a_training_registers_and_sees_only_live_others(tmp_path):
 def test_an_unwritable_registry_counts_as_empty(tmp_path):
     blocked = tmp_path / "file"
     blocked.write_text("not a folder")
-    with threads.training_slot(0, registry=blocked) as count:
-        assert count is None
+    with threads.training_slot(0, registry=blocked) as slot:
+        assert slot.threads() == torch.get_num_threads()
 
 
 @pytest.mark.parametrize("others", [False, True])
 def test_train_takes_one_thread_beside_another_and_puts_the_count_back(tmp_path, tiny, monkeypatch, others):
-    from tsac_lite import training
-
-    monkeypatch.setattr(threads, "REGISTRY", tmp_path / "registry")
+    registry = tmp_path / "registry"
+    monkeypatch.setattr(threads, "REGISTRY", registry)
     during = []
     original = training.Run.learn
 
     def learn(self):
-        during.append(torch.get_num_threads())
+        during.append((self.step, torch.get_num_threads()))
+        if self.step == 50 and others:  # another training starts while this one trains, and ends at step 90
+            registry.joinpath(str(sleeper.pid)).touch()
+        if self.step == 90 and others:
+            registry.joinpath(str(sleeper.pid)).unlink()
         original(self)
 
     monkeypatch.setattr(training.Run, "learn", learn)
-    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"]) if others else None
+    sleeper = _sleeper()
     before = torch.get_num_threads()
     try:
-        if sleeper is not None:
-            (tmp_path / "registry").mkdir()
-            (tmp_path / "registry" / str(sleeper.pid)).touch()
         torch.set_num_threads(2)
-        train(tiny(steps=40, warmup_steps=20, eval_every=40, checkpoint_every=20), tmp_path / "run", progress=False)
-        assert set(during) == ({1} if others else {2})
+        # 20-step episodes: the thread count is looked at every 20 steps.
+        train(tiny(steps=120, warmup_steps=20, eval_every=60, checkpoint_every=40), tmp_path / "run", progress=False)
+        counts = dict(during)
+        if others:
+            assert {counts[s] for s in range(1, 61)} == {2}  # alone until the boundary after step 50
+            assert {counts[s] for s in range(61, 101)} == {1}
+            assert {counts[s] for s in range(101, 121)} == {2}  # alone again after step 90's boundary
+        else:
+            assert set(counts.values()) == {2}
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
-        if sleeper is not None:
-            sleeper.kill()
-            sleeper.wait()
+        sleeper.kill()
+        sleeper.wait()

@@ -1,13 +1,15 @@
-"""How many CPU threads a training takes: the machine's cores when it trains alone, one when another training of this
-package already runs on the same machine.
+"""How many CPU threads a training takes: the threads it started with when it trains alone, one while another
+training of this package runs on the same machine.
 
 A lone run is fastest with torch's threads and OpenMP's own waiting (its threads spin briefly between parallel
-regions, then sleep); two trainings that each bring a thread per core oversubscribe the cores, and their spinning
-threads slow both many times over. So every training registers itself in :data:`REGISTRY` (a file named by its
-process id, in the system's temporary folder) for as long as it trains, and a training that starts while another is
-registered takes one thread. A run's thread count is chosen once, when it starts, and kept: the number of threads
-changes the order of some floating-point reductions, so a run that changed it on the fly would compute what the
-machine's load dictates.
+regions, then sleep); two trainings that each bring a thread per core oversubscribe the cores, and the one that
+started first keeps both while the other starves. So every training registers itself in :data:`REGISTRY` (a file
+named by its process id, in the system's temporary folder) for as long as it trains, and looks again at every
+episode boundary where all tasks' episodes end: while another training is registered it takes one thread, when it is
+alone again it goes back to the threads it started with. A run whose thread count is set (``torch_threads``, or a
+study's workers, one thread each) keeps it. The number of threads changes the order of some floating-point
+reductions (TSAC on CARE's parameters differ in the seventh digit after updates on 1 and on 2 threads), so a run
+whose count follows the machine's load is reproducible to that precision only; set ``torch_threads`` to pin it.
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+
+import torch
 
 REGISTRY = Path(tempfile.gettempdir()) / "tsac_lite-trainings"
 """One empty file per training in progress on this machine, named by its process id."""
@@ -49,20 +53,40 @@ def other_trainings(registry: Path | None = None) -> list[int]:
     return sorted(others)
 
 
-def choose_threads(requested: int, cores: int | None = None, others: int = 0) -> int | None:
-    """The torch thread count for a training: ``requested`` where it is set (> 0); otherwise None (torch's default,
-    a thread per core) when no other training runs, and 1 when ``others`` do."""
+def choose_threads(requested: int, base: int, others: int) -> int:
+    """The torch thread count for a training now: ``requested`` where it is set (> 0); otherwise ``base`` (the
+    threads it started with) when no other training runs, and 1 when ``others`` do."""
     if requested > 0:
         return requested
-    if cores is None:
-        cores = os.cpu_count() or 1
-    return 1 if others > 0 and cores > 1 else None
+    return 1 if others > 0 else base
+
+
+class TrainingSlot:
+    """This process's registration as a training, and the thread count that goes with it (:func:`training_slot`)."""
+
+    def __init__(self, requested: int, registry: Path):
+        self.requested, self.registry = requested, registry
+        self.base = torch.get_num_threads()
+        """The threads the process had when the run started: what a run alone goes back to."""
+
+    def threads(self) -> int:
+        """The thread count due now, given the other trainings registered at this moment."""
+        others = len(other_trainings(self.registry)) if self.requested <= 0 else 0
+        return choose_threads(self.requested, self.base, others)
+
+    def apply(self) -> int:
+        """Set torch's thread count to :meth:`threads` (where it differs); return it."""
+        count = self.threads()
+        if torch.get_num_threads() != count:
+            torch.set_num_threads(count)
+        return count
 
 
 @contextlib.contextmanager
-def training_slot(requested: int = 0, registry: Path | None = None) -> Iterator[int | None]:
-    """Register this process as training for the duration of the block; yield the thread count it should set (None:
-    leave torch's default). A registry that cannot be written (a read-only temporary folder) counts as empty."""
+def training_slot(requested: int = 0, registry: Path | None = None) -> Iterator[TrainingSlot]:
+    """Register this process as training for the duration of the block and set torch's threads as due
+    (:meth:`TrainingSlot.apply`); torch's thread count is put back when the block ends. A registry that cannot be
+    written (a read-only temporary folder) counts as empty."""
     registry = REGISTRY if registry is None else registry
     path = registry / str(os.getpid())
     try:
@@ -74,10 +98,13 @@ def training_slot(requested: int = 0, registry: Path | None = None) -> Iterator[
     except OSError:
         registered = False
     # Registered first, counted second: of two trainings that start at the same moment each sees the other.
-    threads = choose_threads(requested, others=len(other_trainings(registry)))
+    slot = TrainingSlot(requested, registry)
     try:
-        yield threads
+        slot.apply()
+        yield slot
     finally:
+        if torch.get_num_threads() != slot.base:
+            torch.set_num_threads(slot.base)
         if registered:
             with contextlib.suppress(OSError):
                 path.unlink()

@@ -15,7 +15,6 @@ and ``failure.json`` written (:class:`TrainingDiverged`); damaged or unwritable 
 
 from __future__ import annotations
 
-import contextlib
 import math
 import random
 import shutil
@@ -197,7 +196,8 @@ def train(cfg: TrainConfig | None, out: str | Path, *, resume: bool = False, pro
     if tensorboard:
         _tensorboard_writer_class()  # a missing package fails here, before anything is written
     cfg, ckpt = _prepare_run_dir(cfg, out, resume)
-    with threads.training_slot(cfg.torch_threads) as thread_count, _torch_threads(thread_count), Run(cfg, out) as run:
+    with threads.training_slot(cfg.torch_threads) as slot, Run(cfg, out) as run:
+        run.threads = slot
         if ckpt is not None:
             run.load_state_dict(ckpt)
             if run.log.truncate(run.step):
@@ -209,19 +209,6 @@ def train(cfg: TrainConfig | None, out: str | Path, *, resume: bool = False, pro
         with StopRequest(stop_file) as stop:
             _loop(run, stop, progress)
     return out
-
-
-@contextlib.contextmanager
-def _torch_threads(count: int | None):
-    """torch's CPU threads set to ``count`` inside the block (None: left as they are), and put back after it."""
-    before = torch.get_num_threads()
-    if count is not None:
-        torch.set_num_threads(count)
-    try:
-        yield
-    finally:
-        if torch.get_num_threads() != before:
-            torch.set_num_threads(before)
 
 
 def train_or_resume(cfg: TrainConfig, out: str | Path, *, fresh: bool = True, **kwargs) -> Path:
@@ -285,6 +272,8 @@ def _loop(run: Run, stop: StopRequest, progress: bool) -> None:
         if result.done.any():
             run.end_episodes(result.done)
             if result.done.all():  # every env at an episode boundary: an exact checkpoint can be written here
+                if run.threads is not None:
+                    run.threads.apply()  # one thread while another training shares the machine
                 run.health.check(run.step, run.train_stats, run.agent, run.last_checkpoint, parameters=True)
                 stopping = stop.requested() is not None and run.step < cfg.steps
                 if run.step % cfg.checkpoint_every == 0 or run.step == cfg.steps or stopping:
@@ -295,8 +284,7 @@ def _loop(run: Run, stop: StopRequest, progress: bool) -> None:
             obs = env.reset(result.done)
         bar.update(1)
         if run.step % 50 == 0 or run.step == cfg.steps:
-            bar.set_postfix(sps=f"{bar.format_dict.get('rate') or 0:.0f}", success=f"{run.last_success:.2f}",
-                            refresh=False)
+            bar.set_postfix(sps=f"{run.steps_per_second():.0f}", success=f"{run.last_success:.2f}", refresh=False)
     bar.close()
     if run.last_checkpoint is None or run.last_checkpoint < run.step:
         # The run ended inside an episode: keep the final state too (a longer resume restarts the episodes).
@@ -331,6 +319,9 @@ class Run:
         self.log = MetricsLog(self.out / METRICS_FILE)
         self.writer = None
         """A TensorBoard SummaryWriter that gets every metrics row too, if asked for."""
+        self.threads: threads.TrainingSlot | None = None
+        """Sets torch's thread count from the machine's other trainings at episode boundaries (``tsac_lite.threads``);
+        None leaves it alone."""
         self.last_success = math.nan
         """The last evaluation's success, for the progress bar."""
         self.train_stats, self.episode_stats = RunningMeans(), RunningMeans()
@@ -383,6 +374,11 @@ class Run:
         """Wall time so far, over every session of the run."""
         return self.wall_time + time.perf_counter() - self._clock
 
+    def steps_per_second(self) -> float:
+        """Training steps per second since the last evaluation (or the start of this session): the loop's own speed,
+        evaluations not counted, as the metrics' ``steps_per_second``."""
+        return (self.step - self._clock_step) / max(time.perf_counter() - self._clock, 1e-9)
+
     def restart_clock(self) -> None:
         """Time from now: steps/s and wall time count training, not what came before the loop."""
         self._clock, self._clock_step = time.perf_counter(), self.step
@@ -427,7 +423,7 @@ class Run:
     def evaluate_and_log(self) -> None:
         """Evaluate, write a metrics row and start new running means."""
         self.health.check(self.step, self.train_stats, self.agent, self.last_checkpoint)
-        speed = (self.step - self._clock_step) / max(time.perf_counter() - self._clock, 1e-9)
+        speed = self.steps_per_second()
         evaluation = evaluate_run(self.cfg, self.agent, self.eval_env)
         self.wall_time = self.elapsed()
         row = self._metrics_row(evaluation, speed)
