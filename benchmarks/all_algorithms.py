@@ -14,11 +14,11 @@ import tempfile
 import time
 from pathlib import Path
 
-from tsac_lite.checkpoint import MetricsLog
-from tsac_lite.config import SACConfig, TrainConfig
-from tsac_lite.envs import task_names
-from tsac_lite.registry import ALGORITHMS
-from tsac_lite.training import train
+from tsac_lite.algos.registry import ALGORITHMS
+from tsac_lite.run.checkpoint import MetricsLog
+from tsac_lite.run.config import SACConfig, TrainConfig
+from tsac_lite.run.envs import task_names
+from tsac_lite.run.training import train
 
 
 def main() -> None:

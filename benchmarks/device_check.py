@@ -20,8 +20,8 @@ from pathlib import Path
 import torch
 from throughput import PAPER_LOOP_ALGOS, loop_rate, paper_config, synthetic_batch
 
-from tsac_lite.agents import make_agent
-from tsac_lite.precision import PRECISIONS, supports_bf16
+from tsac_lite.algos.precision import PRECISIONS, supports_bf16
+from tsac_lite.run.agents import make_agent
 
 
 def update_rate(algo: str, precision: str, device: torch.device, updates: int) -> float:

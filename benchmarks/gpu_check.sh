@@ -88,7 +88,7 @@ from pathlib import Path
 try:
     import pytest  # noqa: F401
     import tsac_lite.cli  # noqa: F401  (the command line, the studies and the training loop)
-    import tsac_lite.training  # noqa: F401
+    import tsac_lite.run.training  # noqa: F401
     import torch
 except ImportError as e:
     sys.exit(f"{e}: neither the node's packages nor the wheels provide it (CARRIED in benchmarks/gpu_wheels.sh)")

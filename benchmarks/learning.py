@@ -14,9 +14,9 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from tsac_lite.checkpoint import load_metrics
-from tsac_lite.config import TrainConfig
-from tsac_lite.training import train
+from tsac_lite.run.checkpoint import load_metrics
+from tsac_lite.run.config import TrainConfig
+from tsac_lite.run.training import train
 
 
 def run_seed(cfg: TrainConfig, out: Path) -> tuple[int, float, list[tuple[int, float]]]:

@@ -22,10 +22,10 @@ from pathlib import Path
 import torch
 from throughput import synthetic_batch
 
-from tsac_lite.agents import make_agent
-from tsac_lite.checkpoint import load_metrics
-from tsac_lite.config import TrainConfig
-from tsac_lite.training import train
+from tsac_lite.run.agents import make_agent
+from tsac_lite.run.checkpoint import load_metrics
+from tsac_lite.run.config import TrainConfig
+from tsac_lite.run.training import train
 
 NUMERIC_ALGOS = ("mtsac", "tsac-care")
 LEARNING_ALGOS = ("mtsac", "tsac")

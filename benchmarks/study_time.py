@@ -18,10 +18,10 @@ from pathlib import Path
 
 import torch
 
-from tsac_lite import config as config_lib
-from tsac_lite import study as study_lib
-from tsac_lite.checkpoint import load_metrics
-from tsac_lite.training import train
+from tsac_lite.experiments import study as study_lib
+from tsac_lite.run import config as config_lib
+from tsac_lite.run.checkpoint import load_metrics
+from tsac_lite.run.training import train
 
 
 def measure(cfg, warmup: int, updates: int) -> float:

@@ -9,12 +9,13 @@
    (3 x 400, 128 per task, 500-step episodes), 2 threads, and the hours a 150k-step run would take at that rate;
 5. sharing the two cores: one run on 2 threads against two runs at once on 1 thread each (the machine's total
    steps/s both ways), and two runs at once at the default threads against a lone run;
-6. the thread policy (``tsac_lite.threads``): lone runs of the command line, one task (batch 128) and MT10 (batch
+6. the thread policy (``tsac_lite.run.threads``): lone runs of the command line, one task (batch 128) and MT10 (batch
    1,280), under OpenMP's own waiting (the package's), ``OMP_WAIT_POLICY=ACTIVE`` (spinning) and ``PASSIVE``; then
    two one-task runs started together, each as a user would start it, against the lone figure.
 
     python benchmarks/throughput.py [--env-steps 1500] [--updates 15] [--loop-steps 150] [--skip-env] [--skip-loop]
     python benchmarks/throughput.py --only-threads   # section 6 alone (about 8 minutes here)
+    python benchmarks/throughput.py --only-threads --repeats 3 --skip-mt10   # the one-task figures, medians of 3
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import dataclasses
 import multiprocessing as mp
 import os
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -36,13 +38,13 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from tsac_lite.agents import make_agent
-from tsac_lite.checkpoint import load_metrics
-from tsac_lite.config import PCGradConfig, TrainConfig
-from tsac_lite.envs import MultiTaskEnv
-from tsac_lite.precision import PRECISIONS, supports_bf16
-from tsac_lite.registry import ALGORITHMS
-from tsac_lite.replay import Batch
+from tsac_lite.algos.contract import Batch
+from tsac_lite.algos.precision import PRECISIONS, supports_bf16
+from tsac_lite.algos.registry import ALGORITHMS
+from tsac_lite.run.agents import make_agent
+from tsac_lite.run.checkpoint import load_metrics
+from tsac_lite.run.config import PCGradConfig, TrainConfig
+from tsac_lite.run.envs import MultiTaskEnv
 
 PAPER_LOOP_ALGOS = ("mtsac", "care", "tsac-care")
 
@@ -68,7 +70,7 @@ def loop_rate(cfg: TrainConfig, measured_steps: int) -> float:
         cfg = dataclasses.replace(cfg, steps=total, warmup_steps=measured_steps, eval_every=measured_steps,
                                   eval_episodes=1,
                                   checkpoint_every=cfg.max_episode_steps * (1 + total // cfg.max_episode_steps))
-        from tsac_lite.training import train
+        from tsac_lite.run.training import train
 
         train(cfg, out, progress=False)
         return float(load_metrics(out)["steps_per_second"][-1])
@@ -102,7 +104,7 @@ class ReferenceSAC:
     """A plain eager MT-SAC update in mtrl's style (fp32, two critic modules, per-tensor Adam), for comparison."""
 
     def __init__(self, obs_dim, act_dim, num_tasks, hidden=(400, 400, 400)):
-        from tsac_lite.networks import mlp
+        from tsac_lite.algos.networks import mlp
 
         self.actor = mlp(obs_dim, hidden, 2 * act_dim)
         self.q1, self.q2 = mlp(obs_dim + act_dim, hidden, 1), mlp(obs_dim + act_dim, hidden, 1)
@@ -197,6 +199,9 @@ def main() -> None:
     p.add_argument("--only-sharing", action="store_true", help="only the whole-loop and sharing figures")
     p.add_argument("--only-threads", action="store_true", help="only the thread-policy figures (section 6)")
     p.add_argument("--skip-threads", action="store_true", help="skip the thread-policy figures")
+    p.add_argument("--repeats", type=int, default=1,
+                   help="section 6: lone one-task runs per wait policy, taken in turn (the median is the figure)")
+    p.add_argument("--skip-mt10", action="store_true", help="section 6: no lone MT10 runs")
     args = p.parse_args()
     cores = len(os.sched_getaffinity(0))
     bf16 = supports_bf16(torch.device("cpu"))
@@ -204,7 +209,7 @@ def main() -> None:
           f", OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', '(unset)')}")
 
     if args.only_threads:
-        thread_policy()
+        thread_policy(args.repeats, not args.skip_mt10)
         return
     if args.only_sharing:
         args.skip_env = True
@@ -221,7 +226,7 @@ def main() -> None:
     if not args.skip_loop:
         whole_loop_and_sharing(args, cores)
     if not args.skip_threads:
-        thread_policy()
+        thread_policy(args.repeats, not args.skip_mt10)
 
 
 def updates_and_acting(args: argparse.Namespace) -> None:
@@ -314,20 +319,30 @@ def _last_rate(process: subprocess.Popen, folder: Path) -> float:
     return float(load_metrics(folder)["steps_per_second"][-1])
 
 
-def thread_policy() -> None:
-    """Section 6: lone runs under each wait policy, then two one-task runs started together."""
+def thread_policy(repeats: int = 1, mt10: bool = True) -> None:
+    """Section 6: lone runs under each wait policy (the one-task runs ``repeats`` times each, the policies in turn,
+    so that a slow spell of the machine falls on all of them), then two one-task runs started together."""
     root = Path(tempfile.mkdtemp())
     try:
         print("\nthread policy: lone command-line runs (mtsac, 3 x 400, torch's default threads), steps/s:")
         lone: dict[tuple[str, str | None], float] = {}
-        for benchmark, steps, every in (LONE_TASK, LONE_MT10):
-            for policy in (None, "ACTIVE", "PASSIVE"):
-                folder = root / f"{benchmark}-{policy}"
-                lone[benchmark, policy] = _last_rate(_cli_run(benchmark, steps, every, policy, folder), folder)
+        for benchmark, steps, every in (LONE_TASK, LONE_MT10) if mt10 else (LONE_TASK,):
+            rounds = repeats if benchmark == LONE_TASK[0] else 1
+            rates: dict[str | None, list[float]] = {None: [], "ACTIVE": [], "PASSIVE": []}
+            for k in range(rounds):
+                for policy in rates:
+                    folder = root / f"{benchmark}-{policy}-{k}"
+                    rates[policy].append(_last_rate(_cli_run(benchmark, steps, every, policy, folder), folder))
+            for policy, values in rates.items():
+                lone[benchmark, policy] = statistics.median(values)
             active = lone[benchmark, "ACTIVE"]
+            each = "" if rounds == 1 else " (runs: " + "; ".join(
+                f"{name} " + ", ".join(f"{v:.1f}" for v in rates[policy])
+                for name, policy in (("own", None), ("ACTIVE", "ACTIVE"), ("PASSIVE", "PASSIVE"))) + ")"
             print(f"  {benchmark:>15}: OpenMP's own waiting {lone[benchmark, None]:6.1f} "
                   f"({lone[benchmark, None] / active:.0%} of ACTIVE, target >= 95%), ACTIVE {active:6.1f}, "
-                  f"PASSIVE {lone[benchmark, 'PASSIVE']:6.1f}")
+                  f"PASSIVE {lone[benchmark, 'PASSIVE']:6.1f}" + ("" if rounds == 1 else f", medians of {rounds}")
+                  + each)
         benchmark, steps, every = LONE_TASK
         folders = [root / f"together-{k}" for k in range(2)]
         first = _cli_run(benchmark, steps, every, None, folders[0])

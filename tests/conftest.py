@@ -2,13 +2,15 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import ast  # noqa: E402
 import functools  # noqa: E402
+import inspect  # noqa: E402
 
 import metaworld  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
-from tsac_lite.config import SACConfig, TrainConfig  # noqa: E402
+from tsac_lite.run.config import SACConfig, TrainConfig  # noqa: E402
 
 torch.set_num_threads(1)
 
@@ -17,6 +19,24 @@ torch.set_num_threads(1)
 # process for the same seed: half the cost of every MT10 and MT50 built here. Runs outside the tests draw anew.
 for _name in ("MT10", "MT50"):
     setattr(metaworld, _name, functools.lru_cache(maxsize=None)(getattr(metaworld, _name)))
+
+
+TIMING_COLUMNS = ("wall_time", "steps_per_second")
+"""Columns of metrics.csv that measure the machine, not the run: they differ between otherwise identical runs."""
+
+
+@functools.cache
+def field_docs(cls: type) -> dict[str, str]:
+    """The docstring written under each field of a dataclass, read from its source."""
+    tree = ast.parse(inspect.getsource(cls))
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    docs = {}
+    for node, after in zip(body, body[1:]):
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                and isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
+                and isinstance(after.value.value, str)):
+            docs[node.target.id] = " ".join(after.value.value.split())
+    return docs
 
 
 def tiny_config(**overrides) -> TrainConfig:

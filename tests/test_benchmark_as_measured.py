@@ -8,16 +8,18 @@ import metaworld
 import numpy as np
 import pytest
 import torch
+from conftest import TIMING_COLUMNS
 from gymnasium.vector import AutoresetMode
 
-from tsac_lite import checkpoint as ckpt_lib
-from tsac_lite import study as study_lib
-from tsac_lite.agents import make_agent
-from tsac_lite.config import ConfigError, SACConfig, TrainConfig, from_dict, resume_differences
-from tsac_lite.envs import MultiTaskEnv, ScriptedPolicy
-from tsac_lite.networks import EnsembleLinear
-from tsac_lite.replay import Batch
-from tsac_lite.training import TIMING_COLUMNS, Run, evaluate, train
+from tsac_lite.algos.contract import Batch
+from tsac_lite.algos.networks import EnsembleLinear
+from tsac_lite.experiments import study as study_lib
+from tsac_lite.experiments.catalogue import STUDIES
+from tsac_lite.run import checkpoint as ckpt_lib
+from tsac_lite.run.agents import make_agent
+from tsac_lite.run.config import ConfigError, SACConfig, TrainConfig, from_dict, resume_differences
+from tsac_lite.run.envs import MultiTaskEnv, ScriptedPolicy
+from tsac_lite.run.training import Run, evaluate, train
 
 
 def _expert_rollout(env: MultiTaskEnv, steps: int = 150, noise_seed: int = 0):
@@ -78,7 +80,7 @@ def test_success_criterion_is_validated_and_old_runs_keep_theirs():
         TrainConfig(success="v2").validate()
     with pytest.raises(ConfigError, match="needs vector_strategy 'sync'"):
         TrainConfig(reward_version="v1", vector_strategy="async").validate()
-    with pytest.raises(ValueError, match="success='x'"):
+    with pytest.raises(ValueError, match="success: 'x' is not one of"):
         MultiTaskEnv("reach-v3", 1, success="x")
     TrainConfig(reward_version="v1", vector_strategy="async", success="reward_version").validate()
     # A config saved before the field existed trained with the reward version's test, and resumes so.
@@ -199,7 +201,7 @@ def test_the_warmup_burst_happens_once_and_a_resume_across_it_is_exact(tmp_path,
             raise KeyboardInterrupt
 
     monkeypatch.setattr(ckpt_lib, "save_checkpoint", save_then_die)
-    monkeypatch.setattr("tsac_lite.training.save_checkpoint", save_then_die)
+    monkeypatch.setattr("tsac_lite.run.training.save_checkpoint", save_then_die)
     with pytest.raises(KeyboardInterrupt):  # killed at the checkpoint just before the burst
         train(cfg, tmp_path / "cut", progress=False)
     with pytest.raises(KeyboardInterrupt):  # and at the one after it
@@ -248,7 +250,7 @@ def test_evaluation_under_fixed_goals_gives_the_same_episode_every_time(algo):
 
 def test_paper_studies_and_the_table1_study_use_mtrls_values():
     for name in ("paper-short", "paper-long", "paper-editing", "table1-mt10-cpu"):
-        specs = study_lib.plan(study_lib.STUDIES[name])
+        specs = study_lib.plan(STUDIES[name])
         for spec in specs:
             c = spec.config
             assert (c.reward_version, c.success, c.goals, c.reward_normalization) == ("v1", "standard", "fixed",
@@ -259,13 +261,13 @@ def test_paper_studies_and_the_table1_study_use_mtrls_values():
                 assert c.algo == "mtsac" and not c.one_hot_input
             else:
                 assert c.one_hot_input
-    table1 = study_lib.plan(study_lib.STUDIES["table1-mt10-cpu"])
+    table1 = study_lib.plan(STUDIES["table1-mt10-cpu"])
     assert [(s.method, s.seed) for s in table1] == [(m, k) for k in (1, 2, 3) for m in ("tsac", "care", "mtsac")]
     c = table1[0].config
     assert (c.algo, c.steps, c.eval_every, c.checkpoint_every, c.batch_size_per_task, c.sac.hidden_sizes) == (
         "tsac-care", 150_000, 3_000, 1_500, 64, (256, 256, 256))
     # The diagnosis studies stay what they trained: no burst, torch's initialisation, V1's own success, 5 episodes.
     for name in ("tsac-diagnosis", "tsac-diagnosis-mt10"):
-        for spec in study_lib.plan(study_lib.STUDIES[name]):
+        for spec in study_lib.plan(STUDIES[name]):
             c = spec.config
             assert (c.success, c.warmup_updates, c.sac.init, c.eval_episodes) == ("reward_version", 0, "torch", 5)

@@ -3,15 +3,16 @@ import dataclasses
 import pytest
 import torch
 import torch.nn.functional as F
+from conftest import field_docs
 
-from tsac_lite import config as config_lib
-from tsac_lite import envs
-from tsac_lite.agents import make_agent
-from tsac_lite.care import CAREEncoder, task_metadata
-from tsac_lite.config import CAREConfig, ConfigError, SACConfig, TrainConfig
-from tsac_lite.networks import EnsembleLinear
-from tsac_lite.precision import OutputLinear
-from tsac_lite.replay import Batch
+from tsac_lite.algos.care import CAREEncoder, task_metadata
+from tsac_lite.algos.contract import Batch
+from tsac_lite.algos.networks import EnsembleLinear
+from tsac_lite.algos.precision import OutputLinear
+from tsac_lite.run import config as config_lib
+from tsac_lite.run import envs
+from tsac_lite.run.agents import make_agent
+from tsac_lite.run.config import CAREConfig, ConfigError, SACConfig, TrainConfig
 
 
 def test_metadata_in_benchmark_order_for_mt10_and_mt50():
@@ -178,7 +179,7 @@ def test_bad_care_values_are_named(changes, message):
 
 
 def test_care_config_is_documented_round_trips_and_takes_overrides():
-    docs = config_lib.field_docs(CAREConfig)
+    docs = field_docs(CAREConfig)
     assert set(docs) == {f.name for f in dataclasses.fields(CAREConfig)} and all(len(d) > 10 for d in docs.values())
     cfg = TrainConfig(algo="care", care=CAREConfig(context_hidden=(8, 8), attention_hidden=()))
     assert config_lib.from_dict(TrainConfig, config_lib.to_dict(cfg)) == cfg

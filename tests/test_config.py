@@ -1,9 +1,10 @@
 import dataclasses
 
 import pytest
+from conftest import field_docs
 
-from tsac_lite import config as config_lib
-from tsac_lite.config import ConfigError, SACConfig, TrainConfig
+from tsac_lite.run import config as config_lib
+from tsac_lite.run.config import ConfigError, SACConfig, TrainConfig
 
 
 @pytest.mark.parametrize("changes, message", [
@@ -50,7 +51,7 @@ def test_dict_round_trip_and_unknown_keys_are_rejected():
 
 def test_every_field_has_a_docstring():
     for cls in (TrainConfig, SACConfig):
-        docs = config_lib.field_docs(cls)
+        docs = field_docs(cls)
         assert set(docs) == {f.name for f in dataclasses.fields(cls)}
         assert all(len(d) > 10 for d in docs.values())
 

@@ -8,12 +8,12 @@ import os
 import pytest
 import torch
 
-from tsac_lite import checkpoint as ckpt_lib
-from tsac_lite.agents import make_agent
-from tsac_lite.config import TrainConfig
-from tsac_lite.precision import PRECISIONS, supports_bf16
-from tsac_lite.replay import Batch
-from tsac_lite.training import load_run, train
+from tsac_lite.algos.contract import Batch
+from tsac_lite.algos.precision import PRECISIONS, supports_bf16
+from tsac_lite.run import checkpoint as ckpt_lib
+from tsac_lite.run.agents import make_agent
+from tsac_lite.run.config import TrainConfig
+from tsac_lite.run.training import load_run, train
 
 DEVICE = os.environ.get("TSAC_LITE_TEST_DEVICE")
 pytestmark = [pytest.mark.device,

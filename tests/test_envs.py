@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 from metaworld.policies import SawyerReachV3Policy
 
-from tsac_lite import envs
-from tsac_lite.envs import MultiTaskEnv
+from tsac_lite.run import envs
+from tsac_lite.run.envs import MultiTaskEnv
 
 
 def test_task_names_in_benchmark_order():
@@ -111,8 +111,8 @@ def test_bad_render_camera_is_named():
 
 
 def test_expert_solves_every_mt10_task_and_evaluation_sees_it():
-    from tsac_lite.envs import ScriptedPolicy
-    from tsac_lite.training import evaluate
+    from tsac_lite.run.envs import ScriptedPolicy
+    from tsac_lite.run.training import evaluate
 
     with MultiTaskEnv("MT10", seed=0, terminate_on_success=True) as env:
         result = evaluate(ScriptedPolicy("MT10"), env, episodes=1)
@@ -120,7 +120,7 @@ def test_expert_solves_every_mt10_task_and_evaluation_sees_it():
 
 
 def test_record_episode_shapes():
-    from tsac_lite.envs import RandomPolicy, record_episode
+    from tsac_lite.run.envs import RandomPolicy, record_episode
 
     with MultiTaskEnv("MT10", seed=0, max_episode_steps=7) as env:
         rec = record_episode(RandomPolicy(), env)

@@ -13,13 +13,15 @@ import warnings
 
 import pytest
 import torch
+from conftest import TIMING_COLUMNS
 
-from tsac_lite import checkpoint as ckpt_lib
-from tsac_lite import cli, faults
-from tsac_lite import study as study_lib
-from tsac_lite.config import ConfigError, SACConfig
-from tsac_lite.sac import MTSAC
-from tsac_lite.training import TIMING_COLUMNS, load_run, train
+from tsac_lite import cli
+from tsac_lite.algos.sac import MTSAC
+from tsac_lite.experiments import study as study_lib
+from tsac_lite.run import checkpoint as ckpt_lib
+from tsac_lite.run import faults
+from tsac_lite.run.config import ConfigError, SACConfig
+from tsac_lite.run.training import load_run, train
 
 
 def _rows(run):

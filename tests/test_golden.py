@@ -11,9 +11,9 @@ import os
 from pathlib import Path
 
 import pytest
-from conftest import tiny_config
+from conftest import TIMING_COLUMNS, tiny_config
 
-from tsac_lite.training import TIMING_COLUMNS, train
+from tsac_lite.run.training import train
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
 ALGOS = ["mtsac", "care", "pcgrad", "softmod", "tsac", "tsac-care"]

@@ -1,31 +1,75 @@
-"""The module graph: no cycles among tsac_lite's modules, and the paper's pieces import without Meta-World."""
+"""The package's floors: the algorithms import neither the run machinery nor the experiments, the run machinery does
+not import the experiments, no module imports another in a circle, and the paper's pieces import without Meta-World."""
 
 import ast
 import subprocess
 import sys
 from pathlib import Path
 
+from conftest import field_docs
+
 PACKAGE = Path(__file__).resolve().parents[1] / "src" / "tsac_lite"
+FLOORS = ("algos", "run", "experiments")
+"""The sub-packages from the bottom up: a module may import its own floor and those below it."""
 
 
-def _top_level_imports(path: Path) -> set[str]:
-    """tsac_lite modules imported at a module's top level (imports inside functions are deferred, not edges)."""
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _imports(path: Path, top_level_only: bool) -> set[str]:
+    """tsac_lite modules a module imports (at its top level only, or anywhere, deferred imports included)."""
+    tree = ast.parse(path.read_text())
+    nodes = tree.body if top_level_only else list(ast.walk(tree))
     found = set()
-    for node in ast.parse(path.read_text()).body:
+    for node in nodes:
         if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("tsac_lite"):
-            if node.module == "tsac_lite":
-                found |= {f"tsac_lite.{a.name}" for a in node.names}
-            else:
-                found.add(node.module)
+            found.add(node.module)
+            found |= {f"{node.module}.{a.name}" for a in node.names}
         elif isinstance(node, ast.Import):
-            found |= {a.name for a in node.names if a.name.startswith("tsac_lite.")}
+            found |= {a.name for a in node.names if a.name.startswith("tsac_lite")}
     return found
 
 
+def _modules() -> dict[str, Path]:
+    return {_module_name(p): p for p in PACKAGE.rglob("*.py") if p.stem != "__main__"}
+
+
+def _floor(module: str) -> int | None:
+    parts = module.split(".")
+    return FLOORS.index(parts[1]) if len(parts) > 1 and parts[1] in FLOORS else None
+
+
+def test_the_package_has_three_floors():
+    modules = _modules()
+    for floor in FLOORS:
+        assert any(m.startswith(f"tsac_lite.{floor}.") for m in modules), floor
+    loose = sorted(m for m in modules if _floor(m) is None and m.count(".") > 1)
+    assert loose == [], f"modules outside the floors: {loose}"
+
+
+def test_no_module_imports_a_floor_above_its_own():
+    modules = _modules()
+    upward = []
+    for name, path in modules.items():
+        own = _floor(name)
+        if own is None:
+            continue
+        for imported in _imports(path, top_level_only=False):
+            other = _floor(imported)
+            if other is not None and other > own:
+                upward.append(f"{name} imports {imported}")
+    assert upward == []
+    # the parse sees edges (so the test can fail): the loop imports the algorithms' contract
+    assert "tsac_lite.algos.contract" in _imports(modules["tsac_lite.run.replay"], top_level_only=True)
+
+
 def test_no_module_imports_another_in_a_circle():
-    modules = {f"tsac_lite.{p.stem}": p for p in PACKAGE.glob("*.py") if p.stem not in ("__init__", "__main__")}
-    graph = {name: _top_level_imports(path) & set(modules) for name, path in modules.items()}
-    assert graph["tsac_lite.config"] and "tsac_lite.registry" in graph["tsac_lite.config"]  # the parse sees edges
+    modules = _modules()
+    graph = {name: {m for m in _imports(path, top_level_only=True) if m in modules and m != name}
+             for name, path in modules.items()}
+    assert "tsac_lite.algos.registry" in graph["tsac_lite.run.config"]  # the parse sees edges
     state: dict[str, str] = {}
 
     def visit(node, path):
@@ -39,18 +83,19 @@ def test_no_module_imports_another_in_a_circle():
     for name in sorted(graph):
         if name not in state:
             visit(name, [])
-    assert _top_level_imports(PACKAGE / "registry.py") == set()  # the registry is a leaf
 
 
-def test_the_losses_import_without_meta_world():
-    code = ("import sys, tsac_lite.sac, tsac_lite.editing, tsac_lite.tsac, tsac_lite.lagrangian, tsac_lite.config; "
-            "print(sorted(m for m in ('metaworld', 'mujoco', 'tsac_lite.envs') if m in sys.modules))")
+def test_the_algorithms_import_without_meta_world():
+    code = ("import sys, tsac_lite.algos.registry, tsac_lite.algos.editing, tsac_lite.algos.lagrangian, "
+            "tsac_lite.run.config; "
+            "print(sorted(m for m in ('metaworld', 'mujoco', 'tsac_lite.run.envs') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
 
 
 def test_the_algo_field_names_every_algorithm():
-    from tsac_lite import config, registry
+    from tsac_lite.algos import registry
+    from tsac_lite.run import config
 
-    docs = config.field_docs(config.TrainConfig)["algo"]
+    docs = field_docs(config.TrainConfig)["algo"]
     assert all(name in docs for name in registry.ALGORITHMS)

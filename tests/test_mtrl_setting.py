@@ -6,12 +6,13 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from conftest import TIMING_COLUMNS
 
-from tsac_lite import checkpoint as ckpt_lib
-from tsac_lite.config import ConfigError, SACConfig, TrainConfig, TSACConfig, with_overrides
-from tsac_lite.envs import MultiTaskEnv, RunningRewardNormalizer
-from tsac_lite.training import TIMING_COLUMNS, train
-from tsac_lite.tsac import DENSE, TSAC
+from tsac_lite.algos.tsac import DENSE, TSAC
+from tsac_lite.run import checkpoint as ckpt_lib
+from tsac_lite.run.config import ConfigError, SACConfig, TrainConfig, TSACConfig, with_overrides
+from tsac_lite.run.envs import MultiTaskEnv, RunningRewardNormalizer
+from tsac_lite.run.training import train
 
 
 def _goal(obs):
@@ -38,7 +39,7 @@ def test_fixed_goals_stay_over_resets_and_are_shared_with_an_evaluation_env(benc
     assert not np.array_equal(_goal(random.reset()), _goal(random.reset()))
     with pytest.raises(ValueError, match="goals='fixed'"):
         random.fixed_goals()
-    with pytest.raises(ValueError, match="goals='fixed_once' is not one of"):
+    with pytest.raises(ValueError, match="goals: 'fixed_once' is not one of"):
         MultiTaskEnv("reach-v3", 0, goals="fixed_once")
     with pytest.raises(ValueError, match="1 goals for 1 tasks|goals are for tasks"):
         random.set_goals([MultiTaskEnv("push-v3", 0, goals="fixed").fixed_goals()[0]])
@@ -188,8 +189,9 @@ def test_lambda_can_be_held_fixed_and_a_negative_step_is_named():
 
 
 def test_diagnosis_study_changes_one_thing_per_variant():
-    from tsac_lite.config import differences
-    from tsac_lite.study import STUDIES, plan
+    from tsac_lite.experiments.catalogue import STUDIES
+    from tsac_lite.experiments.study import plan
+    from tsac_lite.run.config import differences
 
     for name, benchmark in (("tsac-diagnosis", "reach-v3"), ("tsac-diagnosis-mt10", "MT10")):
         specs = {s.method: s.config for s in plan(STUDIES[name]) if s.seed == 1}

@@ -3,7 +3,7 @@ import math
 import torch
 from torch import distributions as D
 
-from tsac_lite.networks import Critic, EnsembleLinear, SquashedGaussianActor, soft_update, tanh_log_det
+from tsac_lite.algos.networks import Critic, EnsembleLinear, SquashedGaussianActor, soft_update, tanh_log_det
 
 
 def test_actor_log_prob_matches_torch_distributions():

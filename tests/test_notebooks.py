@@ -8,9 +8,11 @@ import nbformat
 import papermill
 import pytest
 
-from tsac_lite.checkpoint import MetricsLog
+from tsac_lite.run.checkpoint import MetricsLog
 
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
+COMMITTED = str(NOTEBOOKS.parent / "data" / "results")
+"""The committed study exports the notebooks read (their parameter ``committed_dir``): they run in tmp_path."""
 
 _SHORT = dict(warmup_steps=20, max_episode_steps=20, eval_every=20, eval_episodes=1, batch_size_per_task=8,
               hidden_sizes=[16, 16])
@@ -100,7 +102,7 @@ def _text_outputs(path: Path) -> str:
 
 @pytest.mark.parametrize("name", CHAPTERS)
 def test_notebook_executes_and_prints_what_it_teaches(tmp_path, name):
-    params = dict(TINY[name], out_dir=str(tmp_path / "run"))
+    params = dict(TINY[name], out_dir=str(tmp_path / "run"), committed_dir=COMMITTED)
     papermill.execute_notebook(str(NOTEBOOKS / name), str(tmp_path / name), parameters=params, cwd=str(tmp_path),
                                progress_bar=False, kernel_name="python3")
     assert list((tmp_path / "run").rglob("metrics.csv")), "the notebook trained nothing"
@@ -148,15 +150,16 @@ def _table1_study(folder):
     the first TSAC seed's final policy exported (an untrained agent's weights: the video is what is checked)."""
     import json
 
-    from tsac_lite import study as study_lib
-    from tsac_lite.agents import make_agent
-    from tsac_lite.config import to_dict
-    from tsac_lite.envs import task_names
-    from tsac_lite.policy import save_policy
+    from tsac_lite.experiments import study as study_lib
+    from tsac_lite.experiments.catalogue import STUDIES
+    from tsac_lite.run.agents import make_agent
+    from tsac_lite.run.config import to_dict
+    from tsac_lite.run.envs import task_names
+    from tsac_lite.run.policy import save_policy
 
     folder.mkdir(parents=True)
-    (folder / study_lib.STUDY_FILE).write_text(json.dumps(study_lib.STUDIES["table1-mt10-cpu"].to_dict()))
-    specs = {(s.method, s.seed): s for s in study_lib.plan(study_lib.STUDIES["table1-mt10-cpu"])}
+    (folder / study_lib.STUDY_FILE).write_text(json.dumps(STUDIES["table1-mt10-cpu"].to_dict()))
+    specs = {(s.method, s.seed): s for s in study_lib.plan(STUDIES["table1-mt10-cpu"])}
     tasks = ("reach-v3", "push-v3")
     for (method, _), spec in specs.items():
         per_task = {"tsac": (1.0, 1.0), "care": (1.0, 0.0), "mtsac": (0.0, 0.0)}[method]
@@ -185,7 +188,7 @@ def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
     _table1_study(tmp_path / "table1")
     name = "06_results.ipynb"
     params = dict(TINY[name], runs_dir=str(paper_horizon), table1_dir=str(tmp_path / "table1"), window=1,
-                  out_dir=str(tmp_path / "out"))  # results_dir: the committed data/results
+                  out_dir=str(tmp_path / "out"), committed_dir=COMMITTED)  # results_dir: the committed one
     papermill.execute_notebook(str(NOTEBOOKS / name), str(tmp_path / name), parameters=params, cwd=str(tmp_path),
                                progress_bar=False, kernel_name="python3")
     text = "".join(o.get("text", "") for c in nbformat.read(tmp_path / name, as_version=4).cells

@@ -5,7 +5,8 @@ import sys
 import zipfile
 from pathlib import Path
 
-from tsac_lite import care, results
+from tsac_lite.algos import care
+from tsac_lite.experiments import results
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -1,9 +1,9 @@
 import pytest
 import torch
 
-from tsac_lite.config import SACConfig
-from tsac_lite.pcgrad import PCGradMTSAC, per_task_gradients, per_task_mean, project_conflicting
-from tsac_lite.sac import MTSAC
+from tsac_lite.algos.pcgrad import PCGradMTSAC, per_task_gradients, per_task_mean, project_conflicting
+from tsac_lite.algos.sac import MTSAC
+from tsac_lite.run.config import SACConfig
 
 
 def test_conflicting_gradients_are_projected_by_hand():
@@ -47,7 +47,7 @@ def test_with_one_task_pcgrad_is_plain_mtsac():
     torch.manual_seed(0)
     surgery = PCGradMTSAC(5, 2, 1, cfg)
     g = torch.Generator().manual_seed(1)
-    from tsac_lite.replay import Batch
+    from tsac_lite.algos.contract import Batch
 
     b = Batch(obs=torch.randn(8, 5, generator=g), action=torch.rand(8, 2, generator=g),
               reward=torch.rand(8, generator=g), sparse_reward=torch.zeros(8),
@@ -62,7 +62,7 @@ def test_with_one_task_pcgrad_is_plain_mtsac():
 
 def test_pcgrad_update_differs_from_mtsac_when_tasks_conflict():
     """Two tasks with the same states and actions but opposite rewards pull the critic in opposite directions."""
-    from tsac_lite.replay import Batch
+    from tsac_lite.algos.contract import Batch
 
     cfg = SACConfig(hidden_sizes=(16,))
     g = torch.Generator().manual_seed(3)
@@ -88,9 +88,9 @@ def test_pcgrad_update_differs_from_mtsac_when_tasks_conflict():
 
 
 def test_both_gradient_methods_are_config_options_and_give_the_same_update():
-    from tsac_lite.agents import make_agent
-    from tsac_lite.config import ConfigError, PCGradConfig, TrainConfig
-    from tsac_lite.replay import Batch
+    from tsac_lite.algos.contract import Batch
+    from tsac_lite.run.agents import make_agent
+    from tsac_lite.run.config import ConfigError, PCGradConfig, TrainConfig
 
     batch = Batch(obs=torch.cat([torch.randn(6, 3), torch.eye(2).repeat_interleave(3, 0)], 1),
                   action=torch.rand(6, 2) * 2 - 1, reward=torch.rand(6), sparse_reward=torch.zeros(6),

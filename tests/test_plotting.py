@@ -7,9 +7,9 @@ import matplotlib
 import numpy as np
 import pytest
 
-from tsac_lite import plotting, results
-from tsac_lite.checkpoint import MetricsLog
-from tsac_lite.config import TrainConfig, to_dict
+from tsac_lite.experiments import plotting, results
+from tsac_lite.run.checkpoint import MetricsLog
+from tsac_lite.run.config import TrainConfig, to_dict
 
 matplotlib.use("Agg")
 

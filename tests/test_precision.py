@@ -5,14 +5,14 @@ import dataclasses
 import pytest
 import torch
 
-from tsac_lite import precision
-from tsac_lite.agents import make_agent
-from tsac_lite.checkpoint import load_json, load_metrics
-from tsac_lite.config import ConfigError, SACConfig, TrainConfig
-from tsac_lite.networks import Critic, SquashedGaussianActor
-from tsac_lite.registry import ALGORITHMS
-from tsac_lite.replay import Batch
-from tsac_lite.training import train
+from tsac_lite.algos import precision
+from tsac_lite.algos.contract import Batch
+from tsac_lite.algos.networks import Critic, SquashedGaussianActor
+from tsac_lite.algos.registry import ALGORITHMS
+from tsac_lite.run.agents import make_agent
+from tsac_lite.run.checkpoint import load_json, load_metrics
+from tsac_lite.run.config import ConfigError, SACConfig, TrainConfig
+from tsac_lite.run.training import train
 
 
 def _batch(n=20, obs_dim=49, num_tasks=10, seed=0) -> Batch:
@@ -28,8 +28,6 @@ def _batch(n=20, obs_dim=49, num_tasks=10, seed=0) -> Batch:
 def test_unknown_precision_is_named_with_the_valid_ones():
     with pytest.raises(ConfigError, match=r"precision: 'fp16' is not one of \['fp32', 'bf16'\]"):
         TrainConfig(precision="fp16").validate()
-    with pytest.raises(ValueError, match="precision='int8'"):
-        precision.autocast(torch.device("cpu"), "int8")
 
 
 def test_outputs_are_fp32_under_bf16_autocast_and_hidden_products_are_bf16():

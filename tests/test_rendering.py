@@ -8,7 +8,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from tsac_lite.envs import _UPSIDE_DOWN_CAMERAS, CAMERAS, MultiTaskEnv, RandomPolicy
+from tsac_lite.run.envs import MultiTaskEnv, RandomPolicy
+from tsac_lite.run.rendering import CAMERAS, UPSIDE_DOWN_CAMERAS
 
 
 class FreshRenderers:
@@ -28,7 +29,7 @@ class FreshRenderers:
             renderer = self.renderers[key]
             renderer.update_scene(data, camera=env.camera)
             frame = renderer.render()
-            frames.append(frame[::-1, ::-1] if env.camera in _UPSIDE_DOWN_CAMERAS else frame)
+            frames.append(frame[::-1, ::-1] if env.camera in UPSIDE_DOWN_CAMERAS else frame)
         return np.stack(frames)
 
     def assert_match(self, env: MultiTaskEnv, where: str) -> np.ndarray:
@@ -80,7 +81,7 @@ def test_frames_equal_meta_worlds_own_render_for_every_camera(fresh, camera):
         obs = env.reset()
         env.step(RandomPolicy(seed=0).act(obs))
         own = np.asarray(env.vec.call("render")[0])
-        own = own[::-1, ::-1] if camera in _UPSIDE_DOWN_CAMERAS else own
+        own = own[::-1, ::-1] if camera in UPSIDE_DOWN_CAMERAS else own
         frames = fresh.assert_match(env, f"camera {camera}")
     assert frames.shape == (1, 56, 40, 3)
     assert np.abs(frames[0].astype(float) - own).mean() < 2
@@ -126,7 +127,7 @@ def test_bad_frame_size_is_named():
 def test_render_envs_left_open_exit_without_an_egl_error():
     """Render envs never closed (one rendered through gymnasium too, one dropped) end quietly at interpreter exit."""
     code = (
-        "from tsac_lite.envs import MultiTaskEnv\n"
+        "from tsac_lite.run.envs import MultiTaskEnv\n"
         "a = MultiTaskEnv('reach-v3', 0, render=True, width=32, height=32); a.reset(); a.frames()\n"
         "a.vec.call('render')\n"
         "b = MultiTaskEnv('push-v3', 0, render=True, width=32, height=32); b.reset(); b.frames()\n"

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from tsac_lite.replay import ReplayBuffer
+from tsac_lite.run.replay import ReplayBuffer
 
 
 def _fill(buf, steps, start=0):
@@ -65,10 +65,7 @@ def test_state_dict_round_trip():
         ReplayBuffer(num_tasks=2, obs_dim=3, act_dim=2, capacity=40).load_state_dict(buf.state_dict())
 
 
-def test_empty_and_bad_mode_raise():
+def test_sampling_an_empty_buffer_raises():
     buf = ReplayBuffer(num_tasks=2, obs_dim=1, act_dim=1, capacity=4)
     with pytest.raises(ValueError, match="empty"):
         buf.sample(1, np.random.default_rng(0))
-    _fill(buf, 1)
-    with pytest.raises(ValueError, match="'equal', 'uniform'"):
-        buf.sample(1, np.random.default_rng(0), "stratified")

@@ -5,9 +5,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tsac_lite import results
-from tsac_lite.checkpoint import MetricsLog
-from tsac_lite.results import at_step, best, mean_and_stderr, paper_results, smooth
+from tsac_lite.experiments import results
+from tsac_lite.experiments.results import at_step, best, mean_and_stderr, paper_results, smooth
+from tsac_lite.run.checkpoint import MetricsLog
 
 PAPER = Path(__file__).resolve().parents[2] / "shared" / "paper" / "tsac.tex"
 
@@ -204,7 +204,7 @@ def test_plot_variants_draws_a_bar_per_method_a_dot_per_seed_and_the_references(
     import matplotlib.collections
 
     matplotlib.use("Agg")
-    from tsac_lite import plotting
+    from tsac_lite.experiments import plotting
 
     def run(method, seed, success):
         log = MetricsLog(tmp_path / "reach-v3" / method / f"seed{seed}" / "metrics.csv")

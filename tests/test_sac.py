@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from tsac_lite.config import SACConfig
-from tsac_lite.replay import Batch
-from tsac_lite.sac import MTSAC, actor_loss, critic_loss, soft_td_target, temperature_loss
+from tsac_lite.algos.contract import Batch
+from tsac_lite.algos.sac import MTSAC, actor_loss, critic_loss, soft_td_target, temperature_loss
+from tsac_lite.run.config import SACConfig
 
 
 def synthetic_batch(n_tasks=3, per_task=8, obs_dim=6, act_dim=2, seed=0, tasks=None) -> Batch:

@@ -18,16 +18,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import tiny_config
+from conftest import TIMING_COLUMNS, tiny_config
 from safetensors.torch import load_file, save_file
 
-from tsac_lite import checkpoint as ckpt_lib
 from tsac_lite import cli
-from tsac_lite import config as config_lib
-from tsac_lite import study as study_lib
-from tsac_lite.agents import make_agent
-from tsac_lite.config import TrainConfig
-from tsac_lite.policy import (
+from tsac_lite.experiments import study as study_lib
+from tsac_lite.run import checkpoint as ckpt_lib
+from tsac_lite.run import config as config_lib
+from tsac_lite.run.agents import make_agent
+from tsac_lite.run.config import TrainConfig
+from tsac_lite.run.policy import (
     POLICY_CONFIG_FILE,
     POLICY_WEIGHTS_FILE,
     PolicyFileError,
@@ -36,7 +36,7 @@ from tsac_lite.policy import (
     policy_modules,
     save_policy,
 )
-from tsac_lite.training import TIMING_COLUMNS, load_run, train
+from tsac_lite.run.training import load_run, train
 
 FORMAT2_RUN = Path(__file__).resolve().parent / "data" / "format2-run"
 SOURCE = Path(__file__).resolve().parents[1] / "src" / "tsac_lite"

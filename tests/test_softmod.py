@@ -4,13 +4,14 @@ import math
 import pytest
 import torch
 import torch.nn.functional as F
+from conftest import field_docs
 
-from tsac_lite import config as config_lib
-from tsac_lite.agents import make_agent
-from tsac_lite.config import ConfigError, SoftModConfig, TrainConfig
-from tsac_lite.precision import OutputLinear
-from tsac_lite.sac import MTSAC
-from tsac_lite.softmod import SoftModularCritic, SoftModularNet, loss_weights
+from tsac_lite.algos.precision import OutputLinear
+from tsac_lite.algos.sac import MTSAC
+from tsac_lite.algos.softmod import SoftModularCritic, SoftModularNet, loss_weights
+from tsac_lite.run import config as config_lib
+from tsac_lite.run.agents import make_agent
+from tsac_lite.run.config import ConfigError, SoftModConfig, TrainConfig
 
 
 def _obs(num_tasks, per_task=2, state_dim=39, seed=0):
@@ -184,7 +185,7 @@ def test_bad_softmod_values_are_named(changes, message):
 
 
 def test_softmod_config_is_documented_and_round_trips():
-    docs = config_lib.field_docs(SoftModConfig)
+    docs = field_docs(SoftModConfig)
     assert set(docs) == {f.name for f in dataclasses.fields(SoftModConfig)} and all(len(d) > 10 for d in docs.values())
     cfg = TrainConfig(algo="softmod", softmod=SoftModConfig(layers=3, temperature_reweight=False))
     assert config_lib.from_dict(TrainConfig, config_lib.to_dict(cfg)) == cfg

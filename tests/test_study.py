@@ -5,9 +5,13 @@ from pathlib import Path
 
 import pytest
 
-from tsac_lite import cli, results
-from tsac_lite import study as study_lib
-from tsac_lite.config import ConfigError, TrainConfig, from_dict, resume_differences, with_overrides
+from tsac_lite import cli
+from tsac_lite.algos.editing import EDITING_FUNCTIONS
+from tsac_lite.experiments import results
+from tsac_lite.experiments import study as study_lib
+from tsac_lite.experiments.catalogue import STUDIES
+from tsac_lite.run.config import ConfigError, TrainConfig, from_dict, resume_differences, with_overrides
+from tsac_lite.run.rundir import RunDir
 
 TINY = {"warmup_steps": 20, "max_episode_steps": 20, "eval_every": 20, "checkpoint_every": 20, "eval_episodes": 1,
         "batch_size_per_task": 4, "buffer_capacity": 1_000, "sac.hidden_sizes": [16, 16]}
@@ -66,19 +70,20 @@ def test_plan_rejects_bad_studies_before_training(tmp_path):
 
 
 def test_builtin_studies_plan_and_match_the_paper():
-    for name, study in study_lib.STUDIES.items():
+    for name, study in STUDIES.items():
         assert study_lib.plan(study), name
-    short, long = study_lib.STUDIES["paper-short"], study_lib.STUDIES["paper-long"]
+    short, long = STUDIES["paper-short"], STUDIES["paper-long"]
     assert (short.steps, long.steps) == (150_000, 1_000_000)
     assert len(short.seeds) == len(long.seeds) == 4  # "the mean over 4 runs" (Fig. 4 caption)
     assert set(short.methods) == set(results.PAPER_LABELS)
     assert study_lib.plan(short)[0].config.sac.hidden_sizes == TrainConfig().sac.hidden_sizes
-    for paper_study in (short, long, study_lib.STUDIES["paper-editing"]):
+    assert list(STUDIES["paper-editing"].methods) == list(EDITING_FUNCTIONS)  # one method per editing function
+    for paper_study in (short, long, STUDIES["paper-editing"]):
         for spec in study_lib.plan(paper_study):
             cfg = spec.config
             assert (cfg.goals, cfg.reward_normalization, cfg.reward_version, cfg.max_episode_steps) == (
                 "fixed", "running_std", "v1", 150)
-            if spec.method in ("tsac", *study_lib.STUDIES["paper-editing"].methods):
+            if spec.method in ("tsac", *STUDIES["paper-editing"].methods):
                 assert cfg.algo == "tsac-care"  # the paper's TSAC builds upon CARE
 
 
@@ -102,8 +107,8 @@ def test_local_study_runs_skips_resumes_and_exports(tmp_path):
     assert not list(dest.rglob("checkpoint.pt")) and len(list(dest.rglob("metrics.csv"))) == 2
     a, b = results.load_curves(out), results.load_curves(dest)
     assert a.keys() == b.keys() and all((a[k].success == b[k].success).all() for k in a)
-    assert [r["steps"] for r in study_lib.provenance_table(dest)] == [60, 60]
-    assert "max_episode_steps: 150 -> 20" in study_lib.reduced_settings(dest)
+    assert [r["steps"] for r in results.provenance_table(dest)] == [60, 60]
+    assert "max_episode_steps: 150 -> 20" in results.reduced_settings(dest)
 
 
 def _states(study, out):
@@ -187,7 +192,7 @@ def test_exclude_leaves_pairs_out():
     study = tiny_study(benchmarks=["reach-v3", "push-v3"], exclude=[["tsac", "push-v3"]])
     assert [(s.method, s.benchmark) for s in study_lib.plan(study)] == [
         ("mtsac", "reach-v3"), ("tsac", "reach-v3"), ("mtsac", "push-v3")]
-    long = study_lib.plan(study_lib.STUDIES["paper-long"])
+    long = study_lib.plan(STUDIES["paper-long"])
     assert ("pcgrad", "MT50") not in {(s.method, s.benchmark) for s in long} and len(long) == 4 * (5 + 4)
     with pytest.raises(ConfigError, match="exclude entry \\['sac', 'MT10'\\]"):
         study_lib.plan(tiny_study(exclude=[["sac", "MT10"]]))
@@ -240,7 +245,7 @@ def test_a_study_goes_on_from_its_export_on_another_machine(tmp_path):
                                progress=False)
     run = tmp_path / "second" / "reach-v3/mtsac/seed1"
     assert done[0]["status"] == "resumed" and study_lib.trained_steps(run) == 60
-    rows = study_lib.MetricsLog(run / "metrics.csv").rows()
+    rows = RunDir(run).metrics().rows()
     assert [int(r["env_steps"]) for r in rows] == [20, 40, 60]
 
 
@@ -251,7 +256,7 @@ def test_published_studies_are_what_their_builtin_study_trains_today(name):
     same name still plans, for every published run, the config that run was trained with, and it still accepts the
     published folder (so ``study NAME`` goes on from the export)."""
     folder = Path(__file__).parents[1] / "data/results" / name
-    study = study_lib.STUDIES[name]
+    study = STUDIES[name]
     assert study_lib._study_changes(study, folder) == []
     checked = 0
     for spec in study_lib.plan(study):

@@ -9,8 +9,8 @@ import sys
 import pytest
 import torch
 
-from tsac_lite import threads, training
-from tsac_lite.training import train
+from tsac_lite.run import threads, training
+from tsac_lite.run.training import train
 
 
 def _sleeper():

@@ -2,13 +2,14 @@ import json
 
 import numpy as np
 import pytest
-from conftest import short_cli_run
+from conftest import TIMING_COLUMNS, short_cli_run
 
-from tsac_lite import checkpoint as ckpt_lib
-from tsac_lite import cli, training
-from tsac_lite.config import ConfigError
-from tsac_lite.envs import Step
-from tsac_lite.training import TIMING_COLUMNS, evaluate, train
+from tsac_lite import cli
+from tsac_lite.run import checkpoint as ckpt_lib
+from tsac_lite.run import training
+from tsac_lite.run.config import ConfigError
+from tsac_lite.run.envs import Step
+from tsac_lite.run.training import evaluate, train
 
 
 class ScriptedEnv:
@@ -189,7 +190,7 @@ def test_tensorboard_scalars_match_metrics_and_a_resume_does_not_repeat_them(tmp
 
 
 def test_train_or_resume_goes_on_with_the_same_run_and_starts_anew_when_fresh(tmp_path, tiny):
-    from tsac_lite.config import checkpoint_interval
+    from tsac_lite.run.config import checkpoint_interval
 
     assert checkpoint_interval(1_000, 150) == 900 and checkpoint_interval(100, 150) == 150
     run = tmp_path / "run"
@@ -220,3 +221,13 @@ def test_cli_flags_come_from_the_config_with_its_docstrings_as_help(capsys):
         assert parsed.config.sac.hidden_sizes == (16, 16) and parsed.config.tsac.acp_temperature_fixed
     assert cli.main(["train", "--steps", "10"]) == 2
     assert "exactly one of --out" in capsys.readouterr().err
+
+
+def test_cli_help_names_each_default_once(capsys):
+    """A flag whose default None stands for something says what, once, with a plain metavar."""
+    for command, said in (("study", ["[STUDY]", "--out PATH", "(default: one per core)"]),
+                          ("video", ["RUN", "--steps INT", "(default: RUN/rollout.mp4)"])):
+        assert cli.main([command, "--help"]) == 0
+        text = capsys.readouterr().out
+        assert "{None}" not in text and "(default: None)" not in text and ". (default:" in text
+        assert all(s in text for s in said), command

@@ -3,12 +3,12 @@ import dataclasses
 import pytest
 import torch
 
-from tsac_lite import editing
-from tsac_lite.config import ConfigError, SACConfig, TrainConfig, TSACConfig
-from tsac_lite.lagrangian import LagrangeMultiplier, lagrange_gradient
-from tsac_lite.networks import squashed_sample
-from tsac_lite.replay import Batch
-from tsac_lite.tsac import DENSE, SPARSE, TSAC, acp_loss, sp_loss
+from tsac_lite.algos import editing
+from tsac_lite.algos.contract import Batch
+from tsac_lite.algos.lagrangian import LagrangeMultiplier, lagrange_gradient
+from tsac_lite.algos.networks import squashed_sample
+from tsac_lite.algos.tsac import DENSE, SPARSE, TSAC, acp_loss, sp_loss
+from tsac_lite.run.config import ConfigError, SACConfig, TrainConfig, TSACConfig
 
 A_HAT = torch.tensor([0.6, -0.2, 0.1, -0.9])
 DELTA = torch.tensor([-0.5, 0.9, 0.3, -0.4])
@@ -198,7 +198,7 @@ def test_critic_losses_reach_no_policy():
     agent, b = tsac_agent(), batch()
     target = agent.critic_targets(b)
     q = agent.critic(b.obs, b.action)
-    from tsac_lite.sac import critic_loss
+    from tsac_lite.algos.sac import critic_loss
 
     loss = critic_loss(q[DENSE], target[DENSE]) + critic_loss(q[SPARSE], target[SPARSE])
     assert _reach(loss, agent.critic.parameters())

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch
 
-from tsac_lite import tutorial
-from tsac_lite.checkpoint import MetricsLog
-from tsac_lite.config import ConfigError, TrainConfig
-from tsac_lite.networks import squashed_sample
+from tsac_lite.algos.networks import squashed_sample
+from tsac_lite.experiments import tutorial
+from tsac_lite.run.checkpoint import MetricsLog
+from tsac_lite.run.config import ConfigError, TrainConfig
 
 
 def test_run_config_builds_a_validated_config_with_checkpoints_at_episode_boundaries():

@@ -4,9 +4,10 @@ import sys
 
 import mediapy
 import numpy as np
+import pytest
 
-from tsac_lite.envs import RandomPolicy
-from tsac_lite.video import rollout_frames, tile, write_video
+from tsac_lite.experiments.video import rollout_frames, tile, write_video
+from tsac_lite.run.envs import RandomPolicy
 
 
 def test_rollout_frames_and_mp4_round_trip(tmp_path):
@@ -34,10 +35,15 @@ def test_tile_places_tasks_row_by_row():
     assert grid[0, 0, 0, 0] == 1 and grid[0, 0, 2, 0] == 2 and grid[0, 2, 0, 0] == 3 and grid[0, 2, 2, 0] == 4
 
 
-def test_a_fresh_process_reads_our_mp4_after_importing_the_package(tmp_path):
-    """Importing tsac_lite.video is enough for mediapy.read_video, with no ffmpeg on PATH and nothing written first."""
+@pytest.mark.parametrize("imports", [
+    "import sys, tsac_lite; assert not {'mediapy', 'imageio_ffmpeg'} & set(sys.modules); import mediapy",
+    "import mediapy, tsac_lite",
+])
+def test_a_fresh_process_reads_our_mp4_after_importing_the_package(tmp_path, imports):
+    """Importing tsac_lite, before or after mediapy, is enough for mediapy.read_video, with no ffmpeg on PATH and
+    nothing written first; the package itself imports neither mediapy nor imageio-ffmpeg."""
     path = write_video(tmp_path / "v.mp4", np.full((3, 16, 16, 3), 200, np.uint8), fps=10)
-    code = f"import tsac_lite.video, mediapy; print(mediapy.read_video({str(path)!r}).shape)"
+    code = f"{imports}; print(mediapy.read_video({str(path)!r}).shape)"
     env = dict(os.environ, PATH=os.path.dirname(sys.executable))
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
     assert proc.returncode == 0, proc.stderr
@@ -45,9 +51,9 @@ def test_a_fresh_process_reads_our_mp4_after_importing_the_package(tmp_path):
 
 
 def test_film_policy_films_as_the_run_was_evaluated_and_labels_each_outcome(tmp_path, monkeypatch):
-    from tsac_lite import video
-    from tsac_lite.config import TrainConfig
-    from tsac_lite.envs import MultiTaskEnv, ScriptedPolicy
+    from tsac_lite.experiments import video
+    from tsac_lite.run.config import TrainConfig
+    from tsac_lite.run.envs import MultiTaskEnv, ScriptedPolicy
 
     cfg = TrainConfig(benchmark="reach-v3", seed=3, max_episode_steps=60, goals="fixed", reward_version="v1")
     path, solved = video.film_policy(ScriptedPolicy("reach-v3"), cfg, ["reach-v3"], tmp_path / "v.mp4", size=32)

@@ -2,9 +2,63 @@
 
 Threads: a training alone on the machine keeps the threads it started with (torch's default, a thread per core) and
 OpenMP's own waiting policy (threads spin briefly between parallel regions, then sleep); while another training of
-this package runs, a run with ``torch_threads = 0`` takes one thread (``tsac_lite.threads``, looked at every episode
+this package runs, a run with ``torch_threads = 0`` takes one thread (``tsac_lite.run.threads``, looked at every episode
 boundary), and a study's parallel workers take one thread each and let theirs sleep while they wait
 (``OMP_WAIT_POLICY=PASSIVE``). ``benchmarks/throughput.py --only-threads`` measures each case.
+
+ffmpeg: importing this package points mediapy, now or whenever it is first imported, at imageio-ffmpeg's binary
+(:func:`use_bundled_ffmpeg`), so ``mediapy.read_video`` and ``write_video`` need no ffmpeg on ``PATH``.
 """
 
+import sys
+
 __version__ = "0.1.0"
+
+
+def use_bundled_ffmpeg() -> None:
+    """Point mediapy at imageio-ffmpeg's ffmpeg binary (found once per process); raise a RuntimeError if it has none."""
+    import mediapy
+
+    _set_bundled_ffmpeg(mediapy)
+
+
+def _set_bundled_ffmpeg(mediapy) -> None:
+    import imageio_ffmpeg
+
+    mediapy.set_ffmpeg(imageio_ffmpeg.get_ffmpeg_exe())
+
+
+def _set_bundled_ffmpeg_if_any(mediapy) -> None:
+    try:
+        _set_bundled_ffmpeg(mediapy)
+    except (ImportError, RuntimeError):  # no imageio-ffmpeg, or no binary for this platform: mediapy looks on PATH
+        pass
+
+
+class _BundledFfmpegOnImport:
+    """A ``sys.meta_path`` finder that finds nothing itself: it has mediapy's loader, once mediapy has run, point
+    it at imageio-ffmpeg's binary, then leaves ``sys.meta_path``. Importing mediapy (~1 s) stays the caller's choice."""
+
+    @classmethod
+    def find_spec(cls, name, path=None, target=None):
+        if name != "mediapy":
+            return None
+        if cls in sys.meta_path:
+            sys.meta_path.remove(cls)
+        import importlib.util
+
+        spec = importlib.util.find_spec(name)  # from the finders after this one
+        exec_module = getattr(spec and spec.loader, "exec_module", None)
+        if exec_module is not None:
+            def exec_then_set_ffmpeg(module):
+                exec_module(module)
+                _set_bundled_ffmpeg_if_any(module)
+
+            spec.loader.exec_module = exec_then_set_ffmpeg
+        return spec
+
+
+if "mediapy" in sys.modules:
+    _set_bundled_ffmpeg_if_any(sys.modules["mediapy"])
+elif _BundledFfmpegOnImport not in sys.meta_path:
+    sys.meta_path.insert(0, _BundledFfmpegOnImport)

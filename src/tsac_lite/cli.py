@@ -1,7 +1,7 @@
 """Command line: ``python -m tsac_lite train ...`` runs the same loop as the notebooks; ``study`` runs a study;
 ``video`` films a checkpoint.
 
-The flags are made by tyro from the dataclasses below and from :class:`~tsac_lite.config.TrainConfig`: every config
+The flags are made by tyro from the dataclasses below and from :class:`~tsac_lite.run.config.TrainConfig`: every config
 field is a flag (``--steps``, ``--batch-size-per-task``), every section's field a dotted one (``--sac.tau``,
 ``--sac.hidden-sizes 256 256``), and each field's docstring is its help.
 """
@@ -9,6 +9,7 @@ field is a flag (``--steps``, ``--batch-size-per-task``), every section's field 
 from __future__ import annotations
 
 import dataclasses
+import re
 import sys
 import typing
 from dataclasses import dataclass, field
@@ -17,11 +18,16 @@ from typing import Annotated
 
 import tyro
 
-from tsac_lite import config as config_lib
-from tsac_lite.checkpoint import RunFileError
-from tsac_lite.config import ConfigError, TrainConfig
-from tsac_lite.faults import TrainingDiverged, TrainingStopped
-from tsac_lite.study import StudyError, StudyStopped
+from tsac_lite.experiments.study import StudyError, StudyStopped
+from tsac_lite.run.checkpoint import RunFileError
+from tsac_lite.run.config import ConfigError, TrainConfig
+from tsac_lite.run.faults import TrainingDiverged, TrainingStopped
+
+
+def _none_means(metavar: str, meaning: str | None = None) -> object:
+    """tyro's settings for a flag whose default None means ``meaning`` (or "not given"): ``metavar`` in place of
+    tyro's ``{None}|TYPE``, and ``(default: MEANING)``, or no hint, in place of its ``(default: None)``."""
+    return tyro.conf.arg(metavar=metavar, help_behavior_hint="" if meaning is None else f"(default: {meaning})")
 
 
 @dataclass
@@ -29,9 +35,9 @@ class Train:
     """Train an agent into a new run directory (--out), or continue one from its last checkpoint (--resume)."""
 
     config: Annotated[TrainConfig, tyro.conf.arg(name="")] = field(default_factory=TrainConfig)
-    out: Path | None = None
-    """New run directory."""
-    resume: Path | None = None
+    out: Annotated[Path | None, _none_means("PATH")] = None
+    """New run directory; give it or --resume."""
+    resume: Annotated[Path | None, _none_means("RUN")] = None
     """Run directory to continue from its last checkpoint; the flags given change its saved config (only --steps may,
     or after a divergence the optimisation settings)."""
     progress: bool = True
@@ -44,28 +50,28 @@ class Train:
 class Study:
     """Run every run of a study (methods x benchmarks x seeds), skipping complete ones and resuming partial ones."""
 
-    study: tyro.conf.Positional[str | None] = None
-    """A built-in study name or a study JSON file (none: --list lists the built-in studies)."""
-    out: Path | None = None
-    """Study folder (default: runs/study/<name>)."""
-    steps: int | None = None
-    """Override the study's steps per task (may only grow for runs already trained)."""
-    workers: int | None = None
-    """Runs at a time on this machine (default: one per core)."""
-    device: str | None = None
+    study: Annotated[str | None, tyro.conf.Positional, _none_means("[STUDY]")] = None
+    """A built-in study name or a study JSON file; without one, --list lists the built-in studies."""
+    out: Annotated[Path | None, _none_means("PATH", "runs/study/<the study's name>")] = None
+    """Study folder."""
+    steps: Annotated[int | None, _none_means("INT", "the study's")] = None
+    """Steps per task of every run (may only grow for runs already trained)."""
+    workers: Annotated[int | None, _none_means("INT", "one per core")] = None
+    """Runs at a time on this machine."""
+    device: Annotated[str | None, _none_means("STR", "the study's")] = None
     """Torch device of every run (cpu, cuda); part of each run's config, so a study resumes on the device it started
     on."""
     ray: bool = False
     """Run on Ray instead: one Ray task per run."""
-    ray_address: str | None = None
-    """Ray cluster address ('auto', 'ray://host:10001'); default: a local Ray instance."""
+    ray_address: Annotated[str | None, _none_means("STR", "a local Ray instance")] = None
+    """Ray cluster address ('auto', 'ray://host:10001')."""
     cpus_per_run: float = 1.0
-    """Ray resources per run."""
+    """CPUs Ray reserves for each run."""
     gpus_per_run: float = 0.0
-    """Ray resources per run."""
+    """GPUs Ray reserves for each run (0.5 puts two runs on a GPU)."""
     list: bool = False
     """List the built-in studies, or the runs of STUDY and their states, and exit."""
-    export: Path | None = None
+    export: Annotated[Path | None, _none_means("PATH")] = None
     """Copy the study's small files (study.json; each run's config, provenance, metrics) to this folder and exit."""
     weights: bool = False
     """With --export: also each run's final policy weights, from its last checkpoint (policy.safetensors, and
@@ -78,19 +84,43 @@ class Study:
 class Video:
     """Film a run's policy on every task of its benchmark."""
 
-    run: tyro.conf.Positional[Path]
+    run: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
     """Run directory holding checkpoint.pt."""
-    out: Path | None = None
-    """The mp4's path (default: RUN/rollout.mp4)."""
+    out: Annotated[Path | None, _none_means("PATH", "RUN/rollout.mp4")] = None
+    """The mp4's path."""
     camera: str = "corner"
     """Meta-World camera name."""
     size: int = 240
     """Frame width and height of each task in pixels."""
-    steps: int | None = None
-    """Frames per task (default: one episode)."""
+    steps: Annotated[int | None, _none_means("INT", "one episode")] = None
+    """Frames per task."""
 
 
 COMMANDS = {"train": Train, "study": Study, "video": Video}
+
+
+def _join_docstring_lines() -> None:
+    """Have tyro print each field's docstring as the prose it is: its lines joined, its paragraphs kept.
+
+    tyro 1.0 keeps a docstring's line break before a line that starts with anything but a letter, as every indented
+    continuation line does, so --help broke a flag's help wherever its source line ended. This wraps the private
+    function tyro reads field docstrings with; a tyro without it prints the breaks again, and nothing else changes.
+    """
+    from tyro import _docstrings
+
+    parse = getattr(_docstrings, "parse_docstring_from_object", None)
+    if parse is None or getattr(parse, "joins_lines", False):
+        return
+
+    def parse_joined(obj: object) -> dict[str, str]:
+        return {name: "\n\n".join(" ".join(paragraph.split()) for paragraph in re.split(r"\n\s*\n", doc.strip()))
+                for name, doc in parse(obj).items()}
+
+    parse_joined.joins_lines = True  # type: ignore[attr-defined]
+    _docstrings.parse_docstring_from_object = parse_joined
+
+
+_join_docstring_lines()
 
 
 def _tuple_flags(cls: type = TrainConfig, prefix: str = "--") -> set[str]:
@@ -125,12 +155,9 @@ def parse(argv: list[str]) -> Train | Study | Video:
     argv = _split_commas(argv)
     command = tyro.extras.subcommand_cli_from_dict(COMMANDS, args=argv, prog="python -m tsac_lite")
     if isinstance(command, Train) and command.resume is not None:
-        from tsac_lite.checkpoint import CONFIG_FILE, load_json
+        from tsac_lite.run.rundir import RunDir
 
-        saved_path = command.resume / CONFIG_FILE
-        if not saved_path.exists():
-            raise FileNotFoundError(f"cannot resume: {saved_path} does not exist")
-        saved = config_lib.from_dict(TrainConfig, load_json(saved_path))
+        saved = RunDir(command.resume).config()
         command = tyro.cli(Train, args=argv[1:], default=Train(config=saved), prog="python -m tsac_lite train")
     return command
 
@@ -158,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _train(args: Train) -> int:
-    from tsac_lite.training import train
+    from tsac_lite.run.training import train
 
     if (args.out is None) == (args.resume is None):
         raise ValueError("give exactly one of --out (a new run) and --resume (a run to continue)")
@@ -171,7 +198,7 @@ def _train(args: Train) -> int:
 
 
 def _video(args: Video) -> int:
-    from tsac_lite.video import film_run
+    from tsac_lite.experiments.video import film_run
 
     path = film_run(args.run, args.out, camera=args.camera, size=args.size, steps=args.steps)
     print(f"video written to {path}")
@@ -179,12 +206,13 @@ def _video(args: Video) -> int:
 
 
 def _study(args: Study) -> int:
-    from tsac_lite import study as study_lib
+    from tsac_lite.experiments import study as study_lib
+    from tsac_lite.experiments.catalogue import STUDIES
 
     if args.study is None:
         if not args.list:
-            raise ValueError(f"name a study (one of {sorted(study_lib.STUDIES)}, or a JSON file), or pass --list")
-        for name, s in study_lib.STUDIES.items():
+            raise ValueError(f"name a study (one of {sorted(STUDIES)}, or a JSON file), or pass --list")
+        for name, s in STUDIES.items():
             print(f"{name}: {s.description}")
         return 0
     study = study_lib.load_study(args.study)

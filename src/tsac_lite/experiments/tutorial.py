@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from tsac_lite import config as config_lib
-from tsac_lite.config import SACConfig, TrainConfig, TSACConfig, checkpoint_interval
+from tsac_lite.run import config as config_lib
+from tsac_lite.run.config import SACConfig, TrainConfig, TSACConfig, checkpoint_interval
 
 RUN_PARAMETERS = ("steps", "seed", "device", "warmup_steps", "max_episode_steps", "eval_every", "eval_episodes",
                   "batch_size_per_task", "utd_ratio", "hidden_sizes")
@@ -37,20 +37,20 @@ def run_config(algo: str, benchmark: str, *, hidden_sizes=None, tsac: dict | Non
 
 PAPER_COUNTERPART = {"mtsac": "mtsac", "care": "care", "softmod": "softmod", "pcgrad": "pcgrad", "tsac": "tsac",
                      "tsac-care": "tsac"}
-"""Each algorithm's method in the paper's tables (``study.PAPER_METHODS``): TSAC on either trunk stands beside the
+"""Each algorithm's method in the paper's tables (``catalogue.PAPER_METHODS``): TSAC on either trunk stands beside the
 paper's TSAC, which is built on CARE."""
 
 
 def paper_setting(cfg: TrainConfig) -> TrainConfig:
     """``cfg``'s run as the paper trained it for Table I: the paper's method for ``cfg.algo``, on the same benchmark
-    and seed, with the paper's settings (``study.paper_settings``: mtrl's networks and batch on mtrl's benchmark)
+    and seed, with the paper's settings (``results.paper_settings``: mtrl's networks and batch on mtrl's benchmark)
     and Table I's 150k steps per task."""
-    from tsac_lite import study
+    from tsac_lite.experiments import catalogue, results
 
-    method = study.PAPER_METHODS[PAPER_COUNTERPART[cfg.algo]]
-    overrides = {**method, "benchmark": cfg.benchmark, "seed": cfg.seed, "steps": study.STUDIES["paper-short"].steps,
-                 "device": cfg.device}
-    return config_lib.with_overrides(study.paper_settings(), overrides)
+    method = catalogue.PAPER_METHODS[PAPER_COUNTERPART[cfg.algo]]
+    overrides = {**method, "benchmark": cfg.benchmark, "seed": cfg.seed,
+                 "steps": catalogue.STUDIES["paper-short"].steps, "device": cfg.device}
+    return config_lib.with_overrides(results.paper_settings(), overrides)
 
 
 def differences_from_paper(cfg: TrainConfig) -> list[str]:
@@ -98,7 +98,7 @@ def run_times(runs: dict) -> str:
     (the median of metrics.csv's ``steps_per_second`` over the evaluation intervals after the warm-up, evaluations
     excluded). The progress bar's ``sps`` is a moving rate that an evaluation at the end of a run drags down; these
     are the run's own figures."""
-    from tsac_lite.checkpoint import load_metrics
+    from tsac_lite.run.checkpoint import load_metrics
 
     width = max(len(label) for label in runs)
     lines = []

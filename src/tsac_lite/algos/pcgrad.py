@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import torch
 
-from tsac_lite.config import GRADIENT_METHODS, PCGradConfig
-from tsac_lite.sac import MTSAC, step_optimizer
+from tsac_lite.algos.sac import MTSAC, step_optimizer
+from tsac_lite.algos.settings import GRADIENT_METHODS, PCGradConfig
 
 
 def per_task_mean(values: torch.Tensor, task: torch.Tensor, num_tasks: int) -> torch.Tensor:

@@ -24,11 +24,12 @@ from safetensors import SafetensorError
 from safetensors.torch import load as load_safetensors
 from safetensors.torch import save as save_safetensors
 
-from tsac_lite import config as config_lib
-from tsac_lite import registry
-from tsac_lite.agents import make_agent
-from tsac_lite.checkpoint import CONFIG_FILE, RunFileError, _atomic_write, find_checkpoint, load_json, save_json
-from tsac_lite.config import ConfigError, TrainConfig
+from tsac_lite.algos import registry
+from tsac_lite.run import config as config_lib
+from tsac_lite.run.agents import make_agent
+from tsac_lite.run.checkpoint import RunFileError, _atomic_write, save_json
+from tsac_lite.run.config import ConfigError, TrainConfig
+from tsac_lite.run.rundir import RunDir
 
 POLICY_WEIGHTS_FILE = "policy.safetensors"
 POLICY_CONFIG_FILE = "policy.json"
@@ -42,7 +43,7 @@ class PolicyFileError(RunFileError):
 
 def policy_modules(algo: str) -> tuple[str, ...]:
     """The agent's modules that its ``act`` reads: TSAC's encoder, SP and ACP, or the encoder and actor."""
-    return ("encoder", "sp", "acp") if registry.get(algo).shared_policy else ("encoder", "actor")
+    return registry.get(algo).agent.acting_modules
 
 
 def _policy_tensors(agent, modules: tuple[str, ...]) -> dict[str, torch.Tensor]:
@@ -73,9 +74,9 @@ def save_policy(agent, cfg: TrainConfig, folder: str | Path, *, dims: dict[str, 
 
 def export_run_policy(run_dir: str | Path, dest: str | Path) -> Path | None:
     """Write the policy of a run's last checkpoint into ``dest`` (:func:`save_policy`); None if it has none yet."""
-    run_dir = Path(run_dir)
-    cfg = config_lib.from_dict(TrainConfig, load_json(run_dir / CONFIG_FILE))
-    ckpt, _, _ = find_checkpoint(run_dir)
+    run_dir = RunDir(run_dir)
+    cfg = run_dir.config()
+    ckpt, _, _ = run_dir.last_checkpoint()
     if ckpt is None:
         return None
     with torch.random.fork_rng(devices=[]):  # building the networks draws numbers; the caller's stream stays as it was

@@ -27,35 +27,19 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from tsac_lite import config as config_lib
-from tsac_lite import registry, threads
-from tsac_lite.agents import make_agent
-from tsac_lite.checkpoint import (
-    CHECKPOINT_FILE,
-    CONFIG_FILE,
-    METRICS_FILE,
-    MetricsLog,
-    find_checkpoint,
-    load_json,
-    save_checkpoint,
-    save_json,
-)
-from tsac_lite.config import ConfigError, TrainConfig
-from tsac_lite.envs import MultiTaskEnv, RunningRewardNormalizer
-from tsac_lite.faults import (
-    FAILURE_FILE,
-    RECOVERY_FIELDS,
-    DivergenceCheck,
-    StopRequest,
-    TrainingStopped,
-    utc_now,
-)
-from tsac_lite.replay import ReplayBuffer
+from tsac_lite.run import threads
+from tsac_lite.run.agents import make_agent
+from tsac_lite.run.checkpoint import CHECKPOINT_FILE
+from tsac_lite.run.config import ConfigError, TrainConfig
+from tsac_lite.run.envs import MultiTaskEnv, RunningRewardNormalizer
+from tsac_lite.run.faults import DivergenceCheck, StopRequest, TrainingStopped
+from tsac_lite.run.replay import ReplayBuffer
+from tsac_lite.run.rundir import TENSORBOARD_DIR, RunDir
 
 EVAL_SEED_OFFSET = 10_000
 """Evaluation envs are seeded with seed + this, so they never share goals' random streams with training envs."""
-TIMING_COLUMNS = ("wall_time", "steps_per_second")
-"""Columns of metrics.csv that measure the machine, not the run: they differ between otherwise identical runs."""
+
+
 class RunningMeans:
     """Sums of scalar metrics since the last evaluation row (kept as tensors: no device sync in the update loop)."""
 
@@ -107,27 +91,28 @@ def evaluate(agent, env: MultiTaskEnv, episodes: int) -> dict[str, np.ndarray]:
     return {"success": solved / episodes, "return": returns / episodes}
 
 
-class _SharedPolicyAlone:
-    """TSAC's SP without its correction, behind the ``act`` that :func:`evaluate` calls."""
+class _Deterministic:
+    """A deterministic policy behind the ``act`` that :func:`evaluate` calls."""
 
-    def __init__(self, agent):
-        self.agent = agent
+    def __init__(self, policy):
+        self.policy = policy
 
     def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
-        return self.agent.act_sp_alone(obs)
+        return self.policy(obs)
 
 
 def evaluate_run(cfg: TrainConfig, agent, env: MultiTaskEnv) -> dict[str, np.ndarray]:
-    """:func:`evaluate` of the agent; for TSAC with ``tsac.eval_sp_alone`` also of the SP alone (delta = 0) on the
-    same episodes (the envs' random state is replayed for it), as ``success_sp``. The env's random state after the
-    call is that of the agent's evaluation alone, so later evaluations do not depend on the extra one."""
-    sp_alone = registry.get(cfg.algo).shared_policy and cfg.tsac.eval_sp_alone
-    before = env.rng_state() if sp_alone else None
+    """:func:`evaluate` of the agent, and of each of its ``evaluation_policies`` on the same episodes (the envs'
+    random state is replayed for each) as ``success_<name>``. The env's random state after the call is that of the
+    agent's evaluation alone, so later evaluations do not depend on the extra ones."""
+    extras = agent.evaluation_policies()
+    before = env.rng_state() if extras else None
     evaluation = evaluate(agent, env, cfg.eval_episodes)
-    if sp_alone:
+    if extras:
         after = env.rng_state()
-        env.set_rng_state(before)
-        evaluation["success_sp"] = evaluate(_SharedPolicyAlone(agent), env, cfg.eval_episodes)["success"]
+        for name, policy in extras.items():
+            env.set_rng_state(before)
+            evaluation[f"success_{name}"] = evaluate(_Deterministic(policy), env, cfg.eval_episodes)["success"]
         env.set_rng_state(after)
     return evaluation
 
@@ -137,47 +122,6 @@ def seed_everything(seed: int) -> np.random.Generator:
     random.seed(seed)
     torch.manual_seed(seed)
     return np.random.default_rng(seed)
-
-
-def _prepare_run_dir(cfg: TrainConfig | None, out: Path, resume: bool) -> tuple[TrainConfig, dict | None]:
-    """Write or check config.json; return the config in force and the checkpoint to resume from (if any)."""
-    saved_cfg_path = out / CONFIG_FILE
-    if not resume:
-        if cfg is None:
-            raise ValueError("a new run needs a config")
-        cfg.validate()
-        if saved_cfg_path.exists():
-            raise FileExistsError(f"{out} already holds a run; resume it (--resume {out}) or choose another --out")
-        out.mkdir(parents=True, exist_ok=True)
-        save_json(saved_cfg_path, config_lib.to_dict(cfg))
-        return cfg, None
-    if not saved_cfg_path.exists():
-        raise FileNotFoundError(f"cannot resume: {saved_cfg_path} does not exist")
-    saved = config_lib.from_dict(TrainConfig, load_json(saved_cfg_path))
-    failure_path = out / FAILURE_FILE
-    if cfg is not None:
-        diff = config_lib.resume_differences(saved, cfg)
-        allowed = "only 'steps' may change"
-        if failure_path.exists():  # after a divergence, how the run optimises may change too
-            changes = [d for d in diff if d.startswith(tuple(f"{f}:" for f in RECOVERY_FIELDS))]
-            diff = [d for d in diff if d not in changes]
-            allowed = f"after its divergence only 'steps' and {', '.join(RECOVERY_FIELDS)} may change"
-        if diff:
-            raise ConfigError(f"cannot resume {out} with a different config ({allowed}): " + "; ".join(diff))
-        if failure_path.exists() and changes:
-            failure = load_json(failure_path)
-            failure.setdefault("resumed_with", []).append({"time": utc_now(), "changes": changes})
-            save_json(failure_path, failure)
-            saved = cfg
-        saved.steps = cfg.steps
-    saved.validate()
-    ckpt, ckpt_path, notes = find_checkpoint(out)
-    for note in notes:
-        tqdm.write(f"{note}; resuming from {ckpt_path.name} (step {ckpt['step']:,}) instead", file=sys.stderr)
-    if ckpt is not None and saved.steps < ckpt["step"]:
-        raise ConfigError(f"steps: {saved.steps} is below the {ckpt['step']} steps {out} has already trained")
-    save_json(saved_cfg_path, config_lib.to_dict(saved))  # a longer horizon is recorded before training on
-    return saved, ckpt
 
 
 def train(cfg: TrainConfig | None, out: str | Path, *, resume: bool = False, progress: bool = True,
@@ -195,7 +139,7 @@ def train(cfg: TrainConfig | None, out: str | Path, *, resume: bool = False, pro
     out = Path(out)
     if tensorboard:
         _tensorboard_writer_class()  # a missing package fails here, before anything is written
-    cfg, ckpt = _prepare_run_dir(cfg, out, resume)
+    cfg, ckpt = RunDir(out).start(cfg, resume)
     with threads.training_slot(cfg.torch_threads) as slot, Run(cfg, out) as run:
         run.threads = slot
         if ckpt is not None:
@@ -220,20 +164,17 @@ def train_or_resume(cfg: TrainConfig, out: str | Path, *, fresh: bool = True, **
     """
     out = Path(out)
     cfg.validate()  # an invalid config is an error, never a reason to delete a run
-    if not (out / CONFIG_FILE).exists():
+    run_dir = RunDir(out)
+    if not run_dir.holds_run():
         return train(cfg, out, **kwargs)
-    saved = config_lib.from_dict(TrainConfig, load_json(out / CONFIG_FILE))
-    diff = config_lib.resume_differences(saved, cfg)
-    if not diff and cfg.steps >= saved.steps:
+    refused, _ = run_dir.differences(cfg)
+    if not refused and cfg.steps >= run_dir.config().steps:
         return train(cfg, out, resume=True, **kwargs)
     if not fresh:
-        raise ConfigError(f"{out} holds a run with another config ({'; '.join(diff) or 'a shorter horizon'}); pass "
-                          "fresh=True to train it anew, or choose another folder")
+        raise ConfigError(f"{out} holds a run with another config ({'; '.join(refused) or 'a shorter horizon'}); "
+                          "pass fresh=True to train it anew, or choose another folder")
     shutil.rmtree(out)
     return train(cfg, out, **kwargs)
-
-
-TENSORBOARD_DIR = "tensorboard"
 
 
 def tensorboard_tag(column: str) -> str:
@@ -316,11 +257,12 @@ class Run:
             raise
         self.normalizer = (RunningRewardNormalizer(self.env.num_tasks) if cfg.reward_normalization == "running_std"
                            else None)
-        self.log = MetricsLog(self.out / METRICS_FILE)
+        self.log = RunDir(self.out).metrics()
         self.writer = None
         """A TensorBoard SummaryWriter that gets every metrics row too, if asked for."""
         self.threads: threads.TrainingSlot | None = None
-        """Sets torch's thread count from the machine's other trainings at episode boundaries (``tsac_lite.threads``);
+        """Sets torch's thread count from the machine's other trainings at episode boundaries
+        (``tsac_lite.run.threads``);
         None leaves it alone."""
         self.last_success = math.nan
         """The last evaluation's success, for the progress bar."""
@@ -367,7 +309,7 @@ class Run:
         self.health = DivergenceCheck(self.out, self.step)
 
     def checkpoint(self) -> None:
-        save_checkpoint(self.out / CHECKPOINT_FILE, self.state_dict())
+        RunDir(self.out).save_checkpoint(self.state_dict())
         self.last_checkpoint = self.step
 
     def elapsed(self) -> float:
@@ -443,9 +385,9 @@ class Run:
                      "steps_per_second": speed, "eval_success": float(evaluation["success"].mean()),
                      "eval_return": float(evaluation["return"].mean())}
         row.update({f"eval_success/{t}": float(s) for t, s in zip(task_names, evaluation["success"])})
-        if "success_sp" in evaluation:
-            row["eval_success_sp"] = float(evaluation["success_sp"].mean())
-            row.update({f"eval_success_sp/{t}": float(s) for t, s in zip(task_names, evaluation["success_sp"])})
+        for key in [k for k in evaluation if k.startswith("success_")]:
+            row[f"eval_{key}"] = float(evaluation[key].mean())
+            row.update({f"eval_{key}/{t}": float(s) for t, s in zip(task_names, evaluation[key])})
         episode = self.episode_stats.means()
         row["train_return"] = episode.get("train_return", math.nan)
         row["train_success"] = episode.get("train_success", math.nan)
@@ -481,9 +423,9 @@ class LoadedRun:
 
 def load_run(run_dir: str | Path) -> LoadedRun:
     """Rebuild the agent and replay buffer of a run's last checkpoint (to film, evaluate or dissect it)."""
-    run_dir = Path(run_dir)
-    cfg = config_lib.from_dict(TrainConfig, load_json(run_dir / CONFIG_FILE))
-    ckpt, _, _ = find_checkpoint(run_dir)
+    run_dir = RunDir(run_dir)
+    cfg = run_dir.config()
+    ckpt, _, _ = run_dir.last_checkpoint()
     if ckpt is None:
         raise FileNotFoundError(f"{run_dir / CHECKPOINT_FILE} does not exist: the run has not reached its first "
                                 "checkpoint")

@@ -3,7 +3,7 @@
 Equation numbers are the paper's (Feng et al. 2024, arXiv:2404.05950):
 
 * SP pi_phi(a_hat | s) and ACP pi_psi(delta | s, a_hat), both squashed Gaussians, reparameterised;
-  the executed action is a = h(a_hat, delta) (Eq. 10 and the ablation's editing functions, ``tsac_lite.editing``).
+  the executed action is a = h(a_hat, delta) (Eq. 10 and the ablation's editing functions, ``tsac_lite.algos.editing``).
 * Critics (Eq. 7): a dense Q(s, a; theta) on R_i and a sparse Q_s(s, a; theta_s) on R_i^s, each a twin with targets,
   computed as one four-member ensemble (members 0-1 dense, 2-3 sparse) on the same transitions; the next action
   a' = h(a_hat', delta') comes from the composed policy.
@@ -11,7 +11,7 @@ Equation numbers are the paper's (Feng et al. 2024, arXiv:2404.05950):
   a_hat directly and through the ACP's input (a_hat -> delta -> a), while psi is not updated.
 * ACP loss (Eq. 9b): maximise -d(a, a_hat) + lambda Q_s(s, a) + ACP entropy, over psi only, with a_hat held constant;
   d is the hinge of Eq. 11, whose Q(s, a_hat) carries no gradient.
-* lambda (Eq. 8b, 12): projected gradient descent on mean(R_s) + c (``tsac_lite.lagrangian``).
+* lambda (Eq. 8b, 12): projected gradient descent on mean(R_s) + c (``tsac_lite.algos.lagrangian``).
 * Two temperature sets, SP and ACP, one temperature per task each, with their own entropy targets.
 """
 
@@ -24,13 +24,11 @@ import numpy as np
 import torch
 from torch.func import functional_call
 
-from tsac_lite.config import SACConfig, TSACConfig
-from tsac_lite.editing import EDITING_FUNCTIONS, hinge_distance, l2_distance
-from tsac_lite.lagrangian import LagrangeMultiplier
-from tsac_lite.networks import Critic, SquashedGaussianActor, squashed_sample
-from tsac_lite.replay import Batch
-from tsac_lite.sac import (
-    Agent,
+from tsac_lite.algos.contract import Agent, Batch, Policy
+from tsac_lite.algos.editing import EDITING_FUNCTIONS, hinge_distance, l2_distance
+from tsac_lite.algos.lagrangian import LagrangeMultiplier
+from tsac_lite.algos.networks import Critic, SquashedGaussianActor, squashed_sample
+from tsac_lite.algos.sac import (
     actor_loss,
     apply_gradients,
     critic_loss,
@@ -40,6 +38,7 @@ from tsac_lite.sac import (
     td_target,
     temperature_loss,
 )
+from tsac_lite.algos.settings import ENTROPY_TERMS, SACConfig, TSACConfig
 
 DENSE, SPARSE = slice(0, 2), slice(2, 4)
 """Members of the critic ensemble: the dense twin Q and the sparse twin Q_s."""
@@ -72,10 +71,45 @@ class Composed(NamedTuple):
 class TSAC(Agent):
     """TSAC on the plain MT-SAC trunk: SP and ACP read the state with its one-hot task id."""
 
-    metric_names = ("critic_loss", "sparse_critic_loss", "sp_loss", "acp_loss", "sp_temperature_loss",
-                    "acp_temperature_loss", "q", "q_sparse", "lambda", "lagrange_gradient", "delta_abs",
-                    "hinge_active", "distance", "sp_entropy", "acp_entropy", "alpha_sp", "alpha_acp",
-                    "batch_reward", "batch_sparse_reward", "delta_det_abs", "clip_saturation")
+    class Metrics(NamedTuple):
+        critic_loss: torch.Tensor
+        """Dense critic loss (Eq. 7)."""
+        sparse_critic_loss: torch.Tensor
+        """Sparse critic loss (Eq. 7 on R^s)."""
+        sp_loss: torch.Tensor
+        """Eq. 9a."""
+        acp_loss: torch.Tensor
+        """Eq. 9b."""
+        sp_temperature_loss: torch.Tensor
+        acp_temperature_loss: torch.Tensor
+        q: torch.Tensor
+        """Mean dense Q on the batch."""
+        q_sparse: torch.Tensor
+        """Mean sparse Q_s on the batch."""
+        lambda_: torch.Tensor
+        """The Lagrange multiplier after this update (column 'lambda')."""
+        lagrange_gradient: torch.Tensor
+        """mean(R^s) + c of the last lambda step (NaN before the first rollout step)."""
+        delta_abs: torch.Tensor
+        """Mean |delta| of the sampled corrections."""
+        hinge_active: torch.Tensor
+        """Fraction of the batch where the hinge of Eq. 11 is active."""
+        distance: torch.Tensor
+        """Mean d(a, a_hat)."""
+        sp_entropy: torch.Tensor
+        acp_entropy: torch.Tensor
+        alpha_sp: torch.Tensor
+        alpha_acp: torch.Tensor
+        batch_reward: torch.Tensor
+        batch_sparse_reward: torch.Tensor
+        delta_det_abs: torch.Tensor
+        """Mean |delta| of the deterministic corrections."""
+        clip_saturation: torch.Tensor
+        """Fraction of executed action components at the clip (|a| >= 1)."""
+
+    acting_modules = ("encoder", "sp", "acp")
+    watched = ("critic_loss", "sparse_critic_loss", "sp_loss", "acp_loss", "sp_temperature_loss",
+               "acp_temperature_loss", "q", "q_sparse")
 
     def __init__(self, obs_dim: int, act_dim: int, num_tasks: int, cfg: SACConfig, tsac: TSACConfig,
                  device: torch.device | str = "cpu", encoder: torch.nn.Module | None = None, precision: str = "fp32"):
@@ -96,11 +130,15 @@ class TSAC(Agent):
         self.log_alpha_acp.requires_grad_(not tsac.acp_temperature_fixed)
         self.lagrange = LagrangeMultiplier(tsac.lambda_init, tsac.lambda_lr, tsac.budget)
         self.to(self.device)
-        self.optimizers = {"sp": self._adam(self.sp.parameters(), cfg.actor_lr),
-                           "acp": self._adam(self.acp.parameters(), cfg.actor_lr),
-                           "critic": self._adam(self.critic_parameters(), cfg.critic_lr),
-                           "alpha_sp": self._adam([self.log_alpha_sp], cfg.alpha_lr),
-                           "alpha_acp": self._adam([self.log_alpha_acp], cfg.alpha_lr)}
+        self.add_optimizer("sp", self.sp.parameters(), cfg.actor_lr)
+        self.add_optimizer("acp", self.acp.parameters(), cfg.actor_lr)
+        self.add_optimizer("critic", self.critic_parameters(), cfg.critic_lr)
+        self.add_optimizer("alpha_sp", [self.log_alpha_sp], cfg.alpha_lr, clipped=False)
+        self.add_optimizer("alpha_acp", [self.log_alpha_acp], cfg.alpha_lr, clipped=False)
+        self.distance_terms = {"hinge": self.hinge_terms, "l2": self.l2_terms}[tsac.distance]
+        """d(a, a_hat) of the ACP loss with its gradient terms (:meth:`hinge_terms` or :meth:`l2_terms`)."""
+        self.entropy_terms = ENTROPY_TERMS[tsac.entropy_in_targets]
+        """Which temperatures' entropy terms the dense TD target subtracts: (SP's, ACP's)."""
         self._rollout_lagrange_gradient = torch.tensor(float("nan"))
 
     # -- acting -----------------------------------------------------------------------------------------------------
@@ -128,6 +166,10 @@ class TSAC(Agent):
         x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
         return self.uncorrected(self.sp.deterministic(self.encoder(x))).cpu().numpy()
 
+    def evaluation_policies(self) -> dict[str, Policy]:
+        """The SP alone (delta = 0), as ``eval_success_sp``, where ``tsac.eval_sp_alone`` asks for it."""
+        return {"sp": self.act_sp_alone} if self.tsac.eval_sp_alone else {}
+
     def observe(self, sparse_reward: np.ndarray) -> None:
         """With ``lambda_data='rollout'``, one lambda step on the latest rollout's sparse rewards (Eq. 12)."""
         if self.tsac.lambda_data == "rollout":
@@ -150,11 +192,11 @@ class TSAC(Agent):
                 f_next, f_next_target = self.encoder(b.next_obs), self.encoder_target(b.next_obs)
             nxt = self.compose(f_next)
             next_q = self.critic_target(f_next_target, nxt.action)
-            terms = self.tsac.entropy_in_targets
+            with_sp, with_acp = self.entropy_terms
             entropy = torch.zeros_like(b.reward)
-            if terms in ("both", "sp"):
+            if with_sp:
                 entropy = entropy + self.log_alpha_sp.exp()[b.task] * nxt.log_prob_sp
-            if terms in ("both", "acp"):
+            if with_acp:
                 entropy = entropy + self.log_alpha_acp.exp()[b.task] * nxt.log_prob_acp
             y = td_target(b.reward * cfg.reward_scale, b.terminal, next_q[DENSE].min(0).values - entropy, cfg.gamma)
             y_s = td_target(b.sparse_reward, b.terminal, next_q[SPARSE].min(0).values, cfg.gamma)
@@ -196,17 +238,7 @@ class TSAC(Agent):
         grad_edit = _member_rows(dq_da[DENSE], dense)  # dQ(s, a)/da of the twin that gave the min
         grad_sparse = _member_rows(dq_da[SPARSE], sparse)
         lam = self.lagrange.value
-        if self.tsac.distance == "hinge":
-            reference = fixed_hat if self.tsac.hinge_reference == "a_hat" else self.uncorrected(fixed_hat)
-            with torch.no_grad():
-                q_hat = self.critic(obs, reference, DENSE).min(0).values
-            distance = hinge_distance(q_hat, q_edit)
-            active = (q_hat > q_edit).float()
-            grad_distance = -active.unsqueeze(-1) * grad_edit
-        else:
-            distance = l2_distance(a, fixed_hat)
-            active = (distance > 0).float()
-            grad_distance = torch.zeros_like(grad_edit)  # its gradient flows through a itself, below
+        distance, active, grad_distance, distance_gradient = self.distance_terms(obs, fixed_hat, a, q_edit, grad_edit)
         sp_value = sp_loss(q_edit, log_prob_sp, alpha_sp)
         acp_value = acp_loss(distance, q_sparse_edit, lam, log_prob_acp, alpha_acp)
         n = len(a)
@@ -214,14 +246,31 @@ class TSAC(Agent):
         # <dloss/da, a> with dloss/da from the critic pass above, the rest through the policies' own graphs.
         sp_grad_terms = (alpha_sp * log_prob_sp).mean() - (grad_edit * a_sp).sum() / n
         acp_grad_terms = (alpha_acp * log_prob_acp).mean() + ((grad_distance - lam * grad_sparse) * a).sum() / n
-        if self.tsac.distance == "l2":
-            acp_grad_terms = acp_grad_terms + distance.mean()
+        if distance_gradient is not None:
+            acp_grad_terms = acp_grad_terms + distance_gradient
         return {
             "sp_loss": _with_gradient(sp_value, sp_grad_terms), "acp_loss": _with_gradient(acp_value, acp_grad_terms),
             "log_prob_sp": log_prob_sp, "log_prob_acp": log_prob_acp, "delta": delta, "distance": distance,
             "hinge_active": active.mean(), "q_edit": q_edit, "q_sparse_edit": q_sparse_edit,
             "delta_det": torch.tanh(mean.detach()), "clip_saturation": (a.detach().abs() >= 1.0).float().mean(),
         }
+
+    def hinge_terms(self, obs: torch.Tensor, fixed_hat: torch.Tensor, a: torch.Tensor, q_edit: torch.Tensor,
+                    grad_edit: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, None]:
+        """Eq. 11's d = max(0, Q(s, reference) - Q(s, a)), whether it is active, and dd/da (= -dQ/da where active);
+        the reference is a_hat, or h(a_hat, 0) with ``hinge_reference='uncorrected'``, and carries no gradient."""
+        reference = fixed_hat if self.tsac.hinge_reference == "a_hat" else self.uncorrected(fixed_hat)
+        with torch.no_grad():
+            q_hat = self.critic(obs, reference, DENSE).min(0).values
+        active = (q_hat > q_edit).float()
+        return hinge_distance(q_hat, q_edit), active, -active.unsqueeze(-1) * grad_edit, None
+
+    def l2_terms(self, obs: torch.Tensor, fixed_hat: torch.Tensor, a: torch.Tensor, q_edit: torch.Tensor,
+                 grad_edit: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """d = ||a - a_hat||^2, whether it is non-zero, no gradient through Q, and the term that carries its own
+        gradient (through a)."""
+        distance = l2_distance(a, fixed_hat)
+        return distance, (distance > 0).float(), torch.zeros_like(grad_edit), distance.mean()
 
     def critic_at(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Q of every critic member at (s, a), shape (members, B), and dQ_k(s, a)/da, shape (members, B, act_dim).
@@ -233,7 +282,7 @@ class TSAC(Agent):
         with torch.enable_grad():
             a = action.detach().unsqueeze(0).expand(members, -1, -1).clone().requires_grad_(True)
             x = obs.detach().unsqueeze(0).expand(members, -1, -1)
-            q = self.critic.forward_members(x, a)
+            q = self.critic(x, a)
             with torch.autocast(obs.device.type, enabled=False):  # the backward pass keeps the forward's dtypes
                 (dq_da,) = torch.autograd.grad(q.sum(), a)
         return q.detach(), dq_da
@@ -272,19 +321,19 @@ class TSAC(Agent):
 
         self.update_targets()
         d = {k: v.detach() for k, v in losses.items()}
-        return {
-            "critic_loss": loss_q.detach(), "sparse_critic_loss": loss_q_sparse.detach(),
-            "sp_loss": d["sp_loss"], "acp_loss": d["acp_loss"], "sp_temperature_loss": loss_alpha_sp.detach(),
-            "acp_temperature_loss": loss_alpha_acp.detach(), "q": q[DENSE].detach().mean(),
-            "q_sparse": q[SPARSE].detach().mean(), "lambda": self.lagrange.value.clone(),
-            "lagrange_gradient": lagrange_grad.detach().clone(), "delta_abs": d["delta"].abs().mean(),
-            "hinge_active": d["hinge_active"], "distance": d["distance"].mean(),
-            "sp_entropy": -d["log_prob_sp"].mean(), "acp_entropy": -d["log_prob_acp"].mean(),
-            "alpha_sp": self.log_alpha_sp.detach().exp()[b.task].mean(),
-            "alpha_acp": self.log_alpha_acp.detach().exp()[b.task].mean(),
-            "batch_reward": b.reward.mean(), "batch_sparse_reward": b.sparse_reward.mean(),
-            "delta_det_abs": d["delta_det"].abs().mean(), "clip_saturation": d["clip_saturation"],
-        }
+        return self.report(self.Metrics(
+            critic_loss=loss_q.detach(), sparse_critic_loss=loss_q_sparse.detach(),
+            sp_loss=d["sp_loss"], acp_loss=d["acp_loss"], sp_temperature_loss=loss_alpha_sp.detach(),
+            acp_temperature_loss=loss_alpha_acp.detach(), q=q[DENSE].detach().mean(),
+            q_sparse=q[SPARSE].detach().mean(), lambda_=self.lagrange.value.clone(),
+            lagrange_gradient=lagrange_grad.detach().clone(), delta_abs=d["delta"].abs().mean(),
+            hinge_active=d["hinge_active"], distance=d["distance"].mean(),
+            sp_entropy=-d["log_prob_sp"].mean(), acp_entropy=-d["log_prob_acp"].mean(),
+            alpha_sp=self.log_alpha_sp.detach().exp()[b.task].mean(),
+            alpha_acp=self.log_alpha_acp.detach().exp()[b.task].mean(),
+            batch_reward=b.reward.mean(), batch_sparse_reward=b.sparse_reward.mean(),
+            delta_det_abs=d["delta_det"].abs().mean(), clip_saturation=d["clip_saturation"],
+        ))
 
     def temperatures(self) -> dict[str, np.ndarray]:
         return {"alpha_sp": self.log_alpha_sp.detach().exp().cpu().numpy(),

@@ -16,13 +16,16 @@ from pathlib import Path
 
 import numpy as np
 
-from tsac_lite import registry
-from tsac_lite.checkpoint import CONFIG_FILE, METRICS_FILE, load_metrics, run_path, study_runs
+from tsac_lite.algos import registry
+from tsac_lite.experiments import catalogue
+from tsac_lite.experiments.study import STUDY_FILE, Study, plan
+from tsac_lite.run import config as config_lib
+from tsac_lite.run.checkpoint import CONFIG_FILE, METRICS_FILE, load_json, load_metrics, run_path, study_runs
+from tsac_lite.run.config import TrainConfig
+from tsac_lite.run.rundir import RunDir
 
-DATA_DIR = Path(__file__).resolve().parents[2] / "data"
-"""The repository's data/ (the package is installed editable, so it is found from the source tree)."""
 PAPER_RESULTS = Path(str(resources.files("tsac_lite") / "data" / "paper_results.csv"))
-"""Shipped with the package; ``DATA_DIR`` (the repository's ``data/``) holds the committed runs."""
+"""The paper's published numbers, shipped with the package."""
 
 
 def smooth(values: np.ndarray, window: int = 5) -> np.ndarray:
@@ -444,11 +447,54 @@ def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10
 
 
 # ----------------------------------------------------------------------------------------------------------------
+# A study folder (or its export): the study it records, how its runs differ from the paper's settings, where and
+# when they were trained.
+
+def read_study(folder: str | Path) -> Study:
+    """The study recorded in a study folder (or its export)."""
+    path = Path(folder) / STUDY_FILE
+    if not path.exists():
+        raise FileNotFoundError(f"{path} does not exist: {folder} is not a study folder")
+    return Study.from_dict(load_json(path))
+
+
+def paper_settings() -> TrainConfig:
+    """The paper's settings as far as they are known: TrainConfig's defaults (mtrl's networks, optimiser and batch)
+    on the benchmark as mtrl ran it (:data:`tsac_lite.experiments.catalogue.MTRL_BENCHMARK`)."""
+    return config_lib.with_overrides(TrainConfig(), catalogue.MTRL_BENCHMARK)
+
+
+def reduced_settings(folder: str | Path) -> list[str]:
+    """How a study's runs differ from the paper's settings (:func:`paper_settings`), beyond method, task, seed,
+    horizon (``steps``, which the paper varies itself), the task id of MT-SAC (a method's own), device, and the
+    cadence of checkpoints and evaluations (the paper gives none)."""
+    spec = plan(read_study(folder))[0]
+    ignore = ("algo:", "benchmark:", "seed:", "steps:", "device:", "torch_threads:", "checkpoint_every:",
+              "eval_every:", "one_hot_input:")
+    return [d for d in config_lib.differences(paper_settings(), spec.config) if not d.startswith(ignore)]
+
+
+def provenance_table(folder: str | Path) -> list[dict]:
+    """One row per run of a study folder (or its export): commit(s), machine, sessions and steps trained."""
+    rows = []
+    for run in study_runs(folder):
+        run_dir = RunDir(run.path)
+        sessions = run_dir.sessions()
+        commits = sorted({(s["commit"] or "unknown")[:10] + ("+changes" if s.get("dirty") else "") for s in sessions})
+        rows.append({"run": str(run.path.relative_to(folder)), "steps": run_dir.trained_steps(),
+                     "sessions": len(sessions), "commit": ", ".join(commits) or "unknown",
+                     "machine": ", ".join(sorted({s["machine"] for s in sessions})) or "unknown",
+                     "started": sessions[0]["started"] if sessions else "", "finished":
+                     sessions[-1].get("finished", "running or killed") if sessions else ""})
+    return rows
+
+
+# ----------------------------------------------------------------------------------------------------------------
 # Committed studies as yardsticks for shorter runs (the notebooks draw their runs over them).
 
 COMMITTED_STUDIES = ("table1-mt10-cpu", "tsac-diagnosis-mt10", "tsac-diagnosis", "cpu-mt10")
-"""The study exports under ``data/results/`` that a short run can be drawn over, longest horizon first (a folder that
-is not there yet is skipped)."""
+"""The committed study exports (folders of the repository's ``data/results/``) that a short run can be drawn over,
+longest horizon first (a folder that is not there yet is skipped)."""
 IGNORED_IN_COMPARISONS = ("seed:", "steps:", "device:", "torch_threads:", "checkpoint_every:")
 """Config fields that never make two runs' curves incomparable: which seed, how far, where, and checkpoint cadence."""
 
@@ -488,19 +534,14 @@ class Reference:
             return float("nan")
         return float(np.mean([np.interp(step, np.r_[0, steps], np.r_[0.0, s]) for s in seconds]))
 
-    def config(self):
+    def config(self) -> TrainConfig:
         """The TrainConfig its first seed trained with (fields saved before they existed read as they trained)."""
-        from tsac_lite import config as config_lib
-        from tsac_lite.checkpoint import load_json
-
-        return config_lib.from_dict(config_lib.TrainConfig, load_json(self.run_dirs()[0] / CONFIG_FILE))
+        return RunDir(self.run_dirs()[0]).config()
 
     def differences(self, cfg) -> list[str]:
         """How this reference's runs were configured unlike ``cfg`` (a TrainConfig), as 'field: ours -> theirs',
         leaving out :data:`IGNORED_IN_COMPARISONS`, config sections neither algorithm reads, and the success test
         under v2 rewards (where both tests are the same)."""
-        from tsac_lite import config as config_lib
-
         theirs = self.config()
         read = set(registry.get(cfg.algo).sections_read) | set(registry.get(theirs.algo).sections_read)
         skip = IGNORED_IN_COMPARISONS + tuple(f"{s}." for s in ("sac", "tsac", "care", "softmod", "pcgrad")
@@ -510,12 +551,13 @@ class Reference:
         return [d for d in config_lib.differences(cfg, theirs) if not d.startswith(skip)]
 
 
-def committed_references(benchmark: str, methods: dict[str, list[str]] | None = None,
-                         root: str | Path | None = None) -> list[Reference]:
+def committed_references(benchmark: str, methods: dict[str, list[str]] | None = None, *,
+                         root: str | Path) -> list[Reference]:
     """The committed runs on ``benchmark`` to draw a short run over: for each study of ``methods`` ({study folder
     name: [method, ...]}; default every method of every :data:`COMMITTED_STUDIES` folder), the methods it holds, in
-    the order asked. Studies or methods not (yet) in ``root`` (default ``data/results``) are skipped."""
-    root = DATA_DIR / "results" if root is None else Path(root)
+    the order asked. ``root`` is the folder that holds the study exports (the repository's ``data/results``); studies
+    or methods not (yet) in it are skipped."""
+    root = Path(root)
     wanted = methods if methods is not None else {s: None for s in COMMITTED_STUDIES}
     found = []
     for study, names in wanted.items():

@@ -8,37 +8,10 @@ an episode ended) and a terminal flag (False on a time-limit truncation, which m
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
-
 import numpy as np
 import torch
 
-
-@dataclass
-class Batch:
-    """A mini-batch of transitions as tensors; every field has the batch size B as its first dimension."""
-
-    obs: torch.Tensor
-    """(B, obs_dim) observations, the one-hot task id last."""
-    action: torch.Tensor
-    """(B, act_dim) executed actions (TSAC: the edited action a = h(a_hat, delta))."""
-    reward: torch.Tensor
-    """(B,) guiding dense rewards R_i."""
-    sparse_reward: torch.Tensor
-    """(B,) goal-oriented sparse rewards R_i^s in {0, 1}."""
-    next_obs: torch.Tensor
-    """(B, obs_dim) next observations."""
-    terminal: torch.Tensor
-    """(B,) 1.0 where the next state is terminal (no bootstrap), else 0.0."""
-    task: torch.Tensor
-    """(B,) int64 task ids."""
-
-    def to(self, device: torch.device | str) -> Batch:
-        return Batch(**{f.name: getattr(self, f.name).to(device) for f in fields(self)})
-
-    def __len__(self) -> int:
-        return int(self.task.shape[0])
-
+from tsac_lite.algos.contract import Batch
 
 SAMPLING_MODES = ("equal", "uniform")
 """How :meth:`ReplayBuffer.sample` draws a mini-batch (``TrainConfig.sampling``)."""
@@ -93,11 +66,9 @@ class ReplayBuffer:
         if mode == "equal":
             task = np.repeat(np.arange(self.num_tasks), n)
             slot = rng.integers(0, self.size, size=self.num_tasks * n)
-        elif mode == "uniform":
+        else:  # 'uniform' (the config's ``sampling`` is checked against SAMPLING_MODES when it is validated)
             flat = rng.integers(0, self.num_tasks * self.size, size=self.num_tasks * n)
             task, slot = np.divmod(flat, self.size)
-        else:
-            raise ValueError(f"mode={mode!r} is not one of {list(SAMPLING_MODES)}")
         arrays = {name: torch.from_numpy(getattr(self, name)[task, slot]) for name in _FIELDS}
         return Batch(**arrays, task=torch.from_numpy(task.astype(np.int64)))
 

@@ -1,4 +1,5 @@
-"""Networks: MLPs, a squashed Gaussian actor, and critic ensembles evaluated in one batched pass."""
+"""Networks: MLPs and ensembles of MLPs evaluated in one batched pass, a squashed Gaussian actor, critic
+ensembles and the encoders of the plain trunk."""
 
 from __future__ import annotations
 
@@ -8,13 +9,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from tsac_lite.precision import OutputLinear, in_fp32
+from tsac_lite.algos.precision import OutputLinear, in_fp32
 
 
 def mlp(in_dim: int, hidden_sizes: tuple[int, ...], out_dim: int) -> nn.Sequential:
     """Linear-ReLU stack: ``in_dim -> hidden_sizes... -> out_dim`` with no activation on the output.
 
-    The output layer is an :class:`~tsac_lite.precision.OutputLinear`: fp32 even under bf16 autocast."""
+    The output layer is an :class:`~tsac_lite.algos.precision.OutputLinear`: fp32 even under bf16 autocast."""
     layers: list[nn.Module] = []
     for width in hidden_sizes:
         layers += [nn.Linear(in_dim, width), nn.ReLU()]
@@ -28,7 +29,7 @@ class EnsembleLinear(nn.Module):
 
     Input (B, in) is shared by all members; input (members, B, in) gives each member its own rows.
     Each member is initialised like ``nn.Linear``: uniform in +-1/sqrt(in_features). An ``output`` layer computes in
-    fp32 even under bf16 autocast (``tsac_lite.precision``).
+    fp32 even under bf16 autocast (``tsac_lite.algos.precision``).
     """
 
     def __init__(self, members: int, in_features: int, out_features: int, output: bool = False):
@@ -55,34 +56,63 @@ class EnsembleLinear(nn.Module):
         return torch.baddbmm(bias, x, weight)
 
 
-class Critic(nn.Module):
+class EnsembleMLP(nn.Module):
+    """``members`` independent Linear-ReLU stacks ``dims[0] -> ... -> dims[-1]`` (no activation on the output),
+    computed together: one batched product per layer (:class:`EnsembleLinear`), output (members, B, dims[-1])."""
+
+    def __init__(self, members: int, dims: tuple[int, ...]):
+        super().__init__()
+        self.members = members
+        self.layers = nn.ModuleList(EnsembleLinear(members, i, o, output=k == len(dims) - 2)
+                                    for k, (i, o) in enumerate(zip(dims[:-1], dims[1:])))
+
+    def forward(self, x: torch.Tensor, members: slice = slice(None)) -> torch.Tensor:
+        """Every member's output (or the ``members`` slice's); ``x`` is (B, in), shared, or (members, B, in)."""
+        for i, layer in enumerate(self.layers):
+            x = layer(x, members)
+            if i < len(self.layers) - 1:
+                x = F.relu(x)
+        return x
+
+
+class Critic(EnsembleMLP):
     """An ensemble of Q-networks Q_k(s, a), k = 1..members, computed together: output shape (members, B).
 
     MT-SAC uses two members (the twin critics); TSAC uses four (twin dense Q and twin sparse Q_s, Eq. 7).
     """
 
     def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: tuple[int, ...], members: int = 2):
-        super().__init__()
-        self.members = members
-        dims = (obs_dim + act_dim, *hidden_sizes, 1)
-        self.layers = nn.ModuleList(EnsembleLinear(members, i, o, output=k == len(dims) - 2)
-                                    for k, (i, o) in enumerate(zip(dims[:-1], dims[1:])))
+        super().__init__(members, (obs_dim + act_dim, *hidden_sizes, 1))
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor, members: slice = slice(None)) -> torch.Tensor:
-        """Q-values of every member (or of the ``members`` slice only), shape (members, B)."""
-        return self._q(torch.cat([obs, action], dim=-1), members)
+        """Q-values of every member (or of the ``members`` slice only), shape (members, B). ``obs`` and ``action``
+        are (B, d), shared by the members, or (members, B, d), each member reading its own rows."""
+        return super().forward(torch.cat([obs, action], dim=-1), members).squeeze(-1)
 
-    def forward_members(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """Q-values, shape (members, B), with each member reading its own rows: obs (members, B, obs_dim) and action
-        (members, B, act_dim)."""
-        return self._q(torch.cat([obs, action], dim=-1), slice(None))
 
-    def _q(self, x: torch.Tensor, members: slice) -> torch.Tensor:
-        for i, layer in enumerate(self.layers):
-            x = layer(x, members)
-            if i < len(self.layers) - 1:
-                x = F.relu(x)
-        return x.squeeze(-1)
+class IdentityEncoder(nn.Module):
+    """Features = the observation itself (state and one-hot task id)."""
+
+    def __init__(self, obs_dim: int):
+        super().__init__()
+        self.out_dim = obs_dim
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return obs
+
+
+class StateOnlyEncoder(nn.Module):
+    """Features = the state without its one-hot task id (the last ``num_tasks`` numbers of the observation): the
+    input of mtrl's MT-SAC, which tells tasks apart only by their temperatures."""
+
+    def __init__(self, obs_dim: int, num_tasks: int):
+        super().__init__()
+        if not 0 < num_tasks < obs_dim:
+            raise ValueError(f"obs_dim={obs_dim} leaves no state beside a one-hot of {num_tasks} tasks")
+        self.out_dim = obs_dim - num_tasks
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return obs[..., : self.out_dim]
 
 
 _LOG_2 = math.log(2.0)

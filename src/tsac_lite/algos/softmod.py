@@ -28,10 +28,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from tsac_lite.config import SoftModConfig
-from tsac_lite.networks import EnsembleLinear, SquashedGaussianActor
-from tsac_lite.precision import OutputLinear
-from tsac_lite.sac import MTSAC
+from tsac_lite.algos.networks import EnsembleLinear, SquashedGaussianActor
+from tsac_lite.algos.precision import OutputLinear
+from tsac_lite.algos.sac import MTSAC
+from tsac_lite.algos.settings import SoftModConfig
 
 
 class SoftModularNet(nn.Module):
@@ -40,8 +40,6 @@ class SoftModularNet(nn.Module):
     def __init__(self, in_dim: int, out_dim: int, num_tasks: int, task_start: int, modules: int = 4,
                  layers: int = 2, width: int = 400, embed: int = 50, learned_output_weights: bool = True):
         super().__init__()
-        if layers < 2:
-            raise ValueError(f"layers={layers}: routing needs at least two module layers")
         self.num_tasks, self.task_start, self.modules_per_layer = num_tasks, task_start, modules
         self.learned_output_weights = learned_output_weights
         """Whether the last layer's modules are combined by routed weights (True) or averaged."""

@@ -22,12 +22,11 @@ def lagrange_gradient(sparse_reward: torch.Tensor, budget: float) -> torch.Tenso
 
 
 class LagrangeMultiplier(nn.Module):
-    """lambda >= 0 with its projected gradient step; its value is a buffer, so it is saved with the agent."""
+    """lambda >= 0 with its projected gradient step; its value is a buffer, so it is saved with the agent. ``init``,
+    ``lr`` and ``budget`` are ``TSACConfig``'s ``lambda_init``, ``lambda_lr`` and ``budget``, which it validates."""
 
     def __init__(self, init: float, lr: float, budget: float):
         super().__init__()
-        if init < 0:
-            raise ValueError(f"lambda's initial value {init} must be >= 0")
         self.lr, self.budget = lr, budget
         self.register_buffer("value", torch.tensor(float(init)))
 

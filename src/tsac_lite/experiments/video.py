@@ -1,9 +1,9 @@
 """Offscreen rollout videos: film a policy on every task of a benchmark and write an mp4 grid with mediapy.
 
 Rendering uses ``MUJOCO_GL`` (``egl`` by default; set it before MuJoCo first renders) with Meta-World's shadows
-and multisampling turned off, about 8x faster in software rendering (environment.md). Importing this module points
-mediapy at imageio-ffmpeg's ffmpeg binary, so ``mediapy.read_video`` and ``mediapy.write_video`` work without an
-ffmpeg on ``PATH``.
+and multisampling turned off, about 8x faster in software rendering (environment.md). Importing the package points
+mediapy at imageio-ffmpeg's ffmpeg binary (:func:`tsac_lite.use_bundled_ffmpeg`), so ``mediapy.read_video`` and
+``mediapy.write_video`` work without an ffmpeg on ``PATH``.
 """
 
 from __future__ import annotations
@@ -15,21 +15,8 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from tsac_lite.envs import MultiTaskEnv  # noqa: E402
-
-
-def use_bundled_ffmpeg() -> None:
-    """Point mediapy at imageio-ffmpeg's ffmpeg binary (found once per process); raise a RuntimeError if it has none."""
-    import imageio_ffmpeg
-    import mediapy
-
-    mediapy.set_ffmpeg(imageio_ffmpeg.get_ffmpeg_exe())
-
-
-try:
-    use_bundled_ffmpeg()
-except RuntimeError:  # no binary for this platform: mediapy keeps looking for ffmpeg on PATH
-    pass
+from tsac_lite import use_bundled_ffmpeg  # noqa: E402
+from tsac_lite.run.envs import MultiTaskEnv  # noqa: E402
 
 
 def rollout(agent, benchmark: str, seed: int, *, steps: int | None = None, camera: str = "corner", size: int = 240,
@@ -38,7 +25,7 @@ def rollout(agent, benchmark: str, seed: int, *, steps: int | None = None, camer
     each task's episode succeeded at any step of it, shape (N,).
 
     The rollout lasts ``steps`` frames (default: one episode); each task keeps its last frame once its episode
-    has ended. ``env_options`` go to :class:`~tsac_lite.envs.MultiTaskEnv` (reward version, goals, success test).
+    has ended. ``env_options`` go to :class:`~tsac_lite.run.envs.MultiTaskEnv` (reward version, goals, success test).
     """
     steps = max_episode_steps if steps is None else steps
     with MultiTaskEnv(benchmark, seed, max_episode_steps=max_episode_steps, render=True, camera=camera,
@@ -72,7 +59,7 @@ def film_policy(agent, cfg, task_names: list[str], out: str | Path, *, camera: s
     """Film ``agent`` on every task of ``cfg.benchmark`` as its run was evaluated (episode length, reward version,
     success test and goals of ``cfg``: under fixed goals the run's own), each tile labelled with its task and whether
     that episode succeeded; return the mp4's path and the per-task success."""
-    from tsac_lite.training import EVAL_SEED_OFFSET
+    from tsac_lite.run.training import EVAL_SEED_OFFSET
 
     # Fixed goals are drawn from the training env's seed; random ones from the evaluation env's, as in training.
     seed = cfg.seed if cfg.goals == "fixed" else cfg.seed + EVAL_SEED_OFFSET
@@ -122,7 +109,7 @@ def film_run(run_dir: str | Path, out: str | Path | None = None, *, camera: str 
              steps: int | None = None, fps: int = 30) -> Path:
     """Film the policy saved in a run directory (its last checkpoint) on every task of its benchmark, as the run was
     evaluated (:func:`film_policy`); return the mp4's path."""
-    from tsac_lite.training import load_run
+    from tsac_lite.run.training import load_run
 
     run_dir = Path(run_dir)
     run = load_run(run_dir)

@@ -22,14 +22,7 @@ import torch.nn.functional as F
 from torch import nn
 
 PRECISIONS = ("fp32", "bf16")
-"""The values ``TrainConfig.precision`` takes."""
-
-
-def check(precision: str) -> str:
-    """``precision`` itself, or a ValueError naming the valid values."""
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision={precision!r} is not one of {list(PRECISIONS)}")
-    return precision
+"""The values ``TrainConfig.precision`` takes (its ``validate`` checks them)."""
 
 
 def autocast(device: torch.device, precision: str) -> contextlib.AbstractContextManager:
@@ -38,7 +31,7 @@ def autocast(device: torch.device, precision: str) -> contextlib.AbstractContext
     Use one context per loss, closed before its gradient is taken: autocast keeps its bf16 copy of a weight until
     the outermost context exits, so a context spanning an optimiser step would read stale weights after it.
     """
-    if check(precision) == "fp32":
+    if precision != "bf16":
         return contextlib.nullcontext()
     return torch.autocast(device.type, dtype=torch.bfloat16)
 

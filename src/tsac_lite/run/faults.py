@@ -1,6 +1,6 @@
 """What can go wrong in a long run, and what a run does then: a polite stop (SIGINT, SIGTERM, a stop file) and a
 divergence (a loss, Q or parameter that is no longer finite). Damaged or unwritable files are
-:mod:`tsac_lite.checkpoint`'s errors."""
+:mod:`tsac_lite.run.checkpoint`'s errors."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from pathlib import Path
 import torch
 from tqdm.auto import tqdm
 
-from tsac_lite.checkpoint import save_json
+from tsac_lite.run.checkpoint import save_json
 
 FAILURE_FILE = "failure.json"
 """Written beside the checkpoint when a run diverges: what stopped being finite, when, and the way out."""
@@ -105,7 +105,7 @@ class DivergenceCheck:
 
     def check(self, step: int, stats, agent, last_checkpoint: int | None,
               parameters: bool = False) -> None:
-        bad = [k for k, v in stats.sums.items() if _watched(k) and not math.isfinite(float(v))]
+        bad = [k for k, v in stats.sums.items() if k in agent.watched and not math.isfinite(float(v))]
         if parameters or bad:
             bad += [f"parameter {k}" for k, v in agent.state_dict().items()
                     if v.is_floating_point() and not bool(torch.isfinite(v).all())]
@@ -124,12 +124,6 @@ class DivergenceCheck:
             f"again: resume with changed optimisation settings, e.g. `python -m tsac_lite train --resume {self.out} "
             f"--sac.critic-lr 1e-4 --sac.grad-clip 10` (a resume may now change {', '.join(RECOVERY_FIELDS)})",
             failure)
-
-
-def _watched(metric: str) -> bool:
-    """The logged metrics the check reads: every loss and the critics' Q. Diagnostics may be NaN by design (TSAC's
-    lagrange_gradient before its first rollout step)."""
-    return metric.endswith("loss") or metric in ("q", "q_sparse")
 
 
 def utc_now() -> str:

@@ -11,19 +11,19 @@ RNG state of every task can be saved just before a reset and restored for an exa
 
 from __future__ import annotations
 
-import atexit
-import os
 import warnings
-import weakref
 from dataclasses import dataclass
 from functools import partial
 from typing import Any
 
 import gymnasium as gym
 import metaworld
-import mujoco
 import numpy as np
 from gymnasium.vector import AutoresetMode
+
+from tsac_lite.algos.settings import ConfigError
+from tsac_lite.run import rendering
+from tsac_lite.run.rendering import CAMERAS
 
 STATE_DIM = 39
 """Meta-World v3's observation per task, before this package appends the one-hot task id."""
@@ -41,8 +41,6 @@ GOALS = ("random", "fixed")
 """'random': Meta-World v3's default, a new goal (one of the task's 50) at every reset; 'fixed': one goal per task for
 the whole run, as mtrl's Meta-World set-up (one train task per env, set once at construction)."""
 BENCHMARKS = ("MT10", "MT50")
-CAMERAS = ("corner", "corner2", "corner3", "corner4", "topview", "behindGripper", "gripperPOV")
-_UPSIDE_DOWN_CAMERAS = ("corner", "corner2", "corner3", "corner4")
 
 
 def all_task_names() -> list[str]:
@@ -103,12 +101,31 @@ class Step:
         return self.terminated | self.truncated
 
 
+def check_options(max_episode_steps: int, reward_version: str, success: str, goals: str, vector_strategy: str,
+                  reward_normalization: str = "none") -> None:
+    """A :class:`~tsac_lite.algos.settings.ConfigError` naming the first option outside its valid values: what both
+    :class:`MultiTaskEnv` and ``TrainConfig.validate`` check the benchmark's options with."""
+    if max_episode_steps > MAX_EPISODE_STEPS:
+        raise ConfigError(f"max_episode_steps: {max_episode_steps} exceeds Meta-World's limit of {MAX_EPISODE_STEPS}")
+    if max_episode_steps < 1:
+        raise ConfigError(f"max_episode_steps: {max_episode_steps} must be positive")
+    for name, value, valid in (("reward_version", reward_version, REWARD_VERSIONS),
+                               ("success", success, SUCCESS_CRITERIA), ("goals", goals, GOALS),
+                               ("vector_strategy", vector_strategy, VECTOR_STRATEGIES),
+                               ("reward_normalization", reward_normalization, REWARD_NORMALIZATIONS)):
+        if value not in valid:
+            raise ConfigError(f"{name}: {value!r} is not one of {list(valid)}")
+    if success == "standard" and reward_version != "v2" and vector_strategy != "sync":
+        raise ConfigError(f"success: 'standard' with reward_version {reward_version!r} needs vector_strategy 'sync' "
+                          "(the success test is replaced inside each task's env, which an async worker holds)")
+
+
 class MultiTaskEnv:
     """A Meta-World benchmark as a gymnasium vector env, one sub-env per task, in benchmark order.
 
     ``render`` options create each env with ``render_mode='rgb_array'`` and the fast software-rendering settings
     (no shadows, no multisampling); ``frames()`` renders every task through its own offscreen renderer (its own GL
-    context) and gives frames back the right way up.
+    context, :mod:`tsac_lite.run.rendering`) and gives frames back the right way up.
     """
 
     def __init__(
@@ -129,20 +146,8 @@ class MultiTaskEnv:
         height: int = 480,
     ):
         self.task_names = task_names(benchmark)
-        if not 1 <= max_episode_steps <= MAX_EPISODE_STEPS:
-            raise ValueError(f"max_episode_steps={max_episode_steps} must lie in [1, {MAX_EPISODE_STEPS}]")
-        if reward_version not in REWARD_VERSIONS:
-            raise ValueError(f"reward_version={reward_version!r} is not one of {list(REWARD_VERSIONS)}")
-        if vector_strategy not in VECTOR_STRATEGIES:
-            raise ValueError(f"vector_strategy={vector_strategy!r} is not one of {list(VECTOR_STRATEGIES)}")
-        if goals not in GOALS:
-            raise ValueError(f"goals={goals!r} is not one of {list(GOALS)}")
-        if success not in SUCCESS_CRITERIA:
-            raise ValueError(f"success={success!r} is not one of {list(SUCCESS_CRITERIA)}")
+        check_options(max_episode_steps, reward_version, success, goals, vector_strategy)
         standard_success = success == "standard" and reward_version != "v2"
-        if standard_success and vector_strategy != "sync":
-            raise ValueError(f"success='standard' with reward_version={reward_version!r} needs vector_strategy='sync' "
-                             "(the success test is replaced in each task's env, which an async worker holds)")
         if render and camera not in CAMERAS:
             raise ValueError(f"camera={camera!r} is not one of {list(CAMERAS)}")
         if render and vector_strategy != "sync":
@@ -159,7 +164,7 @@ class MultiTaskEnv:
             reward_function_version=reward_version, terminate_on_success=terminate_on_success,
         )
         if render:
-            os.environ.setdefault("MUJOCO_GL", "egl")
+            rendering.gl_backend()  # MUJOCO_GL=egl unless set, before MuJoCo renders
             kwargs.update(render_mode="rgb_array", camera_name=camera, width=width, height=height)
         with warnings.catch_warnings():
             # Meta-World's spaces trip gymnasium's float64-to-float32 cast notice; it changes nothing here.
@@ -177,14 +182,11 @@ class MultiTaskEnv:
         self.success = success
         if render:
             for env in self.vec.envs:  # type: ignore[attr-defined]
-                quality = env.unwrapped.model.vis.quality
-                quality.shadowsize = 0
-                quality.offsamples = 0
-            self._renderers: list[_TaskRenderer | None] = [None] * len(self.vec.envs)  # type: ignore[attr-defined]
-            # Frees the renderers when this env is garbage collected; at interpreter exit _close_render_envs does.
-            self._free_renderers = weakref.finalize(self, _close_renderers, self._renderers)
-            self._free_renderers.atexit = False
-            _OPEN_RENDER_ENVS.add(self)
+                rendering.use_fast_software_rendering(env.unwrapped.model)
+            # Freed when this env is garbage collected; at interpreter exit the env is closed (renderers and envs).
+            num_envs = len(self.vec.envs)  # type: ignore[attr-defined]
+            self._renderers = rendering.TaskRenderers(num_envs, width, height, camera)
+            rendering.close_at_exit(self)
         self.goals = goals
         if goals == "fixed":
             self._fix_goals(seed if goal_seed is None else goal_seed)
@@ -243,22 +245,8 @@ class MultiTaskEnv:
             raise RuntimeError("frames() needs an env built with render=True")
         if self.vec.closed:
             raise RuntimeError("frames() of a closed MultiTaskEnv")
-        out = np.empty((self.num_tasks, self.height, self.width, 3), dtype=np.uint8)
-        for i, env in enumerate(self.vec.envs):  # type: ignore[attr-defined]
-            out[i] = self._renderer(i, env.unwrapped.model).render(env.unwrapped.data)
-        if self.camera in _UPSIDE_DOWN_CAMERAS:
-            out = np.ascontiguousarray(out[:, ::-1, ::-1])  # these cameras come out rotated by 180 degrees
-        return out
-
-    def _renderer(self, i: int, model: mujoco.MjModel) -> _TaskRenderer:
-        """Task ``i``'s renderer, created on first use (and again should its env hold a new model)."""
-        renderer = self._renderers[i]
-        if renderer is None or renderer.model is not model:
-            if renderer is not None:
-                renderer.close()
-            renderer = self._renderers[i] = _TaskRenderer(model, self.width, self.height, self.camera)
-            _close_render_envs_at_exit()
-        return renderer
+        envs = [env.unwrapped for env in self.vec.envs]  # type: ignore[attr-defined]
+        return self._renderers.frames([(env.model, env.data) for env in envs])
 
     def rng_state(self) -> list:
         """The RNG state of every task (task sampling, goals, spaces); restore it before a reset to replay it."""
@@ -270,8 +258,8 @@ class MultiTaskEnv:
     def close(self) -> None:
         """Free the renderers (if any) and close every task's env; closing twice does nothing more."""
         if self.rendering:
-            self._free_renderers()
-            _OPEN_RENDER_ENVS.discard(self)
+            self._renderers.close()
+            rendering.discard_at_exit(self)
         self.vec.close()
 
     def __enter__(self) -> MultiTaskEnv:
@@ -304,96 +292,6 @@ def _use_standard_success(task_env) -> None:
         return reward, {**info, "success": standard["success"]}
 
     task_env.evaluate_state = evaluate_state
-
-
-class _TaskRenderer:
-    """Offscreen renderer of one task's MuJoCo model with one named camera: its own GL context, MuJoCo render
-    context and scene, so it draws the right picture whatever else rendered in this process in between."""
-
-    def __init__(self, model: mujoco.MjModel, width: int, height: int, camera: str):
-        camera_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
-        if camera_id < 0:
-            raise ValueError(f"camera={camera!r} is not a camera of this model")
-        self.model = model
-        width, height = int(width), int(height)
-        # The render context's offscreen buffer takes its size from these; it must hold a whole frame.
-        model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
-        model.vis.global_.offheight = max(model.vis.global_.offheight, height)
-        self.gl = _gl_context_class()(width, height)
-        self.gl.make_current()
-        self.context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
-        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self.context)
-        self.scene = mujoco.MjvScene(model, maxgeom=1000)
-        self.option = mujoco.MjvOption()
-        self.camera = mujoco.MjvCamera()
-        self.camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
-        self.camera.fixedcamid = camera_id
-        self.viewport = mujoco.MjrRect(0, 0, width, height)
-        self.pixels = np.empty((height, width, 3), dtype=np.uint8)
-
-    def render(self, data: mujoco.MjData) -> np.ndarray:
-        """The camera's RGB picture of ``data``, shape (H, W, 3), rows top to bottom (a view of a reused buffer)."""
-        if self.gl is None:
-            raise RuntimeError("render() of a closed renderer")
-        self.gl.make_current()
-        mujoco.mjv_updateScene(self.model, data, self.option, None, self.camera, mujoco.mjtCatBit.mjCAT_ALL,
-                               self.scene)
-        mujoco.mjr_render(self.viewport, self.scene, self.context)
-        mujoco.mjr_readPixels(self.pixels, None, self.viewport, self.context)
-        return self.pixels[::-1]  # OpenGL reads rows bottom to top
-
-    def close(self) -> None:
-        """Free the render context inside its own GL context, then the GL context; closing twice does nothing."""
-        if self.gl is None:
-            return
-        self.gl.make_current()
-        self.context.free()
-        self.gl.free()
-        self.gl = None
-
-
-def _gl_context_class() -> type:
-    """MuJoCo's GL context class for the ``MUJOCO_GL`` back-end ('egl' unless set), read when a renderer is made."""
-    backend = os.environ.setdefault("MUJOCO_GL", "egl").lower()
-    if backend == "egl":
-        from mujoco.egl import GLContext
-    elif backend == "osmesa":
-        from mujoco.osmesa import GLContext
-    elif backend == "glfw":
-        from mujoco.glfw import GLContext
-    else:
-        raise RuntimeError(f"MUJOCO_GL={backend!r} is not one of ['egl', 'osmesa', 'glfw']")
-    return GLContext
-
-
-def _close_renderers(renderers: list[_TaskRenderer | None]) -> None:
-    """Close and forget every renderer in ``renderers``."""
-    for i, renderer in enumerate(renderers):
-        if renderer is not None:
-            renderer.close()
-            renderers[i] = None
-
-
-_OPEN_RENDER_ENVS: weakref.WeakSet[MultiTaskEnv] = weakref.WeakSet()
-_exit_hook_registered = False
-
-
-def _close_render_envs() -> None:
-    """Close every render env still open."""
-    for env in list(_OPEN_RENDER_ENVS):
-        env.close()
-
-
-def _close_render_envs_at_exit() -> None:
-    """Have the open render envs closed at interpreter exit, before the GL back-end's own exit handler runs.
-
-    Exit handlers run last registered first, and MuJoCo's EGL back-end registers its display's end when its first
-    context is made; registering after a renderer exists puts this handler ahead of it.
-    """
-    global _exit_hook_registered
-    if not _exit_hook_registered:
-        atexit.register(_close_render_envs)
-        _exit_hook_registered = True
 
 
 def record_episode(agent, env: MultiTaskEnv, deterministic: bool = True) -> dict[str, np.ndarray]:

@@ -1,12 +1,14 @@
 """Studies: every combination of methods x benchmarks x seeds at one horizon, run on this machine or on Ray.
 
 A :class:`Study` is a JSON-ready description; :func:`plan` expands it into one :class:`RunSpec` per combination, each
-a validated :class:`~tsac_lite.config.TrainConfig` and a run directory ``OUT/<benchmark>/<method>/seed<k>``. Every
-run calls :func:`tsac_lite.training.train` (the function the CLI and the notebooks call), so each is resumable:
+a validated :class:`~tsac_lite.run.config.TrainConfig` and a run directory ``OUT/<benchmark>/<method>/seed<k>``. Every
+run calls :func:`tsac_lite.run.training.train` (the function the CLI and the notebooks call), so each is resumable:
 :func:`run_local` and :func:`run_ray` skip runs that are complete, resume partial ones from their last checkpoint and
 start the rest. ``OUT/study.json`` records the study; each run directory gets ``provenance.json`` (commit, machine,
 package versions, the steps each session trained) next to the ``config.json`` and ``metrics.csv`` that training
-writes. :func:`export` copies the small files of a study into ``data/results/``.
+writes. :func:`export` copies the small files of a study to another folder (the repository keeps them in
+``data/results/``). The built-in studies are in :mod:`tsac_lite.experiments.catalogue`; reading a study folder and
+reporting on it is :mod:`tsac_lite.experiments.results`.
 """
 
 from __future__ import annotations
@@ -17,9 +19,7 @@ import dataclasses
 import json
 import multiprocessing
 import os
-import platform
 import shutil
-import subprocess
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,19 +27,17 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
-from tsac_lite import config as config_lib
-from tsac_lite.checkpoint import CONFIG_FILE, METRICS_FILE, MetricsLog, load_json, run_path, save_json, study_runs
-from tsac_lite.config import ConfigError, TrainConfig
-from tsac_lite.editing import EDITING_FUNCTIONS
-from tsac_lite.faults import StopRequest, TrainingStopped, utc_now
+from tsac_lite.run import config as config_lib
+from tsac_lite.run.checkpoint import CONFIG_FILE, METRICS_FILE, load_json, run_path, save_json, study_runs
+from tsac_lite.run.config import ConfigError, TrainConfig
+from tsac_lite.run.faults import StopRequest, TrainingStopped, utc_now
+from tsac_lite.run.rundir import PROVENANCE_FILE, RunDir, provenance
 
 STUDY_FILE = "study.json"
-PROVENANCE_FILE = "provenance.json"
 LOG_FILE = "train.log"
 STOP_FILE = "STOP"
 """Present in a study folder while the study is stopping: each run stops at its next checkpoint, and no new run
 starts. A file, so that workers on any machine that shares the folder see it (local processes and Ray alike)."""
-REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
 @dataclass
@@ -133,56 +131,20 @@ def plan(study: Study) -> list[RunSpec]:
 
 
 def run_state(run_dir: Path, cfg: TrainConfig) -> str:
-    """'complete', 'partial' (resumable) or 'new'. A run directory holding another config raises ConfigError."""
-    if not (run_dir / CONFIG_FILE).exists():
-        return "new"
-    saved = config_lib.from_dict(TrainConfig, load_json(run_dir / CONFIG_FILE))
-    diff = config_lib.resume_differences(saved, cfg)
-    if diff:
-        raise ConfigError(f"{run_dir} holds a run with another config than the study asks for: {'; '.join(diff)}")
-    return "complete" if trained_steps(run_dir) >= cfg.steps else "partial"
+    """'complete', 'partial' (resumable) or 'new' (:meth:`~tsac_lite.run.rundir.RunDir.state`)."""
+    return RunDir(run_dir).state(cfg)
 
 
 def trained_steps(run_dir: Path) -> int:
     """Steps per task of the last evaluation written to ``run_dir/metrics.csv`` (0 if none)."""
-    rows = MetricsLog(Path(run_dir) / METRICS_FILE).rows()
-    return int(rows[-1]["env_steps"]) if rows else 0
-
-
-def provenance() -> dict[str, Any]:
-    """Where a run is made: the commit (and whether the tree had changes), the machine and package versions."""
-    from importlib import metadata
-
-    def git(*args: str) -> str | None:
-        try:
-            result = subprocess.run(["git", *args], cwd=REPO_ROOT, capture_output=True, text=True, timeout=10)
-        except (OSError, subprocess.SubprocessError):
-            return None
-        return result.stdout.strip() if result.returncode == 0 else None
-
-    status = git("status", "--porcelain", "--untracked-files=no")
-    packages = {}
-    for name in ("tsac_lite", "torch", "metaworld", "mujoco", "gymnasium", "numpy"):
-        with contextlib.suppress(metadata.PackageNotFoundError):
-            packages[name] = metadata.version(name)
-    return {"commit": git("rev-parse", "HEAD"), "dirty": bool(status) if status is not None else None,
-            "host": platform.node(), "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {_cpu_model()}",
-            "python": platform.python_version(), "packages": packages}
-
-
-def _cpu_model() -> str:
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    return platform.processor() or "unknown CPU"
+    return RunDir(run_dir).trained_steps()
 
 
 def execute(spec: RunSpec, out: str | Path, *, progress: bool = True, torch_threads: int | None = None) -> dict:
     """Run (or resume, or skip) one run of a study; return its summary. This is what a worker or a Ray task calls.
 
     While ``out/STOP`` exists a run that has not started does not start, and one that trains stops at its next
-    checkpoint (:class:`tsac_lite.faults.TrainingStopped`)."""
+    checkpoint (:class:`tsac_lite.run.faults.TrainingStopped`)."""
     run_dir = Path(out) / spec.path
     stop_file = Path(out) / STOP_FILE
     state = run_state(run_dir, spec.config)
@@ -194,21 +156,22 @@ def execute(spec: RunSpec, out: str | Path, *, progress: bool = True, torch_thre
         import torch
 
         torch.set_num_threads(torch_threads)
-    from tsac_lite.training import train
+    from tsac_lite.run.training import train
 
     run_dir.mkdir(parents=True, exist_ok=True)
+    folder = RunDir(run_dir)
     # from_step: the last evaluation on record; a resume restarts from the last checkpoint, which may be earlier.
-    record = {**provenance(), "started": utc_now(), "from_step": trained_steps(run_dir)}
-    history = load_json(run_dir / PROVENANCE_FILE)["sessions"] if (run_dir / PROVENANCE_FILE).exists() else []
-    save_json(run_dir / PROVENANCE_FILE, {"sessions": [*history, record]})
+    record = {**provenance(), "started": utc_now(), "from_step": folder.trained_steps()}
+    history = folder.sessions()
+    folder.record_session([*history, record])
     try:
         train(spec.config, run_dir, resume=state == "partial", progress=progress, stop_file=stop_file)
     except TrainingStopped as stopped:
         record.update(stopped=utc_now(), to_step=stopped.step)
-        save_json(run_dir / PROVENANCE_FILE, {"sessions": [*history, record]})
+        folder.record_session([*history, record])
         raise
-    record.update(finished=utc_now(), to_step=trained_steps(run_dir))
-    save_json(run_dir / PROVENANCE_FILE, {"sessions": [*history, record]})
+    record.update(finished=utc_now(), to_step=folder.trained_steps())
+    folder.record_session([*history, record])
     return _summary(spec, run_dir, "resumed" if state == "partial" else "trained")
 
 
@@ -477,7 +440,9 @@ def run_ray(study: Study, out: str | Path, *, address: str | None = None, cpus_p
 
 
 def load_study(spec: str | Path) -> Study:
-    """A study by name (one of :data:`STUDIES`) or from a JSON file."""
+    """A study by name (one of :data:`tsac_lite.experiments.catalogue.STUDIES`) or from a JSON file."""
+    from tsac_lite.experiments.catalogue import STUDIES  # the catalogue's studies are Studies: it imports this module
+
     if str(spec) in STUDIES:
         return STUDIES[str(spec)]
     path = Path(spec)
@@ -495,14 +460,14 @@ def export(out: str | Path, dest: str | Path, *, weights: bool = False) -> Path:
 
     Checkpoints stay behind. The copy is what data/results/ holds and what ``results.load_curves`` reads. With
     ``weights=True`` each run that has a checkpoint also gets the policy of its last one, as ``policy.safetensors``
-    beside ``policy.json`` (``tsac_lite.policy``: the networks the policy acts with, no critic, no replay buffer),
-    which :func:`tsac_lite.policy.load_policy` rebuilds.
+    beside ``policy.json`` (``tsac_lite.run.policy``: the networks the policy acts with, no critic, no replay buffer),
+    which :func:`tsac_lite.run.policy.load_policy` rebuilds.
     """
     out, dest = Path(out), Path(dest)
     if not (out / STUDY_FILE).exists():
         raise FileNotFoundError(f"{out / STUDY_FILE} does not exist: {out} is not a study folder")
     if weights:
-        from tsac_lite.policy import export_run_policy
+        from tsac_lite.run.policy import export_run_policy
     dest.mkdir(parents=True, exist_ok=True)
     shutil.copy2(out / STUDY_FILE, dest / STUDY_FILE)
     for run in study_runs(out):
@@ -515,141 +480,3 @@ def export(out: str | Path, dest: str | Path, *, weights: bool = False) -> Path:
         if weights:
             export_run_policy(run_dir, target)
     return dest
-
-
-PAPER_METHODS = {"tsac": {"algo": "tsac-care"}, "care": {"algo": "care"},
-                 "mtsac": {"algo": "mtsac", "one_hot_input": False},
-                 "softmod": {"algo": "softmod"}, "pcgrad": {"algo": "pcgrad"}}
-"""The paper's five methods. Its TSAC "builds upon CARE, leveraging its representation-sharing module" (Section V-B),
-so the method 'tsac' of the paper studies trains ``tsac-care``; its MT-SAC is mtrl's, whose input carries no task id
-(only the per-task temperatures tell tasks apart)."""
-MTSAC_ONE_HOT = {"algo": "mtsac"}
-"""MT-SAC with the one-hot task id in its input (Meta-World+'s and this package's default): a stronger baseline than
-the paper's, kept beside it under its own label."""
-MTRL_BENCHMARK = {"goals": "fixed", "reward_normalization": "running_std", "reward_version": "v1",
-                  "max_episode_steps": 150, "success": "standard", "warmup_updates": 1_500, "sac.init": "xavier",
-                  "eval_episodes": 1}
-"""Meta-World as mtrl (the paper's baselines' code) ran it, on v3's models: V1 rewards divided by a running standard
-deviation, one goal per task for the whole run, 150-step episodes, 1,500 updates at once when the 1,500 warm-up steps
-end, Xavier-uniform layers with zero biases. Success is v3's standard test (a V1 success on v3 models exists nowhere
-else). With one goal per task and a deterministic policy every evaluation episode of a task is the same episode
-(tests/test_mtrl_setting.py), so one per task is evaluated, as mtrl did. The paper studies use it."""
-DIAGNOSIS_BENCHMARK = {"goals": "fixed", "reward_normalization": "running_std", "reward_version": "v1",
-                       "max_episode_steps": 150, "success": "reward_version"}
-"""The benchmark setting the diagnosis studies trained on (exported in data/results/): mtrl's of
-:data:`MTRL_BENCHMARK` without its warm-up burst and initialisation, with the V1 reward's own success test and five
-evaluation episodes per task. Pinned, so that those studies' runs stay what they were."""
-CPU_SCALE = {"max_episode_steps": 150, "warmup_steps": 1_500, "batch_size_per_task": 64,
-             "sac.hidden_sizes": [256, 256, 256], "eval_every": 1_500, "eval_episodes": 5, "checkpoint_every": 1_500}
-"""The reduced settings of the CPU study (networks, batch and episodes as notebook 03's CPU defaults); the paper's
-settings are TrainConfig's defaults."""
-
-DIAGNOSIS_TSAC = {"algo": "tsac-care", "tsac.acp_init_temperature": None}
-"""TSAC (on CARE) as the diagnosis study trained it: alpha_acp starting at the SP's temperature, 1.0 (the default
-before the study; None pins it, so the study's runs stay what they were)."""
-DIAGNOSIS_METHODS = {
-    "mtsac": {"algo": "mtsac"},
-    "tsac": DIAGNOSIS_TSAC,
-    "acp-alpha-0.05": {**DIAGNOSIS_TSAC, "tsac.acp_init_temperature": 0.05},
-    "acp-alpha-fixed-0.05": {**DIAGNOSIS_TSAC, "tsac.acp_init_temperature": 0.05, "tsac.acp_temperature_fixed": True},
-    "hinge-uncorrected": {**DIAGNOSIS_TSAC, "tsac.hinge_reference": "uncorrected"},
-    "entropy-sp": {**DIAGNOSIS_TSAC, "tsac.entropy_in_targets": "sp"},
-    "entropy-none": {**DIAGNOSIS_TSAC, "tsac.entropy_in_targets": "none"},
-    "lambda-0": {**DIAGNOSIS_TSAC, "tsac.lambda_init": 0.0, "tsac.lambda_lr": 0.0},
-    "budget-0.1": {**DIAGNOSIS_TSAC, "tsac.budget": -0.1},
-    "softclip": {**DIAGNOSIS_TSAC, "tsac.editing": "softclip"},
-}
-"""MT-SAC (with the one-hot task id) against TSAC (on CARE) and variants of it that each change one thing, to find why
-TSAC starts slower. 'acp-alpha-0.05' is TSAC at today's defaults."""
-DIAGNOSIS_MT10_METHODS = ("mtsac", "tsac", "acp-alpha-0.05")
-"""The methods of the MT10 diagnosis: MT-SAC, TSAC and the variant the reach-v3 study supports (a TSAC run on MT10
-takes over an hour here)."""
-TABLE1_METHODS = {"tsac": PAPER_METHODS["tsac"], "care": PAPER_METHODS["care"], "mtsac": PAPER_METHODS["mtsac"]}
-"""Table I's MT10 methods that the CPU study trains: TSAC on CARE, CARE and MT-SAC as mtrl ran it."""
-
-STUDIES: dict[str, Study] = {
-    "paper-short": Study(
-        "paper-short", PAPER_METHODS, ["MT10", "MT50"], [1, 2, 3, 4], 150_000,
-        overrides={**MTRL_BENCHMARK, "eval_every": 5_000, "checkpoint_every": 4_500},
-        description="Table I and Fig. 4 (short horizon): five methods on MT10 and MT50, 4 seeds, 150k steps per task, "
-                    "mtrl's benchmark setting"),
-    "paper-long": Study(
-        "paper-long", PAPER_METHODS, ["MT10", "MT50"], [1, 2, 3, 4], 1_000_000,
-        overrides={**MTRL_BENCHMARK, "eval_every": 10_000, "checkpoint_every": 9_000}, exclude=[["pcgrad", "MT50"]],
-        description="Tables II and III and Fig. 4 (long horizon): five methods on MT10 and MT50 (no PCGrad on MT50, "
-                    "as in the paper), 4 seeds, 1M steps, mtrl's benchmark setting"),
-    "paper-editing": Study(
-        "paper-editing",
-        {name: {"algo": "tsac-care", "tsac.editing": name} for name in EDITING_FUNCTIONS},
-        ["MT10"], [1, 2, 3, 4], 1_000_000,
-        overrides={**MTRL_BENCHMARK, "eval_every": 10_000, "checkpoint_every": 9_000},
-        description="Fig. 6: TSAC (on CARE) with each editing function on MT10, 4 seeds, 1M steps, mtrl's benchmark "
-                    "setting"),
-    "cpu-mt10": Study(
-        "cpu-mt10", {"tsac": {"algo": "tsac", "tsac.acp_init_temperature": None, "tsac.eval_sp_alone": False},
-                     "mtsac": {"algo": "mtsac"}}, ["MT10"], [1, 2, 3], 20_000,
-        overrides=CPU_SCALE,
-        description="The reduced-horizon comparison in data/results/cpu-mt10: TSAC and MT-SAC on MT10, 3 seeds, "
-                    "CPU-scale settings (150-step episodes, 256x3 networks, 64 transitions per task per batch); TSAC "
-                    "as it was trained then (alpha_acp from the SP's 1.0, no SP-alone evaluation)"),
-    "tsac-diagnosis": Study(
-        "tsac-diagnosis", DIAGNOSIS_METHODS, ["reach-v3"], [1, 2, 3], 30_000,
-        overrides={**CPU_SCALE, **DIAGNOSIS_BENCHMARK},
-        description="Why TSAC starts slowly, on reach-v3: MT-SAC, TSAC (on CARE) and TSAC with one change each (ACP "
-                    "temperature, hinge reference, entropy in the targets, lambda = 0, budget -0.1, softclip), "
-                    "3 seeds, 30k steps, CPU-scale settings, mtrl's benchmark setting (a run here: 5 min for MT-SAC, "
-                    "12-13 min for TSAC)"),
-    "tsac-diagnosis-mt10": Study(
-        "tsac-diagnosis-mt10", {m: DIAGNOSIS_METHODS[m] for m in DIAGNOSIS_MT10_METHODS}, ["MT10"], [1, 2, 3], 30_000,
-        overrides={**CPU_SCALE, **DIAGNOSIS_BENCHMARK},
-        description="The diagnosis on MT10, for the variant the reach-v3 study supports: MT-SAC, TSAC (on CARE) and "
-                    "TSAC with alpha_acp starting at 0.05, 3 seeds, 30k steps per task, the same settings (a TSAC "
-                    "run: over an hour here)"),
-    "table1-mt10-cpu": Study(
-        "table1-mt10-cpu", TABLE1_METHODS, ["MT10"], [1, 2, 3], 150_000,
-        overrides={**CPU_SCALE, **MTRL_BENCHMARK, "eval_every": 3_000, "checkpoint_every": 1_500},
-        description="Table I's MT10 cells at the paper's horizon: TSAC (on CARE), CARE and MT-SAC (no task id, as in "
-                    "mtrl), 3 seeds, 150k steps per task, CPU-scale networks and batch, mtrl's benchmark setting (a "
-                    "TSAC run: about 4.5 h here on one core)"),
-}
-"""Built-in studies: ``python -m tsac_lite study NAME``."""
-
-
-
-def provenance_table(folder: str | Path) -> list[dict]:
-    """One row per run of a study folder (or its export): commit(s), machine, sessions and steps trained."""
-    rows = []
-    for run in study_runs(folder):
-        run_dir = run.path
-        sessions = load_json(run_dir / PROVENANCE_FILE)["sessions"] if (run_dir / PROVENANCE_FILE).exists() else []
-        commits = sorted({(s["commit"] or "unknown")[:10] + ("+changes" if s.get("dirty") else "") for s in sessions})
-        rows.append({"run": str(run_dir.relative_to(folder)), "steps": trained_steps(run_dir),
-                     "sessions": len(sessions), "commit": ", ".join(commits) or "unknown",
-                     "machine": ", ".join(sorted({s["machine"] for s in sessions})) or "unknown",
-                     "started": sessions[0]["started"] if sessions else "", "finished":
-                     sessions[-1].get("finished", "running or killed") if sessions else ""})
-    return rows
-
-
-def read_study(folder: str | Path) -> Study:
-    """The study recorded in a study folder (or its export)."""
-    path = Path(folder) / STUDY_FILE
-    if not path.exists():
-        raise FileNotFoundError(f"{path} does not exist: {folder} is not a study folder")
-    return Study.from_dict(load_json(path))
-
-
-def paper_settings() -> TrainConfig:
-    """The paper's settings as far as they are known: TrainConfig's defaults (mtrl's networks, optimiser and batch)
-    on the benchmark as mtrl ran it (:data:`MTRL_BENCHMARK`)."""
-    return config_lib.with_overrides(TrainConfig(), MTRL_BENCHMARK)
-
-
-def reduced_settings(folder: str | Path) -> list[str]:
-    """How a study's runs differ from the paper's settings (:func:`paper_settings`), beyond method, task, seed,
-    horizon (``steps``, which the paper varies itself), the task id of MT-SAC (a method's own), device, and the
-    cadence of checkpoints and evaluations (the paper gives none)."""
-    spec = plan(read_study(folder))[0]
-    ignore = ("algo:", "benchmark:", "seed:", "steps:", "device:", "torch_threads:", "checkpoint_every:",
-              "eval_every:", "one_hot_input:")
-    return [d for d in config_lib.differences(paper_settings(), spec.config) if not d.startswith(ignore)]

@@ -1,9 +1,15 @@
-"""The algorithms a run can train, one entry each: plain data that config, agents, training, results and the
-benchmarks read. It imports nothing, so reading it loads neither torch nor Meta-World."""
+"""The algorithms a run can train, one entry each, with the agent class that implements it: what the run's config,
+the agent factory, results and the benchmarks read."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+from tsac_lite.algos.contract import Agent
+from tsac_lite.algos.pcgrad import PCGradMTSAC
+from tsac_lite.algos.sac import MTSAC
+from tsac_lite.algos.softmod import SoftModMTSAC
+from tsac_lite.algos.tsac import TSAC
 
 
 @dataclass(frozen=True)
@@ -13,14 +19,15 @@ class Algorithm:
     description: str
     label: str
     """How tables and plots name its runs (the paper's names for the paper's methods)."""
-    agent: str
-    """The agent class, ``module:Class`` within tsac_lite, imported when an agent is built."""
+    agent: type[Agent]
+    """The agent class."""
     care_encoder: bool = False
     """Whether its networks read CARE's mixture of state encoders instead of the raw state and one-hot."""
     config_sections: tuple[str, ...] = ()
     """The ``TrainConfig`` sections its agent takes by name, besides ``sac``."""
-    shared_policy: bool = False
-    """Whether it is TSAC: a shared policy that can be evaluated alone (delta = 0), ``eval_success_sp``."""
+    task_id_optional: bool = False
+    """Whether its networks can do without the one-hot task id (``TrainConfig.one_hot_input = False``), as mtrl's
+    MT-SAC, which tells tasks apart only by their temperatures."""
 
     @property
     def sections_read(self) -> tuple[str, ...]:
@@ -30,20 +37,20 @@ class Algorithm:
 
 ALGORITHMS: dict[str, Algorithm] = {a.name: a for a in (
     Algorithm("mtsac", "MT-SAC: one actor and twin critics on [state, one-hot], a temperature per task",
-              "MT-SAC", "sac:MTSAC"),
+              "MT-SAC", MTSAC, task_id_optional=True),
     Algorithm("care", "CARE: MT-SAC on CARE's metadata-driven mixture of state encoders",
-              "CARE", "sac:MTSAC", care_encoder=True),
+              "CARE", MTSAC, care_encoder=True),
     Algorithm("pcgrad", "PCGrad: MT-SAC with conflicting per-task gradients projected away",
-              "PCGrad", "pcgrad:PCGradMTSAC", config_sections=("pcgrad",)),
+              "PCGrad", PCGradMTSAC, config_sections=("pcgrad",), task_id_optional=True),
     Algorithm("softmod", "Soft Modularization: MT-SAC whose networks route between modules per task",
-              "Soft-Mod", "softmod:SoftModMTSAC", config_sections=("softmod",)),
+              "Soft-Mod", SoftModMTSAC, config_sections=("softmod",)),
     Algorithm("tsac", "TSAC on the plain trunk: shared policy + action correction policy, sparse critic, lambda",
-              "TSAC (MT-SAC trunk)", "tsac:TSAC", config_sections=("tsac",), shared_policy=True),
+              "TSAC (MT-SAC trunk)", TSAC, config_sections=("tsac",)),
     Algorithm("tsac-care", "TSAC on CARE's encoder (the paper's main configuration)",
-              "TSAC", "tsac:TSAC", care_encoder=True, config_sections=("tsac",), shared_policy=True),
+              "TSAC", TSAC, care_encoder=True, config_sections=("tsac",)),
 )}
-"""Every algorithm by name. Every agent has ``act``, ``observe``, ``update(batch)``, ``temperatures``, ``full_state``
-and ``load_full_state``, so the training loop never needs to know which one it drives."""
+"""Every algorithm by name. Every agent keeps the contract of ``tsac_lite.algos.contract.Agent``, so the training loop
+never needs to know which one it drives."""
 
 
 def get(name: str) -> Algorithm:

@@ -33,8 +33,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from tsac_lite.config import CAREConfig
-from tsac_lite.networks import EnsembleLinear, mlp
+from tsac_lite.algos.networks import EnsembleMLP, mlp
+from tsac_lite.algos.settings import CAREConfig
 
 EMBEDDINGS = Path(str(resources.files("tsac_lite") / "data" / "task_embeddings.npz"))
 """Shipped with the package (``tsac_lite/data/``), so any install finds it."""
@@ -54,25 +54,6 @@ def task_metadata(task_names: list[str], path: str | Path = EMBEDDINGS) -> torch
     return torch.as_tensor(data["embeddings"][[index[t] for t in task_names]], dtype=torch.float32)
 
 
-class StateEncoders(nn.Module):
-    """k MLPs state -> hidden... -> out evaluated in one batched product per layer: output (k, B, out)."""
-
-    def __init__(self, num_encoders: int, state_dim: int, hidden: tuple[int, ...], out_dim: int):
-        super().__init__()
-        dims = (state_dim, *hidden, out_dim)
-        self.layers = nn.ModuleList(EnsembleLinear(num_encoders, i, o, output=k == len(dims) - 2)
-                                    for k, (i, o) in enumerate(zip(dims[:-1], dims[1:])))
-
-    def forward(self, state: torch.Tensor) -> torch.Tensor:
-        """Every encoder's representation of every row, (k, B, out)."""
-        x = state
-        for i, layer in enumerate(self.layers):
-            x = layer(x)
-            if i < len(self.layers) - 1:
-                x = F.relu(x)
-        return x
-
-
 class CAREEncoder(nn.Module):
     """obs = [state, one-hot task id] -> features [sum_j w_j(z) e_j(state), z], of size ``out_dim``."""
 
@@ -90,8 +71,9 @@ class CAREEncoder(nn.Module):
         """metadata (after the optional ReLU) -> task context z."""
         self.attention_net = mlp(cfg.context_dim, tuple(cfg.attention_hidden), cfg.num_encoders)
         """z -> one logit per state encoder."""
-        self.state_encoders = StateEncoders(cfg.num_encoders, self.state_dim, tuple(cfg.encoder_hidden),
-                                            cfg.representation_dim)
+        self.state_encoders = EnsembleMLP(cfg.num_encoders, (self.state_dim, *cfg.encoder_hidden,
+                                                                  cfg.representation_dim))
+        """k state encoders, state -> ... -> representation: (k, B, representation_dim)."""
         self.out_dim = cfg.representation_dim + cfg.context_dim
 
     def task_ids(self, obs: torch.Tensor) -> torch.Tensor:

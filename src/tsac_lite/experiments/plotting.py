@@ -8,8 +8,8 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from tsac_lite import results
-from tsac_lite.checkpoint import load_metrics
+from tsac_lite.experiments import results
+from tsac_lite.run.checkpoint import load_metrics
 
 _PANELS = (
     ("Evaluation success", ["eval_success", "eval_success_sp"], "success rate"),

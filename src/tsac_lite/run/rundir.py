@@ -1,0 +1,201 @@
+"""A run directory and the files in it, and the one rule for when a config may continue the run it holds.
+
+A run directory holds
+
+* ``config.json``: the run's :class:`~tsac_lite.run.config.TrainConfig`;
+* ``metrics.csv``: one row per evaluation (:class:`~tsac_lite.run.checkpoint.MetricsLog`);
+* ``checkpoint.pt`` and ``checkpoint.prev.pt``: the last two checkpoints (``tsac_lite.run.checkpoint``);
+* ``failure.json``: written when the run diverged (``tsac_lite.run.faults``), with the resumes made since;
+* ``provenance.json``: for a study's runs, every session that trained it (commit, machine, package versions, steps);
+* ``tensorboard/``: the metrics as TensorBoard scalars, when asked for.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import platform
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+from tqdm.auto import tqdm
+
+from tsac_lite.run import config as config_lib
+from tsac_lite.run.checkpoint import (
+    CHECKPOINT_FILE,
+    CONFIG_FILE,
+    METRICS_FILE,
+    MetricsLog,
+    find_checkpoint,
+    load_json,
+    save_checkpoint,
+    save_json,
+)
+from tsac_lite.run.config import ConfigError, TrainConfig
+from tsac_lite.run.faults import FAILURE_FILE, RECOVERY_FIELDS, utc_now
+
+PROVENANCE_FILE = "provenance.json"
+TENSORBOARD_DIR = "tensorboard"
+RUN_STATES = ("new", "partial", "complete")
+"""What :meth:`RunDir.state` says of a run directory against the config meant for it."""
+
+
+class RunDir:
+    """One run's folder (see the module docstring for its files)."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+
+    def __repr__(self) -> str:
+        return f"RunDir({str(self.path)!r})"
+
+    def __truediv__(self, name: str) -> Path:
+        return self.path / name
+
+    # -- the config --------------------------------------------------------------------------------------------------
+
+    def holds_run(self) -> bool:
+        """Whether a run was started here (its config.json exists)."""
+        return (self.path / CONFIG_FILE).exists()
+
+    def config(self) -> TrainConfig:
+        """The config the run was saved with (a FileNotFoundError naming the file if there is none)."""
+        path = self.path / CONFIG_FILE
+        if not path.exists():
+            raise FileNotFoundError(f"{path} does not exist: {self.path} holds no run")
+        return config_lib.from_dict(TrainConfig, load_json(path))
+
+    def write_config(self, cfg: TrainConfig) -> None:
+        self.path.mkdir(parents=True, exist_ok=True)
+        save_json(self.path / CONFIG_FILE, config_lib.to_dict(cfg))
+
+    def diverged(self) -> bool:
+        """Whether the run stopped on a divergence (it has a failure.json)."""
+        return (self.path / FAILURE_FILE).exists()
+
+    def differences(self, cfg: TrainConfig) -> tuple[list[str], list[str]]:
+        """The resume rule: ``(refused, recovery)``, the differences between the saved config and ``cfg`` that stop
+        ``cfg`` from continuing the run, and those it may change because the run diverged.
+
+        Every difference counts except ``steps``, those in config sections the run's algorithm does not read and
+        ``success`` under v2 rewards (:func:`~tsac_lite.run.config.resume_differences`); after a divergence the
+        optimisation settings of :data:`~tsac_lite.run.faults.RECOVERY_FIELDS` may change too."""
+        diff = config_lib.resume_differences(self.config(), cfg)
+        if not self.diverged():
+            return diff, []
+        recovery = [d for d in diff if d.startswith(tuple(f"{f}:" for f in RECOVERY_FIELDS))]
+        return [d for d in diff if d not in recovery], recovery
+
+    def check_resume(self, cfg: TrainConfig) -> list[str]:
+        """A ConfigError naming every refused difference (:meth:`differences`); else the recovery changes."""
+        refused, recovery = self.differences(cfg)
+        if refused:
+            allowed = (f"after its divergence only 'steps' and {', '.join(RECOVERY_FIELDS)} may change"
+                       if self.diverged() else "only 'steps' may change")
+            raise ConfigError(f"cannot resume {self.path} with a different config ({allowed}): " + "; ".join(refused))
+        return recovery
+
+    def state(self, cfg: TrainConfig) -> str:
+        """'complete', 'partial' (resumable) or 'new' for ``cfg``; a ConfigError if the folder holds another run."""
+        if not self.holds_run():
+            return "new"
+        refused, _ = self.differences(cfg)
+        if refused:
+            raise ConfigError(f"{self.path} holds a run with another config than the study asks for: "
+                              f"{'; '.join(refused)}")
+        return "complete" if self.trained_steps() >= cfg.steps else "partial"
+
+    def start(self, cfg: TrainConfig | None, resume: bool) -> tuple[TrainConfig, dict | None]:
+        """Ready the folder for training: write config.json for a new run, or check ``cfg`` against the saved one and
+        load the last checkpoint for a resume. Returns the config in force and the checkpoint (None if there is
+        none). ``cfg=None`` resumes with the saved config."""
+        if not resume:
+            if cfg is None:
+                raise ValueError("a new run needs a config")
+            cfg.validate()
+            if self.holds_run():
+                raise FileExistsError(f"{self.path} already holds a run; resume it (--resume {self.path}) or choose "
+                                      "another --out")
+            self.write_config(cfg)
+            return cfg, None
+        if not self.holds_run():
+            raise FileNotFoundError(f"cannot resume: {self.path / CONFIG_FILE} does not exist")
+        saved = self.config()
+        if cfg is not None:
+            recovery = self.check_resume(cfg)
+            if recovery:
+                failure = load_json(self.path / FAILURE_FILE)
+                failure.setdefault("resumed_with", []).append({"time": utc_now(), "changes": recovery})
+                save_json(self.path / FAILURE_FILE, failure)
+                saved = cfg
+            saved.steps = cfg.steps
+        saved.validate()
+        ckpt, ckpt_path, notes = self.last_checkpoint()
+        for note in notes:
+            tqdm.write(f"{note}; resuming from {ckpt_path.name} (step {ckpt['step']:,}) instead", file=sys.stderr)
+        if ckpt is not None and saved.steps < ckpt["step"]:
+            raise ConfigError(f"steps: {saved.steps} is below the {ckpt['step']} steps {self.path} has already "
+                              "trained")
+        self.write_config(saved)  # a longer horizon is recorded before training on
+        return saved, ckpt
+
+    # -- metrics and checkpoints -------------------------------------------------------------------------------------
+
+    def metrics(self) -> MetricsLog:
+        return MetricsLog(self.path / METRICS_FILE)
+
+    def trained_steps(self) -> int:
+        """Steps per task of the last evaluation in metrics.csv (0 if none)."""
+        rows = self.metrics().rows()
+        return int(rows[-1]["env_steps"]) if rows else 0
+
+    def last_checkpoint(self) -> tuple[dict | None, Path | None, list[str]]:
+        """The newest whole checkpoint: ``(state, path, notes)`` (:func:`~tsac_lite.run.checkpoint.find_checkpoint`)."""
+        return find_checkpoint(self.path)
+
+    def save_checkpoint(self, state: dict) -> None:
+        save_checkpoint(self.path / CHECKPOINT_FILE, state)
+
+    # -- provenance --------------------------------------------------------------------------------------------------
+
+    def sessions(self) -> list[dict]:
+        """The sessions provenance.json records, oldest first (none for a run trained outside a study)."""
+        path = self.path / PROVENANCE_FILE
+        return load_json(path)["sessions"] if path.exists() else []
+
+    def record_session(self, sessions: list[dict]) -> None:
+        save_json(self.path / PROVENANCE_FILE, {"sessions": sessions})
+
+
+def provenance() -> dict[str, Any]:
+    """Where a run is made: the commit of the source tree the package runs from (and whether it had changes), the
+    machine and the package versions. Without a git checkout the commit is None."""
+    from importlib import metadata
+
+    source = Path(__file__).resolve().parent
+
+    def git(*args: str) -> str | None:
+        try:
+            result = subprocess.run(["git", *args], cwd=source, capture_output=True, text=True, timeout=10)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return result.stdout.strip() if result.returncode == 0 else None
+
+    status = git("status", "--porcelain", "--untracked-files=no")
+    packages = {}
+    for name in ("tsac_lite", "torch", "metaworld", "mujoco", "gymnasium", "numpy"):
+        with contextlib.suppress(metadata.PackageNotFoundError):
+            packages[name] = metadata.version(name)
+    return {"commit": git("rev-parse", "HEAD"), "dirty": bool(status) if status is not None else None,
+            "host": platform.node(), "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {_cpu_model()}",
+            "python": platform.python_version(), "packages": packages}
+
+
+def _cpu_model() -> str:
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    return platform.processor() or "unknown CPU"
