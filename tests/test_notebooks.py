@@ -199,7 +199,7 @@ def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
     assert "MT-SAC, no task id, as in mtrl  0.198 ± 0.068" in text
     assert "outcome: confirms Table I at 150k steps per task (mean success TSAC 1.00, CARE 0.50, MT-SAC 0.00" in text
     assert "P(TSAC > CARE) at step 150,000" in text
-    assert "seed1 at step 150,000: solved" in text and (tmp_path / "out" / "table1_tsac.mp4").exists()
+    assert "step 150,000: solved" in text and (tmp_path / "out" / "table1_tsac.mp4").exists()
     # 6.2 onwards.
     assert "0.390 ± 0.115  0.400 ± 0.100" in text  # Table I, TSAC on MT10: the paper's cell, then ours
     assert "P(TSAC (MT-SAC trunk) > MT-SAC with one-hot task id) at step 20,000" in text
