@@ -200,7 +200,8 @@ def main() -> None:
     p.add_argument("--only-threads", action="store_true", help="only the thread-policy figures (section 6)")
     p.add_argument("--skip-threads", action="store_true", help="skip the thread-policy figures")
     p.add_argument("--repeats", type=int, default=1,
-                   help="section 6: lone one-task runs per wait policy, taken in turn (the median is the figure)")
+                   help="section 6: lone one-task runs under OpenMP's own waiting and ACTIVE, taken in turn (the "
+                        "median is the figure)")
     p.add_argument("--skip-mt10", action="store_true", help="section 6: no lone MT10 runs")
     args = p.parse_args()
     cores = len(os.sched_getaffinity(0))
@@ -320,8 +321,9 @@ def _last_rate(process: subprocess.Popen, folder: Path) -> float:
 
 
 def thread_policy(repeats: int = 1, mt10: bool = True) -> None:
-    """Section 6: lone runs under each wait policy (the one-task runs ``repeats`` times each, the policies in turn,
-    so that a slow spell of the machine falls on all of them), then two one-task runs started together."""
+    """Section 6: lone runs under each wait policy (the one-task runs under OpenMP's own waiting and ACTIVE
+    ``repeats`` times each, in turn, so that a slow spell of the machine falls on both; PASSIVE once), then two
+    one-task runs started together."""
     root = Path(tempfile.mkdtemp())
     try:
         print("\nthread policy: lone command-line runs (mtsac, 3 x 400, torch's default threads), steps/s:")
@@ -331,6 +333,8 @@ def thread_policy(repeats: int = 1, mt10: bool = True) -> None:
             rates: dict[str | None, list[float]] = {None: [], "ACTIVE": [], "PASSIVE": []}
             for k in range(rounds):
                 for policy in rates:
+                    if policy == "PASSIVE" and k > 0:  # a reference only: once is enough
+                        continue
                     folder = root / f"{benchmark}-{policy}-{k}"
                     rates[policy].append(_last_rate(_cli_run(benchmark, steps, every, policy, folder), folder))
             for policy, values in rates.items():

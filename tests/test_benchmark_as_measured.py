@@ -201,7 +201,7 @@ def test_the_warmup_burst_happens_once_and_a_resume_across_it_is_exact(tmp_path,
             raise KeyboardInterrupt
 
     monkeypatch.setattr(ckpt_lib, "save_checkpoint", save_then_die)
-    monkeypatch.setattr("tsac_lite.run.training.save_checkpoint", save_then_die)
+    monkeypatch.setattr("tsac_lite.run.rundir.save_checkpoint", save_then_die)
     with pytest.raises(KeyboardInterrupt):  # killed at the checkpoint just before the burst
         train(cfg, tmp_path / "cut", progress=False)
     with pytest.raises(KeyboardInterrupt):  # and at the one after it

@@ -131,12 +131,12 @@ def test_each_chapter_says_what_it_teaches_how_long_it_takes_and_has_exercises(n
 
 
 def test_quoted_code_is_the_librarys():
-    """A ```python block under a named module (`src/tsac_lite/x.py`) repeats that module's lines verbatim."""
+    """A ```python block under a named module (`src/tsac_lite/algos/x.py`) repeats that module's lines verbatim."""
     root = NOTEBOOKS.parent
     quoted = 0
     for name in CHAPTERS:
         for source in _markdown(name):
-            for module, block in re.findall(r"`(src/tsac_lite/\w+\.py)`[^`]*(?:`[^`]*`[^`]*)*?:\n\n```python\n(.*?)```",
+            for module, block in re.findall(r"`(src/tsac_lite/[\w/]+\.py)`[^`]*(?:`[^`]*`[^`]*)*?:\n\n```python\n(.*?)```",
                                             source, flags=re.S):
                 lines = {line.strip() for line in (root / module).read_text().splitlines()}
                 stale = [line for line in block.splitlines() if line.strip() and line.strip() not in lines]
