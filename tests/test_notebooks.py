@@ -19,7 +19,7 @@ _SHORT = dict(warmup_steps=20, max_episode_steps=20, eval_every=20, eval_episode
 TINY = {
     "01_sac_single_task.ipynb": dict(_SHORT, steps=60, video_steps=8),
     "02_baselines_mt10.ipynb": dict(_SHORT, steps=40, benchmark="reach-v3"),  # MT10 runs of each: test_care etc.
-    "03_tsac_mt10.ipynb": dict(_SHORT, steps=40, video_steps=5, video_size=48),
+    "03_tsac_mt10.ipynb": dict(_SHORT, steps=40, video_steps=5, video_size=48, compare_mtsac=True),
     "04_ablation_editing.ipynb": dict(_SHORT, steps=40, benchmark="reach-v3"),  # MT10 is exercised by 03
     # One TSAC run in the kernel: an MT50 build costs ~30 s; MT-SAC on MT50 is checked by
     # benchmarks/all_algorithms.py, the pool of workers by test_study, film_run by 01 and 03.
@@ -74,6 +74,8 @@ EXPECTED = {
         r"(?m)^MT-SAC +0\.00",
         r"cpu-mt10: TSAC \(MT-SAC trunk\), 3 seeds, 20,000 steps \(reached 40 steps after",
         r"differs from TSAC \(MT-SAC trunk\) here in: .*tsac\.acp_init_temperature: 0\.05 -> None",
+        r"this run at 40 steps: solved \d+ of 10 \(",
+        r"the committed TSAC \(on CARE\) at 150,000 steps: solved \d+ of 10 \(",
     ],
     "04_ablation_editing.ipynb": [
         r"sp_dominated +0\.25 +0\.50\n", r"acp_dominated +0\.67 +0\.50\n", r"equal +0\.42 +0\.25\n",
@@ -103,6 +105,9 @@ def _text_outputs(path: Path) -> str:
 @pytest.mark.parametrize("name", CHAPTERS)
 def test_notebook_executes_and_prints_what_it_teaches(tmp_path, name):
     params = dict(TINY[name], out_dir=str(tmp_path / "run"), committed_dir=COMMITTED)
+    if name == "03_tsac_mt10.ipynb":  # a Table I study with an exported policy, for the video of the trained TSAC
+        _table1_study(tmp_path / "table1")
+        params["trained_dir"] = str(tmp_path / "table1")
     papermill.execute_notebook(str(NOTEBOOKS / name), str(tmp_path / name), parameters=params, cwd=str(tmp_path),
                                progress_bar=False, kernel_name="python3")
     assert list((tmp_path / "run").rglob("metrics.csv")), "the notebook trained nothing"
@@ -113,6 +118,13 @@ def test_notebook_executes_and_prints_what_it_teaches(tmp_path, name):
     results = [o.get("data", {}).get("text/plain", "") for c in nb.cells for o in c.get("outputs", [])
                if o.get("output_type") == "execute_result"]
     assert not [r for r in results if "torch._C.Generator" in r], "a cell shows a stray return value"
+    if name == "03_tsac_mt10.ipynb":  # the figure and both videos, ten labelled 48-pixel tiles in a 4 x 3 grid
+        import mediapy
+
+        assert (tmp_path / "run" / "success.png").stat().st_size > 10_000
+        for video in ("rollout.mp4", "trained.mp4"):
+            frames = mediapy.read_video(tmp_path / "run" / video)
+            assert frames.shape[1:] == (144, 192, 3) and len(frames) >= 5, (video, frames.shape)
 
 
 def _markdown(name: str) -> list[str]:
@@ -136,8 +148,8 @@ def test_quoted_code_is_the_librarys():
     quoted = 0
     for name in CHAPTERS:
         for source in _markdown(name):
-            for module, block in re.findall(r"`(src/tsac_lite/[\w/]+\.py)`[^`]*(?:`[^`]*`[^`]*)*?:\n\n```python\n(.*?)```",
-                                            source, flags=re.S):
+            quote = r"`(src/tsac_lite/[\w/]+\.py)`[^`]*(?:`[^`]*`[^`]*)*?:\n\n```python\n(.*?)```"
+            for module, block in re.findall(quote, source, flags=re.S):
                 lines = {line.strip() for line in (root / module).read_text().splitlines()}
                 stale = [line for line in block.splitlines() if line.strip() and line.strip() not in lines]
                 assert not stale, f"{name} quotes lines that {module} no longer has: {stale}"

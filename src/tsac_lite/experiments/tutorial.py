@@ -11,8 +11,8 @@ import numpy as np
 from tsac_lite.run import config as config_lib
 from tsac_lite.run.config import SACConfig, TrainConfig, TSACConfig, checkpoint_interval
 
-RUN_PARAMETERS = ("steps", "seed", "device", "warmup_steps", "max_episode_steps", "eval_every", "eval_episodes",
-                  "batch_size_per_task", "utd_ratio", "hidden_sizes")
+RUN_PARAMETERS = ("steps", "seed", "device", "warmup_steps", "max_episode_steps", "goals", "eval_every",
+                  "eval_episodes", "batch_size_per_task", "utd_ratio", "hidden_sizes")
 """The notebooks' parameters that configure a run: ``TrainConfig`` fields of the same name, and ``hidden_sizes``
 (``sac.hidden_sizes``)."""
 

@@ -132,3 +132,9 @@ def film_exported_policy(study_dir: str | Path, benchmark: str, method: str, out
     path, solved = film_policy(trained.agent, trained.config, trained.task_names, out, camera=camera, size=size,
                                steps=steps, fps=fps)
     return path, solved, trained
+
+
+def solved_names(task_names: list[str], solved: np.ndarray) -> str:
+    """'2 of 10 (reach-v3, drawer-close-v3)': how many tasks a filmed episode solved, and which."""
+    names = [t for t, ok in zip(task_names, solved) if ok]
+    return f"{len(names)} of {len(task_names)} ({', '.join(names) or 'none'})"
