@@ -38,8 +38,6 @@ from tsac_lite.run.faults import FAILURE_FILE, RECOVERY_FIELDS, utc_now
 
 PROVENANCE_FILE = "provenance.json"
 TENSORBOARD_DIR = "tensorboard"
-RUN_STATES = ("new", "partial", "complete")
-"""What :meth:`RunDir.state` says of a run directory against the config meant for it."""
 
 
 class RunDir:
