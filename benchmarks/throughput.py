@@ -10,8 +10,9 @@
 5. sharing the two cores: one run on 2 threads against two runs at once on 1 thread each (the machine's total
    steps/s both ways), and two runs at once at the default threads against a lone run;
 6. the thread policy (``tsac_lite.run.threads``): lone runs of the command line, one task (batch 128) and MT10 (batch
-   1,280), under OpenMP's own waiting (the package's), ``OMP_WAIT_POLICY=ACTIVE`` (spinning) and ``PASSIVE``; then
-   two one-task runs started together, each as a user would start it, against the lone figure.
+   1,280), under the package's OpenMP setting (``GOMP_SPINCOUNT``, set on import), libgomp's default spin count,
+   ``OMP_WAIT_POLICY=ACTIVE`` (spinning) and ``PASSIVE``; then two one-task runs started together, each as a user
+   would start it, against the lone figure.
 
     python benchmarks/throughput.py [--env-steps 1500] [--updates 15] [--loop-steps 150] [--skip-env] [--skip-loop]
     python benchmarks/throughput.py --only-threads   # section 6 alone (about 8 minutes here)
@@ -200,14 +201,15 @@ def main() -> None:
     p.add_argument("--only-threads", action="store_true", help="only the thread-policy figures (section 6)")
     p.add_argument("--skip-threads", action="store_true", help="skip the thread-policy figures")
     p.add_argument("--repeats", type=int, default=1,
-                   help="section 6: lone one-task runs under OpenMP's own waiting and ACTIVE, taken in turn (the "
-                        "median is the figure)")
+                   help="section 6: lone one-task runs under each OpenMP setting, taken in turn (the median is the "
+                        "figure)")
     p.add_argument("--skip-mt10", action="store_true", help="section 6: no lone MT10 runs")
     args = p.parse_args()
     cores = len(os.sched_getaffinity(0))
     bf16 = supports_bf16(torch.device("cpu"))
     print(f"machine: {cores} cores, torch {torch.__version__}, bf16 matmuls native: {bf16}"
-          f", OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', '(unset)')}")
+          f", OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', '(unset)')}"
+          f", GOMP_SPINCOUNT={os.environ.get('GOMP_SPINCOUNT', '(unset)')}")
 
     if args.only_threads:
         thread_policy(args.repeats, not args.skip_mt10)
@@ -301,12 +303,20 @@ LONE_MT10 = ("MT10", 2_400, 1_800)
 """An MT10 run (batch 1,280, 3 x 400), timed over its last 600 steps the same way."""
 
 
-def _cli_run(benchmark: str, steps: int, eval_every: int, policy: str | None, folder: Path) -> subprocess.Popen:
-    """``python -m tsac_lite train`` as a user starts it (torch's default threads), with OMP_WAIT_POLICY set to
-    ``policy`` (None: unset, OpenMP's own waiting)."""
-    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
-    if policy is not None:
-        env["OMP_WAIT_POLICY"] = policy
+WAIT_SETTINGS: dict[str, dict[str, str]] = {
+    "the package's": {},
+    "libgomp's default": {"GOMP_SPINCOUNT": "300000"},
+    "ACTIVE": {"OMP_WAIT_POLICY": "ACTIVE"},
+    "PASSIVE": {"OMP_WAIT_POLICY": "PASSIVE"},
+}
+"""Section 6's OpenMP settings, each on top of an environment with neither variable: the package's (importing
+``tsac_lite`` sets ``GOMP_SPINCOUNT``), libgomp's own spin count when no policy is set, spinning, sleeping."""
+
+
+def _cli_run(benchmark: str, steps: int, eval_every: int, setting: str, folder: Path) -> subprocess.Popen:
+    """``python -m tsac_lite train`` as a user starts it (torch's default threads), under ``WAIT_SETTINGS[setting]``."""
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+    env.update(WAIT_SETTINGS[setting])
     args = [sys.executable, "-m", "tsac_lite", "train", "--algo", "mtsac", "--benchmark", benchmark, "--steps",
             str(steps), "--eval-every", str(eval_every), "--eval-episodes", "1", "--max-episode-steps", "150",
             "--checkpoint-every", str(steps - steps % 150), "--seed", "5", "--out", str(folder), "--no-progress"]
@@ -321,41 +331,42 @@ def _last_rate(process: subprocess.Popen, folder: Path) -> float:
 
 
 def thread_policy(repeats: int = 1, mt10: bool = True) -> None:
-    """Section 6: lone runs under each wait policy (the one-task runs under OpenMP's own waiting and ACTIVE
-    ``repeats`` times each, in turn, so that a slow spell of the machine falls on both; PASSIVE once), then two
-    one-task runs started together."""
+    """Section 6: lone runs under each OpenMP setting (the one-task runs ``repeats`` times each, the settings taken
+    in turn so that a slow spell of the machine falls on all; PASSIVE once, as a reference), then two one-task runs
+    started together under the package's setting."""
     root = Path(tempfile.mkdtemp())
+    package = "the package's"
     try:
         print("\nthread policy: lone command-line runs (mtsac, 3 x 400, torch's default threads), steps/s:")
-        lone: dict[tuple[str, str | None], float] = {}
+        lone: dict[tuple[str, str], float] = {}
         for benchmark, steps, every in (LONE_TASK, LONE_MT10) if mt10 else (LONE_TASK,):
             rounds = repeats if benchmark == LONE_TASK[0] else 1
-            rates: dict[str | None, list[float]] = {None: [], "ACTIVE": [], "PASSIVE": []}
+            rates: dict[str, list[float]] = {setting: [] for setting in WAIT_SETTINGS}
             for k in range(rounds):
-                for policy in rates:
-                    if policy == "PASSIVE" and k > 0:  # a reference only: once is enough
+                for setting in WAIT_SETTINGS:
+                    if setting == "PASSIVE" and k > 0:
                         continue
-                    folder = root / f"{benchmark}-{policy}-{k}"
-                    rates[policy].append(_last_rate(_cli_run(benchmark, steps, every, policy, folder), folder))
-            for policy, values in rates.items():
-                lone[benchmark, policy] = statistics.median(values)
+                    folder = root / f"{benchmark}-{setting.split()[0]}-{k}"
+                    rates[setting].append(_last_rate(_cli_run(benchmark, steps, every, setting, folder), folder))
+            for setting, values in rates.items():
+                lone[benchmark, setting] = statistics.median(values)
             active = lone[benchmark, "ACTIVE"]
-            each = "" if rounds == 1 else " (runs: " + "; ".join(
-                f"{name} " + ", ".join(f"{v:.1f}" for v in rates[policy])
-                for name, policy in (("own", None), ("ACTIVE", "ACTIVE"), ("PASSIVE", "PASSIVE"))) + ")"
-            print(f"  {benchmark:>15}: OpenMP's own waiting {lone[benchmark, None]:6.1f} "
-                  f"({lone[benchmark, None] / active:.0%} of ACTIVE, target >= 95%), ACTIVE {active:6.1f}, "
-                  f"PASSIVE {lone[benchmark, 'PASSIVE']:6.1f}" + ("" if rounds == 1 else f", medians of {rounds}")
-                  + each)
+            print(f"  {benchmark} (batch {128 if benchmark == LONE_TASK[0] else 1280})"
+                  + ("" if rounds == 1 else f", medians of {rounds}") + ":")
+            for setting, values in rates.items():
+                runs = "" if len(values) == 1 else " (runs: " + ", ".join(f"{v:.1f}" for v in values) + ")"
+                target = ", target >= 95%" if setting == package else ""
+                print(f"    {setting:>17}: {lone[benchmark, setting]:6.1f} "
+                      f"({lone[benchmark, setting] / active:4.0%} of ACTIVE{target}){runs}")
         benchmark, steps, every = LONE_TASK
         folders = [root / f"together-{k}" for k in range(2)]
-        first = _cli_run(benchmark, steps, every, None, folders[0])
+        first = _cli_run(benchmark, steps, every, package, folders[0])
         time.sleep(1.0)  # the second starts while the first is setting up, as two commands typed one after the other
-        second = _cli_run(benchmark, steps, every, None, folders[1])
+        second = _cli_run(benchmark, steps, every, package, folders[1])
         rates = [_last_rate(first, folders[0]), _last_rate(second, folders[1])]
-        solo = lone[benchmark, None]
-        print(f"  two {benchmark} runs started together: {rates[0]:.1f} and {rates[1]:.1f} steps/s, each "
-              f"{min(rates) / solo:.0%} of the lone run (target >= 50%)")
+        solo = lone[benchmark, package]
+        print(f"  two {benchmark} runs started together, the package's setting: {rates[0]:.1f} and {rates[1]:.1f} "
+              f"steps/s, each {min(rates) / solo:.0%} of the lone run (target >= 50%)")
     finally:
         shutil.rmtree(root, ignore_errors=True)
 

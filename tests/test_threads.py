@@ -9,6 +9,7 @@ import sys
 import pytest
 import torch
 
+import tsac_lite
 from tsac_lite.run import threads, training
 from tsac_lite.run.training import train
 
@@ -94,3 +95,40 @@ def test_train_takes_one_thread_beside_another_and_puts_the_count_back(tmp_path,
         torch.set_num_threads(before)
         sleeper.kill()
         sleeper.wait()
+
+
+def _environment_after_import(first: str, env: dict[str, str]) -> dict[str, str | None]:
+    """OMP_WAIT_POLICY and GOMP_SPINCOUNT in a fresh interpreter that imports ``first`` and then tsac_lite."""
+    code = (f"import os, {first}, tsac_lite; "
+            "print(os.environ.get('OMP_WAIT_POLICY'), os.environ.get('GOMP_SPINCOUNT'))")
+    clean = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+    out = subprocess.run([sys.executable, "-c", code], env={**clean, **env}, capture_output=True, text=True,
+                         check=True).stdout.split()
+    return {"OMP_WAIT_POLICY": None if out[0] == "None" else out[0],
+            "GOMP_SPINCOUNT": None if out[1] == "None" else out[1]}
+
+
+@pytest.mark.parametrize("first, env, spin", [
+    ("sys", {}, tsac_lite.SPIN_COUNT),  # the package first: its spin count
+    ("torch", {}, None),  # torch already read the environment: nothing is set
+    ("sys", {"OMP_WAIT_POLICY": "PASSIVE"}, None),  # the user's policy is kept
+    ("sys", {"GOMP_SPINCOUNT": "1000"}, "1000"),  # and so is the user's spin count
+])
+def test_importing_the_package_sets_the_spin_count_only_where_nothing_else_decides(first, env, spin):
+    seen = _environment_after_import(first, env)
+    assert seen["GOMP_SPINCOUNT"] == spin
+    assert seen["OMP_WAIT_POLICY"] == env.get("OMP_WAIT_POLICY")
+
+
+@pytest.mark.parametrize("env, expected", [
+    ({}, {"OMP_WAIT_POLICY": "PASSIVE"}),
+    ({"GOMP_SPINCOUNT": tsac_lite.SPIN_COUNT}, {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "0"}),  # the package's: off
+    ({"GOMP_SPINCOUNT": "1000"}, {"OMP_WAIT_POLICY": "PASSIVE"}),  # the user's own stays as it is
+    ({"OMP_WAIT_POLICY": "ACTIVE"}, {"OMP_WAIT_POLICY": "ACTIVE"}),
+])
+def test_study_workers_sleep_unless_the_user_chose_otherwise(monkeypatch, env, expected):
+    for name in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT"):
+        monkeypatch.delenv(name, raising=False)
+    for name, value in env.items():
+        monkeypatch.setenv(name, value)
+    assert threads.sleeping_workers() == expected

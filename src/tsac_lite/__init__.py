@@ -1,18 +1,36 @@
 """tsac_lite: Task-Specific Action Correction (TSAC) and the multi-task SAC baselines on Meta-World v3.
 
-Threads: a training alone on the machine keeps the threads it started with (torch's default, a thread per core) and
-OpenMP's own waiting policy (threads spin briefly between parallel regions, then sleep); while another training of
-this package runs, a run with ``torch_threads = 0`` takes one thread (``tsac_lite.run.threads``, looked at every episode
-boundary), and a study's parallel workers take one thread each and let theirs sleep while they wait
-(``OMP_WAIT_POLICY=PASSIVE``). ``benchmarks/throughput.py --only-threads`` measures each case.
+Threads: a training alone on the machine keeps the threads it started with (torch's default, a thread per core),
+and importing this package before torch loads sets ``GOMP_SPINCOUNT`` to :data:`SPIN_COUNT`, so that OpenMP's
+threads keep spinning through the gaps between parallel regions that one environment step and one action leave
+(libgomp's default spin, about 3 ms by its own estimate, lets them fall asleep in those gaps and wakes them at a
+cost), then sleep. It is left alone where the environment sets ``OMP_WAIT_POLICY`` or ``GOMP_SPINCOUNT``, or where
+torch was imported first. While another training of this package runs, a run with ``torch_threads = 0`` takes one
+thread (``tsac_lite.run.threads``, looked at every episode boundary), so that no thread of its own is left to spin;
+a study's parallel workers take one thread each and let theirs sleep while they wait (``OMP_WAIT_POLICY=PASSIVE``,
+and no spin count of this package's). ``benchmarks/throughput.py --only-threads`` measures each case.
 
 ffmpeg: importing this package points mediapy, now or whenever it is first imported, at imageio-ffmpeg's binary
 (:func:`use_bundled_ffmpeg`), so ``mediapy.read_video`` and ``write_video`` need no ffmpeg on ``PATH``.
 """
 
+import os
 import sys
 
 __version__ = "0.1.0"
+
+SPIN_COUNT = "30000000"
+"""The ``GOMP_SPINCOUNT`` this package sets: how many times an idle OpenMP thread checks for work before it sleeps
+(about 300 ms by libgomp's estimate of 100,000 checks a millisecond; its default when no policy is set is 300,000)."""
+
+
+def _spin_through_gaps() -> None:
+    if "torch" in sys.modules or "OMP_WAIT_POLICY" in os.environ or "GOMP_SPINCOUNT" in os.environ:
+        return
+    os.environ["GOMP_SPINCOUNT"] = SPIN_COUNT  # libgomp reads it once, when torch loads it
+
+
+_spin_through_gaps()
 
 
 def use_bundled_ffmpeg() -> None:

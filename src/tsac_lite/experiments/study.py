@@ -32,6 +32,7 @@ from tsac_lite.run.checkpoint import CONFIG_FILE, METRICS_FILE, load_json, run_p
 from tsac_lite.run.config import ConfigError, TrainConfig
 from tsac_lite.run.faults import StopRequest, TrainingStopped, utc_now
 from tsac_lite.run.rundir import PROVENANCE_FILE, RunDir, provenance
+from tsac_lite.run.threads import sleeping_workers
 
 STUDY_FILE = "study.json"
 LOG_FILE = "train.log"
@@ -315,9 +316,7 @@ def run_local(study: Study, out: str | Path, *, workers: int | None = None, prog
         results = [_summary(s, out / s.path, "skipped (complete)") for s in specs if str(s.path) in complete]
         todo = [s for s in specs if str(s.path) not in complete]
         threads = max(1, (os.cpu_count() or 1) // workers)
-        # Workers share the cores, each on its own threads: theirs sleep while they wait for work, so that a worker
-        # between two parallel regions never holds a core another needs. Read when a worker's torch loads.
-        os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+        os.environ.update(sleeping_workers())  # read when a worker's torch loads
         context = multiprocessing.get_context("spawn")  # a fresh interpreter per worker: no forked torch or MuJoCo
         pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=context)
         try:
@@ -413,7 +412,7 @@ def run_ray(study: Study, out: str | Path, *, address: str | None = None, cpus_p
     if started_here:
         ray.init(address=address, include_dashboard=False, log_to_driver=False,
                  runtime_env={"env_vars": {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
-                                           "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY", "PASSIVE")}})
+                                           **sleeping_workers()}})
     try:
         task = ray.remote(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=0)(_execute_logged)
         threads = max(1, int(cpus_per_run))

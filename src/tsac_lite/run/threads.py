@@ -22,8 +22,21 @@ from pathlib import Path
 
 import torch
 
+import tsac_lite
+
 REGISTRY = Path(tempfile.gettempdir()) / "tsac_lite-trainings"
 """One empty file per training in progress on this machine, named by its process id."""
+
+
+def sleeping_workers() -> dict[str, str]:
+    """The OpenMP settings for a study's parallel workers, which share the cores at one thread each: their threads
+    sleep while they wait for work (``OMP_WAIT_POLICY=PASSIVE`` unless the environment sets a policy), so that a
+    worker between two parallel regions never holds a core another needs. A ``GOMP_SPINCOUNT`` that this package
+    set (:data:`tsac_lite.SPIN_COUNT`) becomes 0, since libgomp puts a spin count before the policy."""
+    settings = {"OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY", "PASSIVE")}
+    if os.environ.get("GOMP_SPINCOUNT") == tsac_lite.SPIN_COUNT:
+        settings["GOMP_SPINCOUNT"] = "0"
+    return settings
 
 
 def _alive(pid: int) -> bool:
