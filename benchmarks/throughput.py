@@ -16,7 +16,7 @@
 
     python benchmarks/throughput.py [--env-steps 1500] [--updates 15] [--loop-steps 150] [--skip-env] [--skip-loop]
     python benchmarks/throughput.py --only-threads   # section 6 alone (about 8 minutes here)
-    python benchmarks/throughput.py --only-threads --repeats 3 --skip-mt10   # the one-task figures, medians of 3
+    python benchmarks/throughput.py --only-threads --repeats 4 --lone task   # the one-task figures, medians of 4
 """
 
 from __future__ import annotations
@@ -203,7 +203,8 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=1,
                    help="section 6: lone one-task runs under each OpenMP setting, taken in turn (the median is the "
                         "figure)")
-    p.add_argument("--skip-mt10", action="store_true", help="section 6: no lone MT10 runs")
+    p.add_argument("--lone", choices=("task", "mt10", "both"), default="both",
+                   help="section 6: which lone runs to time (one task at batch 128, MT10 at batch 1,280)")
     args = p.parse_args()
     cores = len(os.sched_getaffinity(0))
     bf16 = supports_bf16(torch.device("cpu"))
@@ -212,7 +213,7 @@ def main() -> None:
           f", GOMP_SPINCOUNT={os.environ.get('GOMP_SPINCOUNT', '(unset)')}")
 
     if args.only_threads:
-        thread_policy(args.repeats, not args.skip_mt10)
+        thread_policy(args.repeats, args.lone)
         return
     if args.only_sharing:
         args.skip_env = True
@@ -229,7 +230,7 @@ def main() -> None:
     if not args.skip_loop:
         whole_loop_and_sharing(args, cores)
     if not args.skip_threads:
-        thread_policy(args.repeats, not args.skip_mt10)
+        thread_policy(args.repeats, args.lone)
 
 
 def updates_and_acting(args: argparse.Namespace) -> None:
@@ -330,19 +331,19 @@ def _last_rate(process: subprocess.Popen, folder: Path) -> float:
     return float(load_metrics(folder)["steps_per_second"][-1])
 
 
-def thread_policy(repeats: int = 1, mt10: bool = True) -> None:
-    """Section 6: lone runs under each OpenMP setting (the one-task runs ``repeats`` times each, the settings taken
-    in turn so that a slow spell of the machine falls on all; PASSIVE once, as a reference), then two one-task runs
-    started together under the package's setting."""
+def thread_policy(repeats: int = 1, which: str = "both") -> None:
+    """Section 6: lone runs under each OpenMP setting, ``repeats`` times each (the settings taken in turn, so that a
+    slow spell of the machine falls on all; PASSIVE once, as a reference), of one task, MT10 or both (``which``); then
+    two one-task runs started together under the package's setting."""
     root = Path(tempfile.mkdtemp())
     package = "the package's"
     try:
         print("\nthread policy: lone command-line runs (mtsac, 3 x 400, torch's default threads), steps/s:")
         lone: dict[tuple[str, str], float] = {}
-        for benchmark, steps, every in (LONE_TASK, LONE_MT10) if mt10 else (LONE_TASK,):
-            rounds = repeats if benchmark == LONE_TASK[0] else 1
+        chosen = {"task": (LONE_TASK,), "mt10": (LONE_MT10,), "both": (LONE_TASK, LONE_MT10)}[which]
+        for benchmark, steps, every in chosen:
             rates: dict[str, list[float]] = {setting: [] for setting in WAIT_SETTINGS}
-            for k in range(rounds):
+            for k in range(repeats):
                 for setting in WAIT_SETTINGS:
                     if setting == "PASSIVE" and k > 0:
                         continue
@@ -352,13 +353,15 @@ def thread_policy(repeats: int = 1, mt10: bool = True) -> None:
                 lone[benchmark, setting] = statistics.median(values)
             active = lone[benchmark, "ACTIVE"]
             print(f"  {benchmark} (batch {128 if benchmark == LONE_TASK[0] else 1280})"
-                  + ("" if rounds == 1 else f", medians of {rounds}") + ":")
+                  + ("" if repeats == 1 else f", medians of {repeats}") + ":")
             for setting, values in rates.items():
                 runs = "" if len(values) == 1 else " (runs: " + ", ".join(f"{v:.1f}" for v in values) + ")"
                 target = ", target >= 95%" if setting == package else ""
                 print(f"    {setting:>17}: {lone[benchmark, setting]:6.1f} "
                       f"({lone[benchmark, setting] / active:4.0%} of ACTIVE{target}){runs}")
         benchmark, steps, every = LONE_TASK
+        if (benchmark, package) not in lone:
+            return
         folders = [root / f"together-{k}" for k in range(2)]
         first = _cli_run(benchmark, steps, every, package, folders[0])
         time.sleep(1.0)  # the second starts while the first is setting up, as two commands typed one after the other

@@ -122,8 +122,9 @@ def test_importing_the_package_sets_the_spin_count_only_where_nothing_else_decid
 
 @pytest.mark.parametrize("env, expected", [
     ({}, {"OMP_WAIT_POLICY": "PASSIVE"}),
-    ({"GOMP_SPINCOUNT": tsac_lite.SPIN_COUNT}, {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "0"}),  # the package's: off
-    ({"GOMP_SPINCOUNT": "1000"}, {"OMP_WAIT_POLICY": "PASSIVE"}),  # the user's own stays as it is
+    # the package's spin count is turned off, the user's own is kept
+    ({"GOMP_SPINCOUNT": tsac_lite.SPIN_COUNT}, {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "0"}),
+    ({"GOMP_SPINCOUNT": "1000"}, {"OMP_WAIT_POLICY": "PASSIVE"}),
     ({"OMP_WAIT_POLICY": "ACTIVE"}, {"OMP_WAIT_POLICY": "ACTIVE"}),
 ])
 def test_study_workers_sleep_unless_the_user_chose_otherwise(monkeypatch, env, expected):
