@@ -1,15 +1,16 @@
 """How many CPU threads a training takes: the threads it started with when it trains alone, one while another
 training of this package runs on the same machine.
 
-A lone run is fastest with torch's threads and OpenMP's own waiting (its threads spin briefly between parallel
-regions, then sleep); two trainings that each bring a thread per core oversubscribe the cores, and the one that
-started first keeps both while the other starves. So every training registers itself in :data:`REGISTRY` (a file
-named by its process id, in the system's temporary folder) for as long as it trains, and looks again at every
-episode boundary where all tasks' episodes end: while another training is registered it takes one thread, when it is
-alone again it goes back to the threads it started with. A run whose thread count is set (``torch_threads``, or a
-study's workers, one thread each) keeps it. The number of threads changes the order of some floating-point
-reductions (TSAC on CARE's parameters differ in the seventh digit after updates on 1 and on 2 threads), so a run
-whose count follows the machine's load is reproducible to that precision only; set ``torch_threads`` to pin it.
+A lone run is fastest with torch's threads, spinning through the gaps between parallel regions (the spin count that
+importing :mod:`tsac_lite` sets, :data:`tsac_lite.SPIN_COUNT`); two trainings that each bring a thread per core
+oversubscribe the cores, and the one that started first keeps both while the other starves. So every training registers
+itself in :data:`REGISTRY` (a file named by its process id, in the system's temporary folder) for as long as it trains,
+and looks again at every episode boundary where all tasks' episodes end: while another training is registered it takes
+one thread, when it is alone again it goes back to the threads it started with, and a thread left idle sleeps once its
+spin is over. A run whose thread count is set (``torch_threads``, or a study's workers, one thread each) keeps it. The
+number of threads changes the order of some floating-point reductions (TSAC on CARE's parameters differ in the seventh
+digit after updates on 1 and on 2 threads), so a run whose count follows the machine's load is reproducible to that
+precision only; set ``torch_threads`` to pin it.
 """
 
 from __future__ import annotations
