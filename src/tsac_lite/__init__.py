@@ -2,10 +2,10 @@
 
 Threads: a training alone on the machine keeps the threads it started with (torch's default, a thread per core),
 and importing this package before torch loads sets ``GOMP_SPINCOUNT`` to :data:`SPIN_COUNT`, so that OpenMP's
-threads keep spinning through the gaps between parallel regions that one environment step and one action leave
-(libgomp's default spin, about 3 ms by its own estimate, lets them fall asleep in those gaps and wakes them at a
-cost), then sleep. It is left alone where the environment sets ``OMP_WAIT_POLICY`` or ``GOMP_SPINCOUNT``, or where
-torch was imported first. While another training of this package runs, a run with ``torch_threads = 0`` takes one
+threads keep spinning through the gaps that the environment steps leave between two updates (on MT10 ten steps, about
+7 ms, longer than libgomp's default spin of about 3 ms, after which they sleep and must be woken), and sleep only
+after about 0.3 s idle. It is left alone where the environment sets ``OMP_WAIT_POLICY`` or ``GOMP_SPINCOUNT``, or
+where torch was imported first. While another training of this package runs, a run with ``torch_threads = 0`` takes one
 thread (``tsac_lite.run.threads``, looked at every episode boundary), so that no thread of its own is left to spin;
 a study's parallel workers take one thread each and let theirs sleep while they wait (``OMP_WAIT_POLICY=PASSIVE``,
 and no spin count of this package's). ``benchmarks/throughput.py --only-threads`` measures each case.
