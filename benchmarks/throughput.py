@@ -15,8 +15,8 @@
    would start it, against the lone figure.
 
     python benchmarks/throughput.py [--env-steps 1500] [--updates 15] [--loop-steps 150] [--skip-env] [--skip-loop]
-    python benchmarks/throughput.py --only-threads   # section 6 alone (about 8 minutes here)
-    python benchmarks/throughput.py --only-threads --repeats 4 --lone task   # the one-task figures, medians of 4
+    python benchmarks/throughput.py --only-threads   # section 6 alone (about 13 minutes here, 21 with --repeats 4)
+    python benchmarks/throughput.py --only-threads --repeats 3 --lone mt10   # MT10's figures, medians of 3 (19 min)
 """
 
 from __future__ import annotations
@@ -201,8 +201,7 @@ def main() -> None:
     p.add_argument("--only-threads", action="store_true", help="only the thread-policy figures (section 6)")
     p.add_argument("--skip-threads", action="store_true", help="skip the thread-policy figures")
     p.add_argument("--repeats", type=int, default=1,
-                   help="section 6: lone one-task runs under each OpenMP setting, taken in turn (the median is the "
-                        "figure)")
+                   help="section 6: lone runs of each OpenMP setting, taken in turn (the median is the figure)")
     p.add_argument("--lone", choices=("task", "mt10", "both"), default="both",
                    help="section 6: which lone runs to time (one task at batch 128, MT10 at batch 1,280)")
     args = p.parse_args()
