@@ -303,8 +303,9 @@ LONE_MT10 = ("MT10", 2_400, 1_800)
 """An MT10 run (batch 1,280, 3 x 400), timed over its last 600 steps the same way."""
 
 
+PACKAGE_SETTING = "the package's"
 WAIT_SETTINGS: dict[str, dict[str, str]] = {
-    "the package's": {},
+    PACKAGE_SETTING: {},
     "libgomp's default": {"GOMP_SPINCOUNT": "300000"},
     "ACTIVE": {"OMP_WAIT_POLICY": "ACTIVE"},
     "PASSIVE": {"OMP_WAIT_POLICY": "PASSIVE"},
@@ -335,7 +336,6 @@ def thread_policy(repeats: int = 1, which: str = "both") -> None:
     slow spell of the machine falls on all; PASSIVE once, as a reference), of one task, MT10 or both (``which``); then
     two one-task runs started together under the package's setting."""
     root = Path(tempfile.mkdtemp())
-    package = "the package's"
     try:
         print("\nthread policy: lone command-line runs (mtsac, 3 x 400, torch's default threads), steps/s:")
         lone: dict[tuple[str, str], float] = {}
@@ -355,18 +355,18 @@ def thread_policy(repeats: int = 1, which: str = "both") -> None:
                   + ("" if repeats == 1 else f", medians of {repeats}") + ":")
             for setting, values in rates.items():
                 runs = "" if len(values) == 1 else " (runs: " + ", ".join(f"{v:.1f}" for v in values) + ")"
-                target = ", target >= 95%" if setting == package else ""
+                target = ", target >= 95%" if setting == PACKAGE_SETTING else ""
                 print(f"    {setting:>17}: {lone[benchmark, setting]:6.1f} "
                       f"({lone[benchmark, setting] / active:4.0%} of ACTIVE{target}){runs}")
         benchmark, steps, every = LONE_TASK
-        if (benchmark, package) not in lone:
+        if (benchmark, PACKAGE_SETTING) not in lone:
             return
         folders = [root / f"together-{k}" for k in range(2)]
-        first = _cli_run(benchmark, steps, every, package, folders[0])
+        first = _cli_run(benchmark, steps, every, PACKAGE_SETTING, folders[0])
         time.sleep(1.0)  # the second starts while the first is setting up, as two commands typed one after the other
-        second = _cli_run(benchmark, steps, every, package, folders[1])
+        second = _cli_run(benchmark, steps, every, PACKAGE_SETTING, folders[1])
         rates = [_last_rate(first, folders[0]), _last_rate(second, folders[1])]
-        solo = lone[benchmark, package]
+        solo = lone[benchmark, PACKAGE_SETTING]
         print(f"  two {benchmark} runs started together, the package's setting: {rates[0]:.1f} and {rates[1]:.1f} "
               f"steps/s, each {min(rates) / solo:.0%} of the lone run (target >= 50%)")
     finally:
