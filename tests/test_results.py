@@ -285,7 +285,19 @@ def test_table1_outcome_at_150k(tmp_path, tsac, care, mtsac, expected):
     outcome = results.table1_outcome(curves, reps=200)
     assert outcome["outcome"] == expected, outcome["text"]
     assert outcome["text"].startswith(expected) and len(outcome["comparisons"]) == 2
-    rows = results.table1_cells(curves, window=2)
+    rows = results.table1_cells(curves, last=2)
     assert [r["paper_method"] for r in rows] == ["TSAC", "CARE", "MT-SAC"]
     assert all(r["reached"] and r["step"] == 150_000 for r in rows)
     assert rows[0]["at_150k_mean"] == pytest.approx(np.mean(tsac))
+
+
+def test_table1_cells_at_150k_is_the_single_evaluation_there(tmp_path):
+    """At 150k: the evaluation at 150k, unsmoothed; beside it the mean of the last evaluations up to 150k."""
+    steps = [138_000, 141_000, 144_000, 147_000, 150_000, 153_000]
+    for seed, at_150k in ((1, (1, 1)), (2, (1, 0))):
+        _write_run(tmp_path, "MT10", "tsac", seed, steps, [(0, 0)] * 4 + [at_150k, (0, 0)])
+    rows = results.table1_cells(results.load_curves(tmp_path), last=5)
+    # seed 1: 1.0 at 150k, seed 2: 0.5 -> 0.75 +- 0.25; the last five up to 150k: 0.2 and 0.1 -> 0.15 +- 0.05
+    assert rows[0]["at_150k_mean"] == pytest.approx(0.75) and rows[0]["at_150k_stderr"] == pytest.approx(0.25)
+    assert rows[0]["last_mean"] == pytest.approx(0.15) and rows[0]["last_stderr"] == pytest.approx(0.05)
+    assert rows[0]["step"] == 150_000 and rows[0]["reached"]

@@ -9,6 +9,7 @@ import base64
 import csv
 import hashlib
 import io
+import json
 import pickle
 import re
 import shutil
@@ -309,8 +310,13 @@ def test_a_study_exports_each_runs_policy_as_safetensors_and_json(tmp_path):
     untrained = study / "reach-v3" / "mtsac" / "seed1"
     untrained.mkdir(parents=True)
     shutil.copy2(FORMAT2_RUN / "config.json", untrained / "config.json")
+    training = study / "reach-v3" / "care" / "seed1"  # its last checkpoint (40) short of its steps (80)
+    shutil.copytree(FORMAT2_RUN, training)
+    config = json.loads((training / "config.json").read_text())
+    (training / "config.json").write_text(json.dumps({**config, "steps": 80}))
     (study / study_lib.STUDY_FILE).write_text("{}")
     dest = study_lib.export(study, tmp_path / "export", weights=True)
+    assert sorted(p.name for p in (dest / "reach-v3" / "care" / "seed1").iterdir()) == ["config.json", "metrics.csv"]
     exported = dest / "reach-v3" / "tsac" / "seed1"
     assert sorted(p.name for p in exported.iterdir()) == ["config.json", "metrics.csv", POLICY_CONFIG_FILE,
                                                          POLICY_WEIGHTS_FILE]

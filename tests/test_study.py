@@ -266,3 +266,19 @@ def test_published_studies_are_what_their_builtin_study_trains_today(name):
             assert resume_differences(cfg, spec.config) == [], spec.path
             checked += 1
     assert checked > 0
+
+
+def test_study_bar_counts_earlier_sessions_as_its_start_and_rates_this_one(tmp_path):
+    """The bar starts at the steps trained before (not counted in its rate) and follows the runs' metrics."""
+    from tsac_lite.run.checkpoint import MetricsLog
+
+    study = tiny_study(steps=40)
+    specs = study_lib.plan(study)
+    log = MetricsLog(tmp_path / specs[0].path / "metrics.csv")
+    log.path.parent.mkdir(parents=True)
+    log.append({"env_steps": 20, "eval_success": 0.0})
+    with study_lib._StudyBar(study, specs, tmp_path, enabled=True) as bar:
+        assert (bar.bar.n, bar.bar.format_dict["initial"]) == (20, 20)
+        log.append({"env_steps": 40, "eval_success": 0.0})
+        bar.refresh()
+        assert bar.bar.n == 40 and bar.bar.total == 80

@@ -74,8 +74,9 @@ class Study:
     export: Annotated[Path | None, _none_means("PATH")] = None
     """Copy the study's small files (study.json; each run's config, provenance, metrics) to this folder and exit."""
     weights: bool = False
-    """With --export: also each run's final policy weights, from its last checkpoint (policy.safetensors, and
-    policy.json with the config; no critics, no replay buffer)."""
+    """With --export: also the final policy weights of each finished run, from its last checkpoint
+    (policy.safetensors, and policy.json with the config; no critics, no replay buffer); runs still training get
+    none."""
     progress: bool = True
     """Show a progress bar."""
 

@@ -376,14 +376,16 @@ TABLE1_METHODS = ("TSAC", "CARE", "MT-SAC")
 """The paper methods of Table I that the CPU study trains, by their paper names."""
 
 
-def table1_cells(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10", window: int = 5, last: int = 5,
+def table1_cells(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10", last: int = 5,
                  path: str | Path = PAPER_RESULTS) -> list[dict]:
     """One row per group of runs on ``benchmark``: the paper's Table I cell (150k) beside ours.
 
-    Ours: the smoothed success at 150k (as :func:`table` reads it; nan until every seed is there) and the mean of the
-    unsmoothed success over the ``last`` evaluations up to 150k (or up to the last evaluation every seed has, while the
-    runs are short of it), each as mean and standard error over seeds; ``step`` is where the latter ends. Groups that
-    stand for no paper method (MT-SAC with the one-hot id, a variant) get no paper numbers.
+    Ours, each as mean and standard error over seeds: the success of the single evaluation at 150k (nan until every
+    seed is there), and the mean of the success over the ``last`` evaluations up to 150k (or up to the last evaluation
+    every seed has, while the runs are short of it); ``step`` is where the latter ends. The paper reads its cells off
+    smoothed curves without saying how; a trailing mean over ``last`` evaluations is such a reading, and the single
+    evaluation shows how much one evaluation moves it. Groups that stand for no paper method (MT-SAC with the one-hot
+    id, a variant) get no paper numbers.
     """
     horizon = CHECKPOINT_STEPS["150k"]
     published = {(r["method"], r["benchmark"]): r for r in paper_results(path)
@@ -394,7 +396,7 @@ def table1_cells(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10",
             continue
         paper = published.get((c.paper_method, benchmark))
         reached = int(c.steps[-1]) >= horizon and horizon in c.steps
-        at = at_step(c.steps, smooth(c.success, window), horizon) if reached else Summary(np.nan, np.nan, 0)
+        at = at_step(c.steps, c.success, horizon) if reached else Summary(np.nan, np.nan, 0)
         end = int(np.searchsorted(c.steps, horizon, side="right"))
         tail = c.success[:, max(0, end - last):end].mean(axis=1)
         tail_mean, tail_stderr = mean_and_stderr(tail[:, None])

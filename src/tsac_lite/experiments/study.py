@@ -374,16 +374,18 @@ class _StudyBar:
 
     def __init__(self, study: Study, specs: list[RunSpec], out: Path, enabled: bool):
         self.specs, self.out = specs, out
-        self.bar = tqdm(total=study.steps * len(specs), disable=not enabled, unit="step", dynamic_ncols=True,
-                        desc=f"study {study.name} ({len(specs)} runs)")
+        # Steps trained before this session are the bar's initial count, so its rate is this session's alone.
+        self.bar = tqdm(total=study.steps * len(specs), initial=self._trained(), disable=not enabled, unit="step",
+                        dynamic_ncols=True, desc=f"study {study.name} ({len(specs)} runs)")
 
     def __enter__(self) -> _StudyBar:
-        self.refresh()
         return self
 
+    def _trained(self) -> int:
+        return sum(min(trained_steps(self.out / s.path), s.config.steps) for s in self.specs)
+
     def refresh(self) -> None:
-        self.bar.n = sum(min(trained_steps(self.out / s.path), s.config.steps) for s in self.specs)
-        self.bar.refresh()
+        self.bar.update(self._trained() - self.bar.n)
 
     def __exit__(self, *exc) -> None:
         self.refresh()
@@ -458,9 +460,10 @@ def export(out: str | Path, dest: str | Path, *, weights: bool = False) -> Path:
     """Copy a study's small files (study.json, and each run's config, provenance and metrics) to ``dest``.
 
     Checkpoints stay behind. The copy is what data/results/ holds and what ``results.load_curves`` reads. With
-    ``weights=True`` each run that has a checkpoint also gets the policy of its last one, as ``policy.safetensors``
-    beside ``policy.json`` (``tsac_lite.run.policy``: the networks the policy acts with, no critic, no replay buffer),
-    which :func:`tsac_lite.run.policy.load_policy` rebuilds.
+    ``weights=True`` each finished run (its last checkpoint at its steps) also gets its final policy, as
+    ``policy.safetensors`` beside ``policy.json`` (``tsac_lite.run.policy``: the networks the policy acts with, no
+    critic, no replay buffer), which :func:`tsac_lite.run.policy.load_policy` rebuilds. A run still training gets
+    none, so a snapshot of a study that grows holds only final policies.
     """
     out, dest = Path(out), Path(dest)
     if not (out / STUDY_FILE).exists():
@@ -477,5 +480,5 @@ def export(out: str | Path, dest: str | Path, *, weights: bool = False) -> Path:
             if (run_dir / name).exists():
                 shutil.copy2(run_dir / name, target / name)
         if weights:
-            export_run_policy(run_dir, target)
+            export_run_policy(run_dir, target, finished_only=True)
     return dest

@@ -72,12 +72,13 @@ def save_policy(agent, cfg: TrainConfig, folder: str | Path, *, dims: dict[str, 
     return folder
 
 
-def export_run_policy(run_dir: str | Path, dest: str | Path) -> Path | None:
-    """Write the policy of a run's last checkpoint into ``dest`` (:func:`save_policy`); None if it has none yet."""
+def export_run_policy(run_dir: str | Path, dest: str | Path, *, finished_only: bool = False) -> Path | None:
+    """Write the policy of a run's last checkpoint into ``dest`` (:func:`save_policy`); None if it has none yet, or,
+    with ``finished_only``, if that checkpoint is short of the run's steps."""
     run_dir = RunDir(run_dir)
     cfg = run_dir.config()
     ckpt, _, _ = run_dir.last_checkpoint()
-    if ckpt is None:
+    if ckpt is None or (finished_only and ckpt["step"] < cfg.steps):
         return None
     with torch.random.fork_rng(devices=[]):  # building the networks draws numbers; the caller's stream stays as it was
         agent = make_agent(dataclasses.replace(cfg, device="cpu"), **ckpt["dims"])
