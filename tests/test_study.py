@@ -282,3 +282,24 @@ def test_study_bar_counts_earlier_sessions_as_its_start_and_rates_this_one(tmp_p
         log.append({"env_steps": 40, "eval_success": 0.0})
         bar.refresh()
         assert bar.bar.n == 40 and bar.bar.total == 80
+
+
+def test_provenance_reads_the_source_commit_once_per_process(monkeypatch):
+    """A study worker's runs name the commit it imported: git is asked once, whatever the tree does after."""
+    from tsac_lite.run import rundir
+
+    calls = []
+
+    def fake_git(args, **kwargs):
+        calls.append(args)
+        return rundir.subprocess.CompletedProcess(args, 0, stdout="abc123\n" if "rev-parse" in args else "")
+
+    monkeypatch.setattr(rundir.subprocess, "run", fake_git)
+    rundir.source_state.cache_clear()
+    try:
+        first = rundir.provenance()
+        monkeypatch.setattr(rundir.subprocess, "run", lambda *a, **k: pytest.fail("git asked again"))
+        assert (first["commit"], first["dirty"]) == ("abc123", False) and len(calls) == 2
+        assert rundir.provenance()["commit"] == "abc123"
+    finally:
+        rundir.source_state.cache_clear()

@@ -31,7 +31,7 @@ from tsac_lite.run import config as config_lib
 from tsac_lite.run.checkpoint import CONFIG_FILE, METRICS_FILE, load_json, run_path, save_json, study_runs
 from tsac_lite.run.config import ConfigError, TrainConfig
 from tsac_lite.run.faults import StopRequest, TrainingStopped, utc_now
-from tsac_lite.run.rundir import PROVENANCE_FILE, RunDir, provenance
+from tsac_lite.run.rundir import PROVENANCE_FILE, RunDir, provenance, source_state
 from tsac_lite.run.threads import sleeping_workers
 
 STUDY_FILE = "study.json"
@@ -318,7 +318,8 @@ def run_local(study: Study, out: str | Path, *, workers: int | None = None, prog
         threads = max(1, (os.cpu_count() or 1) // workers)
         os.environ.update(sleeping_workers())  # read when a worker's torch loads
         context = multiprocessing.get_context("spawn")  # a fresh interpreter per worker: no forked torch or MuJoCo
-        pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=context)
+        # Each worker reads the source's commit as it starts: its runs' provenance names the code it imported.
+        pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=context, initializer=source_state)
         try:
             futures = {pool.submit(_execute_logged, s, str(out), threads): s for s in todo}
             with _StudyBar(study, specs, out, progress) as bar:

@@ -13,6 +13,7 @@ A run directory holds
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import platform
 import subprocess
@@ -169,9 +170,25 @@ class RunDir:
 
 def provenance() -> dict[str, Any]:
     """Where a run is made: the commit of the source tree the package runs from (and whether it had changes), the
-    machine and the package versions. Without a git checkout the commit is None."""
+    machine and the package versions. Without a git checkout the commit is None.
+
+    The commit is read once per process (:func:`source_state`), so every run a long-lived study worker trains names
+    the code that worker imported, not a later state of the tree it runs from."""
     from importlib import metadata
 
+    packages = {}
+    for name in ("tsac_lite", "torch", "metaworld", "mujoco", "gymnasium", "numpy"):
+        with contextlib.suppress(metadata.PackageNotFoundError):
+            packages[name] = metadata.version(name)
+    return {**source_state(), "host": platform.node(),
+            "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {_cpu_model()}",
+            "python": platform.python_version(), "packages": packages}
+
+
+@functools.cache
+def source_state() -> dict[str, Any]:
+    """``commit`` (HEAD of the git checkout the package runs from, or None) and ``dirty`` (tracked files changed),
+    read at this process's first call; a study's workers call it as they start."""
     source = Path(__file__).resolve().parent
 
     def git(*args: str) -> str | None:
@@ -182,13 +199,7 @@ def provenance() -> dict[str, Any]:
         return result.stdout.strip() if result.returncode == 0 else None
 
     status = git("status", "--porcelain", "--untracked-files=no")
-    packages = {}
-    for name in ("tsac_lite", "torch", "metaworld", "mujoco", "gymnasium", "numpy"):
-        with contextlib.suppress(metadata.PackageNotFoundError):
-            packages[name] = metadata.version(name)
-    return {"commit": git("rev-parse", "HEAD"), "dirty": bool(status) if status is not None else None,
-            "host": platform.node(), "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {_cpu_model()}",
-            "python": platform.python_version(), "packages": packages}
+    return {"commit": git("rev-parse", "HEAD"), "dirty": bool(status) if status is not None else None}
 
 
 def _cpu_model() -> str:
