@@ -207,7 +207,8 @@ def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
                    for o in c.get("outputs", []))
     # 6.1, the Table I study: its settings, the cells beside the paper's, the outcome in one line, the video.
     assert "batch_size_per_task: 128 -> 64" in text and "sac.hidden_sizes: (400, 400, 400) -> (256, 256, 256)" in text
-    assert re.search(r"^TSAC +0\.390 ± 0\.115 +1\.000 ± 0\.000 +1\.000 ± 0\.000 +150,000 +3", text, re.M)
+    assert re.search(r"^TSAC +0\.390 ± 0\.115 +1\.000 ± 0\.000 +1\.000 ± 0\.000 +3 of 3", text, re.M)
+    assert re.search(r"^MT10/mtsac/seed3 +complete +150,000 +0\.000 +0\.000", text, re.M)  # where each run stands
     assert "MT-SAC, no task id, as in mtrl  0.198 ± 0.068" in text
     assert "outcome: confirms Table I at 150k steps per task (mean success TSAC 1.00, CARE 0.50, MT-SAC 0.00" in text
     assert "P(TSAC > CARE) at step 150,000" in text

@@ -132,3 +132,24 @@ def test_plot_curves_draws_reference_lines_on_every_panel():
     fig = plotting.plot_curves(curves, window=1, lines={"paper: 0.2": 0.2})
     for ax in fig.axes:
         assert "paper: 0.2" in [line.get_label() for line in ax.get_lines()]
+
+
+def test_plot_curves_draws_training_seeds_and_references_in_their_methods_colours():
+    def one(method, seeds, steps, algo):
+        n = len(steps)
+        return results.Curves(method, "MT10", seeds, np.array(steps), np.full((len(seeds), n), 0.5), ["x-v3"],
+                              np.zeros((len(seeds), n, 1)), algo, one_hot_input=False)
+
+    done = {("care", "MT10"): one("care", [1], [3_000, 6_000], "care")}
+    training = [one("care", [2], [3_000], "care"), one("mtsac", [1], [3_000], "mtsac")]
+    fig = plotting.plot_curves(done, window=1, partial=training,
+                               references={"CARE": 0.26, "MT-SAC": 0.198, "TSAC": 0.39})
+    lines = {line.get_label(): line for line in fig.axes[0].get_lines()}
+    assert "CARE (n=1)" in lines  # one seed: labelled as one, with no band
+    assert not fig.axes[0].collections
+    care, care_2 = lines["CARE (n=1)"], lines["CARE, seed 2 (training)"]
+    assert care_2.get_color() == care.get_color() and care_2.get_linestyle() == "--"
+    mtsac = lines["MT-SAC, no task id, as in mtrl, seed 1 (training)"]
+    dotted = {line.get_ydata()[0]: line.get_color() for line in fig.axes[0].get_lines() if line.get_linestyle() == ":"}
+    # The paper's cells in the colour of their methods' runs; TSAC, with no run drawn, gets none.
+    assert dotted == {0.26: care.get_color(), 0.198: mtsac.get_color()}

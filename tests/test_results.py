@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from tsac_lite.experiments import results
+from tsac_lite.experiments import study as study_lib
 from tsac_lite.experiments.results import at_step, best, mean_and_stderr, paper_results, smooth
 from tsac_lite.run.checkpoint import MetricsLog
 
@@ -25,7 +26,7 @@ def test_mean_and_stderr_by_hand():
     np.testing.assert_allclose(mean, [0.5, 1.0])
     # std(ddof=1) of 0.2, 0.4, 0.6, 0.8 = sqrt(0.2 / 3); / sqrt(4)
     np.testing.assert_allclose(se, [np.sqrt(0.2 / 3) / 2, 0.0])
-    np.testing.assert_allclose(mean_and_stderr(np.array([[0.3, 0.7]]))[1], [0.0, 0.0])
+    assert np.isnan(mean_and_stderr(np.array([[0.3, 0.7]]))[1]).all()  # one seed: no error to give
 
 
 def test_at_step_and_best_by_hand():
@@ -301,3 +302,47 @@ def test_table1_cells_at_150k_is_the_single_evaluation_there(tmp_path):
     assert rows[0]["at_150k_mean"] == pytest.approx(0.75) and rows[0]["at_150k_stderr"] == pytest.approx(0.25)
     assert rows[0]["last_mean"] == pytest.approx(0.15) and rows[0]["last_stderr"] == pytest.approx(0.05)
     assert rows[0]["step"] == 150_000 and rows[0]["reached"]
+
+
+def test_a_growing_study_is_read_from_its_seeds_at_150k_and_each_run_on_its_own(tmp_path):
+    """A seed just started does not cut back a finished one: ``reached`` reads the finished seeds, ``run_curves`` the
+    others, each as far as it has come; one seed at 150k per method states nothing, and prints no error or interval."""
+    study = study_lib.Study("t1", {"tsac": {"algo": "tsac-care"}, "care": {"algo": "care"}, "mtsac": {"algo": "mtsac"}},
+                            ["MT10"], [1, 2], 150_000)
+    (tmp_path / study_lib.STUDY_FILE).write_text(json.dumps(study.to_dict()))
+    done = [3_000 * k for k in range(1, 51)]  # 3k to 150k
+    for method, per_task in (("tsac", (1, 1)), ("care", (1, 0)), ("mtsac", (0, 0))):
+        _write_run(tmp_path, "MT10", method, 1, done, [per_task] * len(done))
+    _write_run(tmp_path, "MT10", "care", 2, [3_000, 6_000], [(0, 0), (0, 1)])
+    finished = results.load_curves(tmp_path, reached=150_000)
+    assert {k: c.seeds for k, c in finished.items()} == {("tsac", "MT10"): [1], ("care", "MT10"): [1],
+                                                        ("mtsac", "MT10"): [1]}
+    assert int(finished["care", "MT10"].steps[-1]) == 150_000  # not cut back to seed 2's 6,000
+    assert int(results.load_curves(tmp_path)["care", "MT10"].steps[-1]) == 6_000  # all seeds: their common steps
+    training = results.run_curves(tmp_path, short_of=150_000)
+    assert [(c.method, c.seeds, c.steps.tolist()) for c in training] == [("care", [2], [3_000, 6_000])]
+    assert len(results.run_curves(tmp_path)) == 4
+    rows = {r["paper_method"]: r for r in results.table1_cells(finished, planned=2)}
+    assert rows["CARE"]["at_150k_mean"] == 0.5 and np.isnan(rows["CARE"]["at_150k_stderr"])
+    assert rows["CARE"]["seeds_of"] == "1 of 2"
+    outcome = results.table1_outcome(finished, planned=2, reps=50)
+    assert outcome["outcome"] == "not yet"
+    assert "TSAC 1 of 2; CARE 1 of 2; MT-SAC 1 of 2" in outcome["text"]
+    # One run a side: P(X > Y) over tasks is still defined, its bootstrap interval is not.
+    p = results.probability_of_improvement(finished["tsac", "MT10"], finished["care", "MT10"], step=150_000, reps=50)
+    assert p["value"] == 0.75 and np.isnan(p["low"]) and np.isnan(p["high"])
+    aggregate = results.aggregate_metrics(finished, step=150_000, reps=50)
+    assert all(np.isnan(r["low"]) and np.isnan(r["high"]) for r in aggregate)
+    progress = {r["run"]: r for r in results.progress_table(tmp_path, last=2)}
+    assert list(progress) == ["MT10/tsac/seed1", "MT10/care/seed1", "MT10/mtsac/seed1", "MT10/tsac/seed2",
+                              "MT10/care/seed2", "MT10/mtsac/seed2"]
+    assert (progress["MT10/care/seed1"]["state"], progress["MT10/care/seed1"]["steps"]) == ("complete", 150_000)
+    assert (progress["MT10/care/seed2"]["state"], progress["MT10/care/seed2"]["steps"]) == ("partial", 6_000)
+    assert progress["MT10/care/seed2"]["last_eval"] == 0.5 and progress["MT10/care/seed2"]["last"] == 0.25
+    assert progress["MT10/tsac/seed2"]["state"] == "not started" and np.isnan(progress["MT10/tsac/seed2"]["last"])
+
+
+def test_table1_outcome_needs_two_seeds_at_150k_even_when_one_is_planned(tmp_path):
+    _table1_runs(tmp_path, [147_000, 150_000], (1, 1), (0, 0), (0, 0), seeds=(1,))
+    outcome = results.table1_outcome(results.load_curves(tmp_path), planned=1, reps=50)
+    assert outcome["outcome"] == "not yet" and "TSAC 1 of 2" in outcome["text"]

@@ -151,27 +151,46 @@ def plot_success(runs: Mapping[str, str | Path | list[str | Path]], ax: plt.Axes
     return ax
 
 
-def _mean_band(ax: plt.Axes, x: np.ndarray, y: np.ndarray, label: str, **kwargs) -> None:
-    """The mean over rows of ``y`` as a line, the standard error as a band (with more than one row)."""
+def _mean_band(ax: plt.Axes, x: np.ndarray, y: np.ndarray, label: str, **kwargs) -> str:
+    """The mean over rows of ``y`` as a line labelled with their number (one row: no band, so no error is drawn
+    that there is none of), the standard error as a band; returns the line's colour."""
     mean, stderr = results.mean_and_stderr(y)
     n = len(y)
-    (line,) = ax.plot(x, mean, marker="o", ms=3, label=f"{label} (n={n})" if n > 1 else label, **kwargs)
+    (line,) = ax.plot(x, mean, marker="o", ms=3, label=f"{label} (n={n})", **kwargs)
     if n > 1:
         ax.fill_between(x, mean - stderr, mean + stderr, color=line.get_color(), alpha=0.2)
+    return line.get_color()
 
 
 def plot_curves(curves: Mapping[tuple[str, str], results.Curves], window: int = 5,
-                title: str | None = None, lines: Mapping[str, Line] | None = None) -> plt.Figure:
+                title: str | None = None, lines: Mapping[str, Line] | None = None,
+                references: Mapping[str, float] | None = None,
+                partial: list[results.Curves] | None = None) -> plt.Figure:
     """Fig. 4 of the paper for a study: one panel per benchmark, success smoothed (trailing mean over ``window``
     evaluations) with the mean over seeds and its standard error, one line per method; ``lines`` ({label: value})
-    are drawn across every panel as reference values."""
-    benchmarks = list(dict.fromkeys(b for _, b in curves))
+    are drawn across every panel as reference values. ``partial`` (one-seed curves, :func:`results.run_curves`) are
+    runs still training, each drawn thin and dashed in its method's colour; ``references`` ({method: value}, a method
+    named by its label or its paper name, e.g. the paper's cells) are dotted lines across, each in the colour of the
+    method it belongs to."""
+    partial = list(partial or [])
+    benchmarks = list(dict.fromkeys([b for _, b in curves] + [c.benchmark for c in partial]))
     fig, axes = plt.subplots(1, len(benchmarks), figsize=(6 * len(benchmarks), 4), squeeze=False,
                              constrained_layout=True)
     for ax, benchmark in zip(axes[0], benchmarks):
+        colours: dict[str, str] = {}
         for (_, b), c in curves.items():
             if b == benchmark:
-                _mean_band(ax, c.steps, results.smooth(c.success, window), c.label)
+                colours[c.label] = _mean_band(ax, c.steps, results.smooth(c.success, window), c.label)
+                colours.setdefault(c.paper_method, colours[c.label])
+        for c in partial:
+            if c.benchmark == benchmark:
+                (line,) = ax.plot(c.steps, results.smooth(c.success, window)[0], ls="--", lw=1,
+                                  color=colours.get(c.label), label=f"{c.label}, seed {c.seeds[0]} (training)")
+                colours.setdefault(c.label, line.get_color())
+                colours.setdefault(c.paper_method, line.get_color())
+        for label, value in (references or {}).items():
+            if label in colours and np.isfinite(value):
+                ax.axhline(value, color=colours[label], ls=":", lw=1.2)
         _expected_lines(ax, lines or {})
         ax.set(title=benchmark, xlabel="steps per task", ylabel=f"success (smoothed over {window} evaluations)",
                ylim=(-0.03, 1.03))
@@ -278,8 +297,9 @@ def plot_aggregates(rows: list[dict], title: str = "") -> plt.Figure:
         for i, group in enumerate(groups):
             for r in rows:
                 if r["metric"] == metric and f"{r['method']} ({r['benchmark']})" == group:
-                    ax.errorbar(r["value"], i, xerr=[[r["value"] - r["low"]], [r["high"] - r["value"]]], fmt="o",
-                                capsize=4, color=f"C{i}")
+                    interval = np.isfinite(r["low"]) and np.isfinite(r["high"])  # none for one run
+                    ax.errorbar(r["value"], i, xerr=[[r["value"] - r["low"]], [r["high"] - r["value"]]]
+                                if interval else None, fmt="o", capsize=4, color=f"C{i}")
         ax.set(title=metric, xlabel="success rate", xlim=(-0.02, 1.02))
         ax.set_yticks(range(len(groups)), groups)
         ax.grid(axis="x", alpha=0.3)

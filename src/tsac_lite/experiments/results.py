@@ -43,11 +43,12 @@ def smooth(values: np.ndarray, window: int = 5) -> np.ndarray:
 
 
 def mean_and_stderr(curves: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Mean over seeds (axis 0) and its standard error std(ddof=1) / sqrt(n); the error is 0 for one seed."""
+    """Mean over seeds (axis 0) and its standard error std(ddof=1) / sqrt(n); the error is NaN for one seed, which
+    gives none (:func:`format_table` then prints the mean alone)."""
     curves = np.asarray(curves, dtype=float)
     n = curves.shape[0]
     mean = curves.mean(0)
-    stderr = curves.std(0, ddof=1) / np.sqrt(n) if n > 1 else np.zeros_like(mean)
+    stderr = curves.std(0, ddof=1) / np.sqrt(n) if n > 1 else np.full_like(mean, np.nan)
     return mean, stderr
 
 
@@ -144,35 +145,65 @@ class Curves:
         return label if label in PAPER_LABELS.values() else None
 
 
-def load_curves(folder: str | Path) -> dict[tuple[str, str], Curves]:
+def load_curves(folder: str | Path, reached: int | None = None) -> dict[tuple[str, str], Curves]:
     """The runs of a study folder (or its export in data/results/), keyed by (method, benchmark).
 
     Reads ``<benchmark>/<method>/seed<k>/metrics.csv``. Seeds are cut to the evaluations they all have, so a run
-    still training shortens its group's curve rather than averaging unequal horizons.
+    still training shortens its group's curve rather than averaging unequal horizons. With ``reached``, only the runs
+    evaluated at that step or later are read (a study still growing: its finished seeds, which a seed just started
+    would otherwise cut back); a group none of whose runs has got there is left out.
     """
     folder = Path(folder)
+    groups = _metrics_by_group(folder)
+    out = {}
+    for key, runs in groups.items():
+        if reached is not None:
+            runs = [(seed, m) for seed, m in runs if len(m["env_steps"]) and m["env_steps"][-1] >= reached]
+        if runs:
+            out[key] = _curves(folder, key, runs)
+    return out
+
+
+def run_curves(folder: str | Path, short_of: int | None = None) -> list[Curves]:
+    """Each run of a study folder on its own (a one-seed :class:`Curves`, as far as it has been evaluated), in the
+    order of :func:`load_curves`; with ``short_of``, only the runs whose last evaluation is before that step (the
+    ones still training toward it)."""
+    folder = Path(folder)
+    out = []
+    for key, runs in _metrics_by_group(folder).items():
+        for seed, m in runs:
+            if len(m["env_steps"]) and (short_of is None or m["env_steps"][-1] < short_of):
+                out.append(_curves(folder, key, [(seed, m)]))
+    return out
+
+
+def _metrics_by_group(folder: Path) -> dict[tuple[str, str], list[tuple[int, dict[str, np.ndarray]]]]:
+    """Every run's metrics, grouped by (method, benchmark), seeds in order; a FileNotFoundError if there are none."""
     groups: dict[tuple[str, str], list[tuple[int, dict[str, np.ndarray]]]] = {}
     for run in study_runs(folder, METRICS_FILE):
         groups.setdefault((run.method, run.benchmark), []).append((run.seed, load_metrics(run.path)))
     if not groups:
         raise FileNotFoundError(f"no <benchmark>/<method>/seed<k>/metrics.csv under {folder}")
-    out = {}
-    for key, runs in groups.items():
+    for runs in groups.values():
         runs.sort(key=lambda r: r[0])
-        length = min(len(m["env_steps"]) for _, m in runs)
-        steps = runs[0][1]["env_steps"][:length].astype(int)
-        for seed, m in runs:
-            if not np.array_equal(m["env_steps"][:length].astype(int), steps):
-                raise ValueError(f"{key[0]} on {key[1]}: seed {seed} was evaluated at other steps than seed "
-                                 f"{runs[0][0]}; runs of one group must share eval_every")
-        tasks = [k.removeprefix("eval_success/") for k in runs[0][1] if k.startswith("eval_success/")]
-        per_task = np.array([[m[f"eval_success/{t}"][:length] for t in tasks] for _, m in runs]).transpose(0, 2, 1)
-        success = np.array([m["eval_success"][:length] for _, m in runs])
-        config_path = folder / run_path(key[1], key[0], runs[0][0]) / CONFIG_FILE
-        saved = json.loads(config_path.read_text()) if config_path.exists() else {}
-        out[key] = Curves(key[0], key[1], [s for s, _ in runs], steps, success, tasks, per_task, saved.get("algo"),
-                          saved.get("one_hot_input", True))
-    return out
+    return groups
+
+
+def _curves(folder: Path, key: tuple[str, str], runs: list[tuple[int, dict[str, np.ndarray]]]) -> Curves:
+    """One group's :class:`Curves`, its seeds cut to the evaluations they all have."""
+    length = min(len(m["env_steps"]) for _, m in runs)
+    steps = runs[0][1]["env_steps"][:length].astype(int)
+    for seed, m in runs:
+        if not np.array_equal(m["env_steps"][:length].astype(int), steps):
+            raise ValueError(f"{key[0]} on {key[1]}: seed {seed} was evaluated at other steps than seed "
+                             f"{runs[0][0]}; runs of one group must share eval_every")
+    tasks = [k.removeprefix("eval_success/") for k in runs[0][1] if k.startswith("eval_success/")]
+    per_task = np.array([[m[f"eval_success/{t}"][:length] for t in tasks] for _, m in runs]).transpose(0, 2, 1)
+    success = np.array([m["eval_success"][:length] for _, m in runs])
+    config_path = folder / run_path(key[1], key[0], runs[0][0]) / CONFIG_FILE
+    saved = json.loads(config_path.read_text()) if config_path.exists() else {}
+    return Curves(key[0], key[1], [s for s, _ in runs], steps, success, tasks, per_task, saved.get("algo"),
+                  saved.get("one_hot_input", True))
 
 
 def table(curves: dict[tuple[str, str], Curves], checkpoints=("150k", "0.8M", "1M", "best"),
@@ -322,7 +353,8 @@ def aggregate_metrics(curves: dict[tuple[str, str], Curves], step: int | None = 
     """IQM, mean and median success over runs x tasks, with 95% stratified-bootstrap confidence intervals (rliable).
 
     Scores are each seed's per-task success (unsmoothed) at the last evaluation at or before ``step``; the default
-    is the last evaluation that every group has reached, so groups are compared at one horizon.
+    is the last evaluation that every group has reached, so groups are compared at one horizon. A group of one run
+    gets no interval (``low = high = nan``): resampling runs within a task has nothing to draw from.
     """
     from rliable import library as rly
     from rliable import metrics as rly_metrics
@@ -340,9 +372,11 @@ def aggregate_metrics(curves: dict[tuple[str, str], Curves], step: int | None = 
     rows = []
     for key in scores:
         method, benchmark = key.split("|")
+        one_run = scores[key].shape[0] < 2
         for i, name in enumerate(names):
             rows.append({"method": method, "benchmark": benchmark, "metric": name, "value": float(point[key][i]),
-                         "low": float(interval[key][0, i]), "high": float(interval[key][1, i]),
+                         "low": np.nan if one_run else float(interval[key][0, i]),
+                         "high": np.nan if one_run else float(interval[key][1, i]),
                          "runs": scores[key].shape[0], "tasks": scores[key].shape[1], "step": step})
     return rows
 
@@ -355,7 +389,7 @@ def common_step(curves) -> int:
 def probability_of_improvement(x: Curves, y: Curves, step: int | None = None, reps: int = 2000,
                                seed: int = 0) -> dict:
     """P(X > Y) over tasks (rliable's probability of improvement) with its 95% bootstrap interval, both read at
-    ``step`` (default: the last evaluation both have reached)."""
+    ``step`` (default: the last evaluation both have reached); no interval (nan) where either side has one run."""
     from rliable import library as rly
     from rliable import metrics as rly_metrics
 
@@ -365,8 +399,10 @@ def probability_of_improvement(x: Curves, y: Curves, step: int | None = None, re
     pair = {"x,y": (task_success(x, step), task_success(y, step))}
     np.random.seed(seed)
     point, interval = rly.get_interval_estimates(pair, rly_metrics.probability_of_improvement, reps=reps)
-    return {"x": x.label, "y": y.label, "step": step, "value": float(np.ravel(point["x,y"])[0]),
-            "low": float(np.ravel(interval["x,y"])[0]), "high": float(np.ravel(interval["x,y"])[1])}
+    one_run = min(len(x.seeds), len(y.seeds)) < 2
+    low, high = (np.nan, np.nan) if one_run else (float(np.ravel(interval["x,y"])[i]) for i in (0, 1))
+    return {"x": x.label, "y": y.label, "step": step, "value": float(np.ravel(point["x,y"])[0]), "low": low,
+            "high": high}
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -377,57 +413,70 @@ TABLE1_METHODS = ("TSAC", "CARE", "MT-SAC")
 
 
 def table1_cells(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10", last: int = 5,
-                 path: str | Path = PAPER_RESULTS) -> list[dict]:
-    """One row per group of runs on ``benchmark``: the paper's Table I cell (150k) beside ours.
+                 planned: int | None = None, path: str | Path = PAPER_RESULTS) -> list[dict]:
+    """One row per Table I method and per other group of runs on ``benchmark``: the paper's cell (150k) beside ours.
 
-    Ours, each as mean and standard error over seeds: the success of the single evaluation at 150k (nan until every
-    seed is there), and the mean of the success over the ``last`` evaluations up to 150k (or up to the last evaluation
-    every seed has, while the runs are short of it); ``step`` is where the latter ends. The paper reads its cells off
-    smoothed curves without saying how; a trailing mean over ``last`` evaluations is such a reading, and the single
-    evaluation shows how much one evaluation moves it. Groups that stand for no paper method (MT-SAC with the one-hot
-    id, a variant) get no paper numbers.
+    Ours, each as mean and standard error over seeds (no error for one seed): the success of the single evaluation at
+    150k (nan until the group is there), and the mean of the success over the ``last`` evaluations up to 150k (or up
+    to the last evaluation every seed has, while the runs are short of it); ``step`` is where the latter ends. The
+    paper reads its cells off smoothed curves without saying how; a trailing mean over ``last`` evaluations is such a
+    reading, and the single evaluation shows how much one evaluation moves it. ``seeds_of`` says how many seeds the
+    row holds of the ``planned`` ones. Read a study still growing with ``load_curves(folder, reached=150_000)``, so
+    the rows hold the seeds at 150k. A Table I method without runs gets a row with the paper's numbers alone; groups
+    that stand for no paper method (MT-SAC with the one-hot id, a variant) get no paper numbers.
     """
     horizon = CHECKPOINT_STEPS["150k"]
-    published = {(r["method"], r["benchmark"]): r for r in paper_results(path)
-                 if r["table"] == "I" and r["checkpoint"] == "150k"}
+    published = {(r["method"], benchmark): r for r in paper_results(path)
+                 if r["table"] == "I" and r["checkpoint"] == "150k" and r["benchmark"] == benchmark}
+    of = f" of {planned}" if planned is not None else ""
     rows = []
     for c in curves.values():
         if c.benchmark != benchmark:
             continue
         paper = published.get((c.paper_method, benchmark))
-        reached = int(c.steps[-1]) >= horizon and horizon in c.steps
+        reached = horizon in c.steps
         at = at_step(c.steps, c.success, horizon) if reached else Summary(np.nan, np.nan, 0)
         end = int(np.searchsorted(c.steps, horizon, side="right"))
         tail = c.success[:, max(0, end - last):end].mean(axis=1)
         tail_mean, tail_stderr = mean_and_stderr(tail[:, None])
         rows.append({"method": c.label, "paper_method": c.paper_method, "seeds": len(c.seeds),
-                     "step": int(c.steps[end - 1]), "reached": reached,
+                     "seeds_of": f"{len(c.seeds)}{of}", "step": int(c.steps[end - 1]), "reached": reached,
                      "paper_mean": float(paper["mean"]) if paper else np.nan,
                      "paper_stderr": float(paper["stderr"]) if paper else np.nan,
                      "at_150k_mean": at.mean, "at_150k_stderr": at.stderr,
                      "last_mean": float(tail_mean[0]), "last_stderr": float(tail_stderr[0])})
+    present = {r["paper_method"] for r in rows}
+    for method in TABLE1_METHODS:
+        if method not in present and (method, benchmark) in published:
+            paper = published[method, benchmark]
+            rows.append({"method": method, "paper_method": method, "seeds": 0, "seeds_of": f"0{of}", "step": 0,
+                         "reached": False, "paper_mean": float(paper["mean"]), "paper_stderr": float(paper["stderr"]),
+                         "at_150k_mean": np.nan, "at_150k_stderr": np.nan, "last_mean": np.nan,
+                         "last_stderr": np.nan})
     order = {m: i for i, m in enumerate(TABLE1_METHODS)}
     return sorted(rows, key=lambda r: (order.get(r["paper_method"], len(order)), r["method"]))
 
 
-def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10", reps: int = 2000) -> dict:
+def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10", reps: int = 2000,
+                   planned: int | None = None) -> dict:
     """Whether our runs confirm Table I's claim that TSAC beats CARE and MT-SAC at 150k steps per task, in one line.
 
     The test is rliable's probability of improvement P(TSAC > baseline) over tasks at 150k, with its 95% bootstrap
     interval: a baseline is beaten where the interval lies above 0.5 and beats TSAC where it lies below. "confirms":
     both baselines beaten; "contradicts": a baseline beats TSAC; "partly confirms": one beaten, the other not;
     otherwise the intervals span 0.5 and the runs "neither confirm nor contradict" it (the text then says which
-    method ranks first on the mean). Until every run has reached 150k the outcome is "not yet".
+    method ranks first on the mean). The outcome is "not yet" until every method has its ``planned`` seeds (and at
+    least two, for an interval) evaluated at 150k; pass curves read with ``load_curves(folder, reached=150_000)``.
     """
     horizon = CHECKPOINT_STEPS["150k"]
+    needed = max(2, planned or 0)
     groups = {c.paper_method: c for c in curves.values() if c.benchmark == benchmark and c.paper_method}
-    missing = [m for m in TABLE1_METHODS if m not in groups]
-    if missing:
-        return {"outcome": "not yet", "text": f"no runs of {', '.join(missing)} on {benchmark}", "comparisons": []}
-    short = [f"{m} at {int(groups[m].steps[-1]):,}" for m in TABLE1_METHODS if int(groups[m].steps[-1]) < horizon]
-    if short:
+    at_horizon = {m: len(groups[m].seeds) if m in groups and horizon in groups[m].steps else 0
+                  for m in TABLE1_METHODS}
+    if any(n < needed for n in at_horizon.values()):
+        counts = "; ".join(f"{m} {n} of {needed}" for m, n in at_horizon.items())
         return {"outcome": "not yet", "comparisons": [],
-                "text": f"not yet at 150k steps per task ({'; '.join(short)}): nothing to state about Table I"}
+                "text": f"not yet: seeds at 150k steps per task: {counts}; nothing to state about Table I"}
     tsac = groups["TSAC"]
     comparisons = [probability_of_improvement(tsac, groups[m], step=horizon, reps=reps) for m in TABLE1_METHODS[1:]]
     beaten = [p["low"] > 0.5 for p in comparisons]
@@ -446,6 +495,30 @@ def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10
     return {"outcome": outcome, "comparisons": comparisons,
             "text": f"{outcome} Table I at 150k steps per task (mean success {means}; {detail}; 95% bootstrap "
                     "intervals)"}
+
+
+def progress_table(folder: str | Path, last: int = 5) -> list[dict]:
+    """Where each planned run of a study folder (or its export) stands: every run of its study.json, in plan order,
+    with its state (not started, partial, complete), the steps evaluated so far, the success of its last evaluation
+    and the mean over its ``last`` evaluations so far (each run on its own: no seed waits for another), the sessions
+    that trained it and the commit of the last (:func:`provenance_table` lists them all)."""
+    folder = Path(folder)
+    study = read_study(folder)
+    rows = []
+    for spec in plan(study):
+        run_dir = folder / spec.path
+        sessions = RunDir(run_dir).sessions()
+        last_session = sessions[-1] if sessions else {}
+        metrics = load_metrics(run_dir) if (run_dir / METRICS_FILE).exists() else {"env_steps": np.array([])}
+        steps = int(metrics["env_steps"][-1]) if len(metrics["env_steps"]) else 0
+        success = metrics.get("eval_success", np.array([]))
+        state = "complete" if steps >= spec.config.steps else "partial" if steps else "not started"
+        commit = (last_session.get("commit") or "unknown")[:10] + ("+changes" if last_session.get("dirty") else "")
+        rows.append({"run": str(spec.path), "state": state, "steps": steps,
+                     "last_eval": float(success[-1]) if len(success) else np.nan,
+                     "last": float(success[-last:].mean()) if len(success) else np.nan,
+                     "sessions": len(sessions), "commit": commit if sessions else ""})
+    return rows
 
 
 # ----------------------------------------------------------------------------------------------------------------
