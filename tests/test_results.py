@@ -319,6 +319,11 @@ def test_a_growing_study_is_read_from_its_seeds_at_150k_and_each_run_on_its_own(
                                                         ("mtsac", "MT10"): [1]}
     assert int(finished["care", "MT10"].steps[-1]) == 150_000  # not cut back to seed 2's 6,000
     assert int(results.load_curves(tmp_path)["care", "MT10"].steps[-1]) == 6_000  # all seeds: their common steps
+    furthest = results.load_curves(tmp_path, furthest=True)["care", "MT10"]
+    assert furthest.seeds == [1] and int(furthest.steps[-1]) == 150_000
+    # A short run is drawn over the longest curve a growing study has.
+    (ref,) = results.committed_references("MT10", {tmp_path.name: ["care"]}, root=tmp_path.parent)
+    assert ref.curves.seeds == [1] and int(ref.curves.steps[-1]) == 150_000
     training = results.run_curves(tmp_path, short_of=150_000)
     assert [(c.method, c.seeds, c.steps.tolist()) for c in training] == [("care", [2], [3_000, 6_000])]
     assert len(results.run_curves(tmp_path)) == 4

@@ -145,20 +145,26 @@ class Curves:
         return label if label in PAPER_LABELS.values() else None
 
 
-def load_curves(folder: str | Path, reached: int | None = None) -> dict[tuple[str, str], Curves]:
+def load_curves(folder: str | Path, reached: int | None = None, furthest: bool = False
+                ) -> dict[tuple[str, str], Curves]:
     """The runs of a study folder (or its export in data/results/), keyed by (method, benchmark).
 
     Reads ``<benchmark>/<method>/seed<k>/metrics.csv``. Seeds are cut to the evaluations they all have, so a run
     still training shortens its group's curve rather than averaging unequal horizons. With ``reached``, only the runs
     evaluated at that step or later are read (a study still growing: its finished seeds, which a seed just started
-    would otherwise cut back); a group none of whose runs has got there is left out.
+    would otherwise cut back); a group none of whose runs has got there is left out. With ``furthest``, each group
+    keeps the seeds evaluated as far as its furthest one (the longest curve a growing study has, on fewer seeds).
     """
     folder = Path(folder)
     groups = _metrics_by_group(folder)
     out = {}
     for key, runs in groups.items():
+        runs = [(seed, m) for seed, m in runs if len(m["env_steps"])]
+        last = {seed: m["env_steps"][-1] for seed, m in runs}
         if reached is not None:
-            runs = [(seed, m) for seed, m in runs if len(m["env_steps"]) and m["env_steps"][-1] >= reached]
+            runs = [(seed, m) for seed, m in runs if last[seed] >= reached]
+        if furthest and runs:
+            runs = [(seed, m) for seed, m in runs if last[seed] == max(last[s] for s, _ in runs)]
         if runs:
             out[key] = _curves(folder, key, runs)
     return out
@@ -586,7 +592,8 @@ class Reference:
     def label(self) -> str:
         """'<study>: <method label>, <n> seeds, <steps> steps'."""
         c = self.curves
-        return f"{self.study}: {c.label}, {len(c.seeds)} seeds, {int(c.steps[-1]):,} steps"
+        seeds = f"{len(c.seeds)} seed{'s' if len(c.seeds) > 1 else ''}"
+        return f"{self.study}: {c.label}, {seeds}, {int(c.steps[-1]):,} steps"
 
     def run_dirs(self) -> list[Path]:
         return [self.folder / run_path(self.curves.benchmark, self.curves.method, s) for s in self.curves.seeds]
@@ -631,7 +638,8 @@ def committed_references(benchmark: str, methods: dict[str, list[str]] | None = 
     """The committed runs on ``benchmark`` to draw a short run over: for each study of ``methods`` ({study folder
     name: [method, ...]}; default every method of every :data:`COMMITTED_STUDIES` folder), the methods it holds, in
     the order asked. ``root`` is the folder that holds the study exports (the repository's ``data/results``); studies
-    or methods not (yet) in it are skipped."""
+    or methods not (yet) in it are skipped. A study still growing gives each method's furthest seeds, so a seed just
+    started does not cut a longer reference back to its first evaluations."""
     root = Path(root)
     wanted = methods if methods is not None else {s: None for s in COMMITTED_STUDIES}
     found = []
@@ -639,7 +647,7 @@ def committed_references(benchmark: str, methods: dict[str, list[str]] | None = 
         folder = root / study
         if not any(folder.glob(f"{benchmark}/*/seed*/{METRICS_FILE}")):
             continue
-        curves = {m: c for (m, b), c in load_curves(folder).items() if b == benchmark}
+        curves = {m: c for (m, b), c in load_curves(folder, furthest=True).items() if b == benchmark}
         for name in (names if names is not None else sorted(curves)):
             if name in curves:
                 found.append(Reference(study, folder, curves[name]))
