@@ -3,6 +3,7 @@
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tsac_lite import cli
@@ -303,3 +304,27 @@ def test_provenance_reads_the_source_commit_once_per_process(monkeypatch):
         assert rundir.provenance()["commit"] == "abc123"
     finally:
         rundir.source_state.cache_clear()
+
+
+def test_committed_final_policies_give_their_runs_last_evaluation_again():
+    """The first seed's final policy of each method a committed study exported, evaluated as its run evaluates it
+    (fixed goals, deterministic policy: the same episodes), solves the tasks and earns the return that the run's last
+    evaluation records: the committed weights are the ones that made the committed numbers."""
+    from tsac_lite.run.checkpoint import load_metrics
+    from tsac_lite.run.policy import POLICY_WEIGHTS_FILE, load_policy
+    from tsac_lite.run.training import evaluate_policy
+
+    exported = sorted((Path(__file__).parents[1] / "data/results").glob(f"*/*/*/seed*/{POLICY_WEIGHTS_FILE}"))
+    assert any("table1-mt10-cpu" in str(p) for p in exported)  # the Table I study's finished runs
+    first = {}
+    for path in exported:
+        first.setdefault(path.parents[1], path.parent)  # one seed per method: the lowest, in path order
+    for folder in first.values():
+        policy = load_policy(folder)
+        metrics = load_metrics(folder)
+        assert policy.step == policy.config.steps == int(metrics["env_steps"][-1]), folder
+        assert policy.config.goals == "fixed" and policy.config.eval_episodes == 1, folder
+        evaluation = evaluate_policy(policy.config, policy.agent)
+        recorded = [metrics[f"eval_success/{t}"][-1] for t in policy.task_names]
+        np.testing.assert_array_equal(evaluation["success"], recorded, err_msg=str(folder))
+        assert evaluation["return"].mean() == pytest.approx(metrics["eval_return"][-1], rel=1e-9), folder

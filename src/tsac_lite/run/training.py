@@ -117,6 +117,32 @@ def evaluate_run(cfg: TrainConfig, agent, env: MultiTaskEnv) -> dict[str, np.nda
     return evaluation
 
 
+def training_env(cfg: TrainConfig) -> MultiTaskEnv:
+    """The env a run of ``cfg`` trains in (seeded with its seed: under fixed goals, its goals)."""
+    return MultiTaskEnv(cfg.benchmark, cfg.seed, max_episode_steps=cfg.max_episode_steps,
+                        reward_version=cfg.reward_version, vector_strategy=cfg.vector_strategy, goals=cfg.goals,
+                        success=cfg.success)
+
+
+def evaluation_env(cfg: TrainConfig, train_env: MultiTaskEnv) -> MultiTaskEnv:
+    """The env a run of ``cfg`` is evaluated in: its own seed, ending episodes on success, and under fixed goals the
+    goals of ``train_env``, the ones it trains on."""
+    env = MultiTaskEnv(cfg.benchmark, cfg.seed + EVAL_SEED_OFFSET, terminate_on_success=True,
+                       max_episode_steps=cfg.max_episode_steps, reward_version=cfg.reward_version,
+                       vector_strategy=cfg.vector_strategy, goals=cfg.goals, success=cfg.success)
+    if cfg.goals == "fixed":
+        env.set_goals(train_env.fixed_goals())
+    return env
+
+
+def evaluate_policy(cfg: TrainConfig, agent) -> dict[str, np.ndarray]:
+    """:func:`evaluate` ``agent`` (e.g. a published policy, :func:`tsac_lite.run.policy.load_policy`) as a run of
+    ``cfg`` evaluates it, in fresh envs: under fixed goals an evaluation is deterministic, so a run's final policy
+    gives the per-task success and return of its last evaluation again."""
+    with training_env(cfg) as train_env, evaluation_env(cfg, train_env) as env:
+        return evaluate(agent, env, cfg.eval_episodes)
+
+
 def seed_everything(seed: int) -> np.random.Generator:
     """Seed torch and Python; return the numpy Generator the loop uses (warm-up actions, mini-batch draws)."""
     random.seed(seed)
@@ -242,14 +268,9 @@ class Run:
         self.cfg, self.out = cfg, Path(out)
         self.rng = seed_everything(cfg.seed)
         """Warm-up actions and mini-batch draws."""
-        env_kwargs = dict(max_episode_steps=cfg.max_episode_steps, reward_version=cfg.reward_version,
-                          vector_strategy=cfg.vector_strategy, goals=cfg.goals, success=cfg.success)
-        self.env = MultiTaskEnv(cfg.benchmark, cfg.seed, **env_kwargs)
+        self.env = training_env(cfg)
         try:
-            self.eval_env = MultiTaskEnv(cfg.benchmark, cfg.seed + EVAL_SEED_OFFSET, terminate_on_success=True,
-                                         **env_kwargs)
-            if cfg.goals == "fixed":
-                self.eval_env.set_goals(self.env.fixed_goals())  # evaluated on the goals it trains on
+            self.eval_env = evaluation_env(cfg, self.env)
             self.agent = make_agent(cfg, self.env.obs_dim, self.env.act_dim, self.env.num_tasks)
             self.buffer = ReplayBuffer(self.env.num_tasks, self.env.obs_dim, self.env.act_dim, cfg.buffer_capacity)
         except BaseException:
