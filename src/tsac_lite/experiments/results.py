@@ -590,7 +590,7 @@ class Reference:
 
     @property
     def label(self) -> str:
-        """'<study>: <method label>, <n> seeds, <steps> steps'."""
+        """'<study>: <method label>, <n> seed(s), <steps> steps'."""
         c = self.curves
         seeds = f"{len(c.seeds)} seed{'s' if len(c.seeds) > 1 else ''}"
         return f"{self.study}: {c.label}, {seeds}, {int(c.steps[-1]):,} steps"

@@ -120,9 +120,10 @@ def film_run(run_dir: str | Path, out: str | Path | None = None, *, camera: str 
 def film_exported_policy(study_dir: str | Path, benchmark: str, method: str, out: str | Path, *,
                          camera: str = "corner", size: int = 240, steps: int | None = None,
                          fps: int = 30) -> tuple[Path, np.ndarray, object] | None:
-    """Film the final policy a study exported for ``method`` on ``benchmark`` (its first seed's ``policy.safetensors``,
-    written by ``study --export DEST --weights``), as :func:`film_policy` does; return the mp4's path, the per-task
-    success and the loaded policy (:class:`~tsac_lite.run.policy.LoadedPolicy`), or None if the study exported none."""
+    """Film the final policy a study exported for ``method`` on ``benchmark`` (the ``policy.safetensors`` of its
+    first seed that has one, a finished run's, written by ``study --export DEST --weights``), as :func:`film_policy`
+    does; return the mp4's path, the per-task success and the loaded policy
+    (:class:`~tsac_lite.run.policy.LoadedPolicy`), or None if the study exported none."""
     from tsac_lite.run import policy
 
     exported = sorted((Path(study_dir) / benchmark / method).glob(f"seed*/{policy.POLICY_WEIGHTS_FILE}"))
