@@ -1,6 +1,7 @@
 """Studies: planning, a two-run study on this machine and its resume, export, provenance, the CLI and Ray."""
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -158,7 +159,8 @@ def test_cli_study_lists_runs_and_runs_a_json_study(tmp_path, capsys):
     assert cli.main(["study", str(spec), "--out", str(out), "--workers", "1", "--no-progress"]) == 0
     assert "trained" in capsys.readouterr().out
     assert cli.main(["study", str(spec), "--out", str(out), "--list"]) == 0
-    assert "complete" in capsys.readouterr().out
+    listed = capsys.readouterr().out
+    assert re.search(r"reach-v3/mtsac/seed1 +complete +40 +\d\.\d{3} +\d\.\d{3} +1 ", listed), listed
     assert cli.main(["study", "--list"]) == 0
     assert "paper-long" in capsys.readouterr().out
     assert cli.main(["study", "nope"]) == 2

@@ -226,9 +226,12 @@ def _study(args: Study) -> int:
         print(f"exported {out} to {study_lib.export(out, args.export, weights=args.weights)}")
         return 0
     if args.list:
-        print(f"{study.name}: {study.description}\nfolder: {out}")
-        for spec, state, steps in study_lib.status(study, out):
-            print(f"  {str(spec.path):40s} {state:9s} {steps:>9,d} / {study.steps:,d} steps")
+        from tsac_lite.experiments import results
+
+        print(f"{study.name}: {study.description}\nfolder: {out}\n")
+        print(results.format_table(results.progress_table(out, study=study), {
+            "run": "run", "state": "state", "steps": f"steps of {study.steps:,}", "last_eval": "last evaluation",
+            "last": "last 5", "sessions": "sessions", "commit": "last commit"}))
         return 0
     if args.ray:
         results = study_lib.run_ray(study, out, address=args.ray_address, cpus_per_run=args.cpus_per_run,

@@ -503,13 +503,14 @@ def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10
                     "intervals)"}
 
 
-def progress_table(folder: str | Path, last: int = 5) -> list[dict]:
-    """Where each planned run of a study folder (or its export) stands: every run of its study.json, in plan order,
+def progress_table(folder: str | Path, last: int = 5, study: Study | None = None) -> list[dict]:
+    """Where each planned run of a study folder (or its export) stands: every run of ``study`` (default: the one its
+    study.json records), in plan order,
     with its state (not started, partial, complete), the steps evaluated so far, the success of its last evaluation
     and the mean over its ``last`` evaluations so far (each run on its own: no seed waits for another), the sessions
     that trained it and the commit of the last (:func:`provenance_table` lists them all)."""
     folder = Path(folder)
-    study = read_study(folder)
+    study = study or read_study(folder)
     rows = []
     for spec in plan(study):
         run_dir = folder / spec.path
