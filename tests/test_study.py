@@ -311,10 +311,15 @@ def test_provenance_reads_the_source_commit_once_per_process(monkeypatch):
 def test_committed_final_policies_give_their_runs_last_evaluation_again():
     """The first seed's final policy of each method a committed study exported, evaluated as its run evaluates it
     (fixed goals, deterministic policy: the same episodes), solves the tasks and earns the return that the run's last
-    evaluation records: the committed weights are the ones that made the committed numbers."""
+    evaluation records: the committed weights are the ones that made the committed numbers. Exactly so on the kind of
+    machine that trained the run; on another CPU, floating-point differences may tip one borderline task and move the
+    return a little, and no more."""
     from tsac_lite.run.checkpoint import load_metrics
     from tsac_lite.run.policy import POLICY_WEIGHTS_FILE, load_policy
+    from tsac_lite.run.rundir import RunDir, provenance
     from tsac_lite.run.training import evaluate_policy
+
+    here = provenance()["machine"]
 
     exported = sorted((Path(__file__).parents[1] / "data/results").glob(f"*/*/*/seed*/{POLICY_WEIGHTS_FILE}"))
     assert any("table1-mt10-cpu" in str(p) for p in exported)  # the Table I study's finished runs
@@ -327,6 +332,10 @@ def test_committed_final_policies_give_their_runs_last_evaluation_again():
         assert policy.step == policy.config.steps == int(metrics["env_steps"][-1]), folder
         assert policy.config.goals == "fixed" and policy.config.eval_episodes == 1, folder
         evaluation = evaluate_policy(policy.config, policy.agent)
-        recorded = [metrics[f"eval_success/{t}"][-1] for t in policy.task_names]
-        np.testing.assert_array_equal(evaluation["success"], recorded, err_msg=str(folder))
-        assert evaluation["return"].mean() == pytest.approx(metrics["eval_return"][-1], rel=1e-9), folder
+        recorded = np.array([metrics[f"eval_success/{t}"][-1] for t in policy.task_names])
+        if RunDir(folder).sessions()[-1]["machine"] == here:
+            np.testing.assert_array_equal(evaluation["success"], recorded, err_msg=str(folder))
+            assert evaluation["return"].mean() == pytest.approx(metrics["eval_return"][-1], rel=1e-9), folder
+        else:
+            assert (evaluation["success"] != recorded).sum() <= 1, (folder, evaluation["success"], recorded)
+            assert evaluation["return"].mean() == pytest.approx(metrics["eval_return"][-1], rel=0.1), folder
