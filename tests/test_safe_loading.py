@@ -330,3 +330,34 @@ def test_a_study_exports_each_runs_policy_as_safetensors_and_json(tmp_path):
     np.testing.assert_array_equal(policy.agent.act_sp_alone(obs), trained.agent.act_sp_alone(obs))
     assert not (tmp_path / "export" / "reach-v3" / "tsac" / "seed1" / "checkpoint.pt").exists()
     assert export_run_policy(untrained, tmp_path / "none") is None
+
+
+def test_a_policy_saved_again_unchanged_keeps_its_file_and_a_changed_one_is_rewritten(tmp_path):
+    """safetensors orders the header's metadata as it likes: the same policy written again keeps its bytes (an export
+    of a finished run changes nothing in git), while other weights, or a damaged file, are written anew."""
+    cfg = tiny_config(algo="tsac")
+    dims = {"obs_dim": 40, "act_dim": 4, "num_tasks": 1}
+    agent = make_agent(cfg, **dims)
+    folder = save_policy(agent, cfg, tmp_path / "policy", dims=dims, task_names=["reach-v3"], step=1)
+    weights = folder / POLICY_WEIGHTS_FILE
+    # The same file with the metadata in the other order, as another write may lay it out.
+    data = weights.read_bytes()
+    n = int.from_bytes(data[:8], "little")
+    header = json.loads(data[8:8 + n])
+    header["__metadata__"] = dict(reversed(list(header["__metadata__"].items())))
+    reordered = json.dumps(header, separators=(",", ":")).encode().ljust(n)
+    assert len(reordered) == n and reordered != data[8:8 + n]
+    weights.write_bytes(data[:8] + reordered + data[8 + n:])
+    assert load_policy(folder).step == 1  # still a valid policy file
+    before, inode = weights.read_bytes(), weights.stat().st_ino
+    save_policy(agent, cfg, folder, dims=dims, task_names=["reach-v3"], step=1)
+    assert weights.read_bytes() == before and weights.stat().st_ino == inode  # not written at all
+    with torch.no_grad():
+        next(agent.sp.parameters()).add_(1.0)
+    save_policy(agent, cfg, folder, dims=dims, task_names=["reach-v3"], step=1)
+    assert weights.read_bytes() != before
+    policy = load_policy(folder)
+    assert torch.equal(next(policy.agent.sp.parameters()), next(agent.sp.parameters()))
+    weights.write_bytes(before[:40])  # damaged: written anew
+    save_policy(agent, cfg, folder, dims=dims, task_names=["reach-v3"], step=1)
+    assert torch.equal(next(load_policy(folder).agent.sp.parameters()), next(agent.sp.parameters()))

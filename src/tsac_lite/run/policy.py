@@ -63,13 +63,31 @@ def save_policy(agent, cfg: TrainConfig, folder: str | Path, *, dims: dict[str, 
     modules = policy_modules(cfg.algo)
     tensors = {name: tensor.detach().to("cpu").contiguous().clone()
                for name, tensor in _policy_tensors(agent, modules).items()}
-    data = save_safetensors(tensors, metadata={"format": "tsac_lite policy", "algo": cfg.algo})
-    _atomic_write(folder / POLICY_WEIGHTS_FILE, lambda tmp: tmp.write_bytes(data))
+    metadata = {"format": "tsac_lite policy", "algo": cfg.algo}
+    weights = folder / POLICY_WEIGHTS_FILE
+    if not _holds(weights, tensors, metadata):  # a policy written again as it was keeps its file, byte for byte
+        data = save_safetensors(tensors, metadata=metadata)
+        _atomic_write(weights, lambda tmp: tmp.write_bytes(data))
     save_json(folder / POLICY_CONFIG_FILE, {
         "format": POLICY_FORMAT, "algo": cfg.algo, "modules": list(modules), "weights": POLICY_WEIGHTS_FILE,
         "step": int(step), "dims": {key: int(dims[key]) for key in ("obs_dim", "act_dim", "num_tasks")},
         "task_names": list(task_names), "config": config_lib.to_dict(cfg)})
     return folder
+
+
+def _holds(path: Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str]) -> bool:
+    """Whether ``path`` is a safetensors file of exactly ``tensors`` and ``metadata``. safetensors writes the metadata
+    in an order of its own, so writing the same policy again could change the file's bytes, not what it holds."""
+    if not path.exists():
+        return False
+    try:
+        data = path.read_bytes()
+        saved = load_safetensors(data)
+        header = json.loads(data[8:8 + int.from_bytes(data[:8], "little")])
+    except (OSError, SafetensorError, ValueError):
+        return False
+    return (header.get("__metadata__") == metadata and saved.keys() == tensors.keys()
+            and all(saved[k].dtype == t.dtype and torch.equal(saved[k], t) for k, t in tensors.items()))
 
 
 def export_run_policy(run_dir: str | Path, dest: str | Path, *, finished_only: bool = False) -> Path | None:
