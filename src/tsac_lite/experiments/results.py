@@ -515,16 +515,14 @@ def progress_table(folder: str | Path, last: int = 5, study: Study | None = None
     for spec in plan(study):
         run_dir = folder / spec.path
         sessions = RunDir(run_dir).sessions()
-        last_session = sessions[-1] if sessions else {}
         metrics = load_metrics(run_dir) if (run_dir / METRICS_FILE).exists() else {"env_steps": np.array([])}
         steps = int(metrics["env_steps"][-1]) if len(metrics["env_steps"]) else 0
         success = metrics.get("eval_success", np.array([]))
         state = "complete" if steps >= spec.config.steps else "partial" if steps else "not started"
-        commit = (last_session.get("commit") or "unknown")[:10] + ("+changes" if last_session.get("dirty") else "")
         rows.append({"run": str(spec.path), "state": state, "steps": steps,
                      "last_eval": float(success[-1]) if len(success) else np.nan,
                      "last": float(success[-last:].mean()) if len(success) else np.nan,
-                     "sessions": len(sessions), "commit": commit if sessions else ""})
+                     "sessions": len(sessions), "commit": _commit(sessions[-1]) if sessions else ""})
     return rows
 
 
@@ -556,13 +554,18 @@ def reduced_settings(folder: str | Path) -> list[str]:
     return [d for d in config_lib.differences(paper_settings(), spec.config) if not d.startswith(ignore)]
 
 
+def _commit(session: dict) -> str:
+    """A training session's commit as the tables show it: its first 10 digits, '+changes' for uncommitted edits."""
+    return (session.get("commit") or "unknown")[:10] + ("+changes" if session.get("dirty") else "")
+
+
 def provenance_table(folder: str | Path) -> list[dict]:
     """One row per run of a study folder (or its export): commit(s), machine, sessions and steps trained."""
     rows = []
     for run in study_runs(folder):
         run_dir = RunDir(run.path)
         sessions = run_dir.sessions()
-        commits = sorted({(s["commit"] or "unknown")[:10] + ("+changes" if s.get("dirty") else "") for s in sessions})
+        commits = sorted({_commit(s) for s in sessions})
         rows.append({"run": str(run.path.relative_to(folder)), "steps": run_dir.trained_steps(),
                      "sessions": len(sessions), "commit": ", ".join(commits) or "unknown",
                      "machine": ", ".join(sorted({s["machine"] for s in sessions})) or "unknown",

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from safetensors import SafetensorError
+from safetensors import SafetensorError, safe_open
 from safetensors.torch import load as load_safetensors
 from safetensors.torch import save as save_safetensors
 
@@ -81,13 +81,12 @@ def _holds(path: Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str
     if not path.exists():
         return False
     try:
-        data = path.read_bytes()
-        saved = load_safetensors(data)
-        header = json.loads(data[8:8 + int.from_bytes(data[:8], "little")])
-    except (OSError, SafetensorError, ValueError):
+        with safe_open(path, framework="pt") as saved:
+            if saved.metadata() != metadata or set(saved.keys()) != set(tensors):
+                return False
+            return all((x := saved.get_tensor(k)).dtype == t.dtype and torch.equal(x, t) for k, t in tensors.items())
+    except (OSError, SafetensorError):
         return False
-    return (header.get("__metadata__") == metadata and saved.keys() == tensors.keys()
-            and all(saved[k].dtype == t.dtype and torch.equal(saved[k], t) for k, t in tensors.items()))
 
 
 def export_run_policy(run_dir: str | Path, dest: str | Path, *, finished_only: bool = False) -> Path | None:
