@@ -8,6 +8,9 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 export MUJOCO_GL ?= egl
+# Where torch comes from: auto (a CPU build), pypi (whatever pip resolves), or an index URL (e.g. a CUDA one).
+TORCH_INDEX ?= auto
+TORCH_CPU_INDEX := https://download.pytorch.org/whl/cpu
 
 .PHONY: setup system-deps test demo lab lint benchmarks clean
 
@@ -23,8 +26,16 @@ system-deps:
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	# torch first and exactly pinned: the CPU wheel (a bare 'torch' pulls a multi-GB CUDA build; environment.md)
-	$(BIN)/pip install -q torch==2.13.0
+	# torch first and exactly pinned (environment.md). TORCH_INDEX=auto takes a CPU build of 2.13.0 where pip finds
+	# one (a local wheel), else PyTorch's CPU index: PyPI's own Linux wheel of torch is a multi-GB CUDA build.
+	@if [ "$(TORCH_INDEX)" = auto ]; then \
+	  if $(BIN)/pip install -q --dry-run --ignore-installed --report - torch==2.13.0 2>/dev/null \
+	     | grep -q '"version": *"2.13.0+cpu"'; then \
+	    echo "torch 2.13.0: the CPU build pip finds"; $(BIN)/pip install -q torch==2.13.0; \
+	  else echo "torch 2.13.0: the CPU build from $(TORCH_CPU_INDEX)"; \
+	    $(BIN)/pip install -q torch==2.13.0 --index-url $(TORCH_CPU_INDEX); fi; \
+	elif [ "$(TORCH_INDEX)" = pypi ]; then $(BIN)/pip install -q torch==2.13.0; \
+	else $(BIN)/pip install -q torch==2.13.0 --index-url $(TORCH_INDEX); fi
 	$(BIN)/pip install -q -e '.[dev]'
 	touch $(STAMP)
 

@@ -69,6 +69,10 @@ def test_plan_rejects_bad_studies_before_training(tmp_path):
         study_lib.load_study(bad)
     with pytest.raises(ConfigError, match="neither a built-in study .*'cpu-mt10'"):
         study_lib.load_study("no-such-study")
+    for workers in (0, -2):  # 0 is not "one per core": that is None
+        with pytest.raises(ValueError, match=f"workers={workers}: a study needs at least 1 worker"):
+            study_lib.run_local(tiny_study(), tmp_path / "none", workers=workers, progress=False)
+    assert not (tmp_path / "none").exists()
 
 
 def test_builtin_studies_plan_and_match_the_paper():

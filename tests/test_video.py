@@ -73,3 +73,20 @@ def test_film_policy_films_as_the_run_was_evaluated_and_labels_each_outcome(tmp_
     assert solved.tolist() == [False]
     with MultiTaskEnv("reach-v3", cfg.seed, goals="fixed", max_episode_steps=60) as train_env:
         np.testing.assert_array_equal(filmed[0], train_env.reset()[0, 36:39])
+
+
+def test_film_run_films_an_exported_run_from_its_final_policy(tmp_path, tiny):
+    from tsac_lite.experiments import video
+    from tsac_lite.run.agents import make_agent
+    from tsac_lite.run.policy import save_policy
+
+    cfg = tiny(algo="mtsac")
+    dims = {"obs_dim": 40, "act_dim": 4, "num_tasks": 1}
+    agent = make_agent(cfg, **dims)
+    exported = tmp_path / "reach-v3" / "mtsac" / "seed1"  # as `study --export --weights` leaves a finished run
+    save_policy(agent, cfg, exported, dims=dims, task_names=["reach-v3"], step=cfg.steps)
+    path = video.film_run(exported, size=32)
+    assert path == exported / "rollout.mp4"
+    assert mediapy.read_video(path).shape == (cfg.max_episode_steps, 32, 32, 3)
+    with pytest.raises(FileNotFoundError, match="reach-v3 holds no run"):
+        video.film_run(tmp_path / "reach-v3", size=32)  # neither a checkpoint nor a policy

@@ -86,7 +86,7 @@ class Video:
     """Film a run's policy on every task of its benchmark."""
 
     run: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
-    """Run directory holding checkpoint.pt."""
+    """Run directory holding checkpoint.pt, or an exported run holding its final policy.safetensors."""
     out: Annotated[Path | None, _none_means("PATH", "RUN/rollout.mp4")] = None
     """The mp4's path."""
     camera: str = "corner"

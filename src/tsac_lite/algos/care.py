@@ -14,8 +14,8 @@ Depth and sizes follow mtrl, CARE's reference code, as its CARE runs configured 
 * k = 4 state encoders, each state -> 50 -> 50 (mtrl's mixture-of-experts feed-forward encoder, 2 layers).
 
 The metadata differ: mtrl used 768-d RoBERTa embeddings of the task descriptions; ours are 384-d all-MiniLM-L6-v2
-sentence embeddings, so only the context encoder's first layer is narrower. Initialisation is torch's default, not
-mtrl's Xavier-uniform weights with zero biases.
+sentence embeddings, so only the context encoder's first layer is narrower. Initialisation follows ``SACConfig.init``
+like every other network: PyTorch's default, or mtrl's Xavier-uniform weights with zero biases (the paper studies).
 
 Which losses train which parts (our decision, tested in ``tests/test_care.py``): the whole encoder (context encoder,
 attention and state encoders) is trained by the critic loss only; the policies read its features detached, and its

@@ -291,12 +291,13 @@ def run_local(study: Study, out: str | Path, *, workers: int | None = None, prog
     With one worker the runs go one after another in this process, with their own progress bars. With more, each
     run's progress bar goes to its ``train.log`` and this process shows the steps of the whole study.
     """
+    if workers is None:
+        workers = os.cpu_count() or 1
+    if workers < 1:
+        raise ValueError(f"workers={workers}: a study needs at least 1 worker (leave it out for one per core)")
     out = Path(out)
     specs = plan(study)
     _write_study(study, out)
-    workers = workers or os.cpu_count() or 1
-    if workers < 1:
-        raise ValueError(f"workers={workers} must be >= 1")
     results, failures = [], []
     with _StudyStop(study, out) as stop:
         if workers == 1:

@@ -107,14 +107,28 @@ def write_video(path: str | Path, frames: np.ndarray, fps: int = 30) -> Path:
 
 def film_run(run_dir: str | Path, out: str | Path | None = None, *, camera: str = "corner", size: int = 240,
              steps: int | None = None, fps: int = 30) -> Path:
-    """Film the policy saved in a run directory (its last checkpoint) on every task of its benchmark, as the run was
-    evaluated (:func:`film_policy`); return the mp4's path."""
+    """Film the policy saved in a run directory on every task of its benchmark, as the run was evaluated
+    (:func:`film_policy`); return the mp4's path. The policy is the run's last checkpoint, or, in an exported run
+    (no checkpoint), the final policy the export holds (``policy.safetensors``)."""
+    from tsac_lite.run import policy
+    from tsac_lite.run.checkpoint import CHECKPOINT_FILE
     from tsac_lite.run.training import load_run
 
     run_dir = Path(run_dir)
+    out = out or run_dir / "rollout.mp4"
+    if not (run_dir / CHECKPOINT_FILE).exists() and (run_dir / policy.POLICY_WEIGHTS_FILE).exists():
+        return _film_published(run_dir, out, camera=camera, size=size, steps=steps, fps=fps)[0]
     run = load_run(run_dir)
-    return film_policy(run.agent, run.config, run.task_names, out or run_dir / "rollout.mp4", camera=camera,
-                       size=size, steps=steps, fps=fps)[0]
+    return film_policy(run.agent, run.config, run.task_names, out, camera=camera, size=size, steps=steps, fps=fps)[0]
+
+
+def _film_published(folder: Path, out: str | Path, **film) -> tuple[Path, np.ndarray, object]:
+    """Film the policy published in ``folder``: the mp4's path, the per-task success and the loaded policy."""
+    from tsac_lite.run import policy
+
+    trained = policy.load_policy(folder)
+    path, solved = film_policy(trained.agent, trained.config, trained.task_names, out, **film)
+    return path, solved, trained
 
 
 def film_exported_policy(study_dir: str | Path, benchmark: str, method: str, out: str | Path, *,
@@ -129,10 +143,7 @@ def film_exported_policy(study_dir: str | Path, benchmark: str, method: str, out
     exported = sorted((Path(study_dir) / benchmark / method).glob(f"seed*/{policy.POLICY_WEIGHTS_FILE}"))
     if not exported:
         return None
-    trained = policy.load_policy(exported[0].parent)
-    path, solved = film_policy(trained.agent, trained.config, trained.task_names, out, camera=camera, size=size,
-                               steps=steps, fps=fps)
-    return path, solved, trained
+    return _film_published(exported[0].parent, out, camera=camera, size=size, steps=steps, fps=fps)
 
 
 def solved_names(task_names: list[str], solved: np.ndarray) -> str:
