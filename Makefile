@@ -1,5 +1,5 @@
-# Two commands on a fresh machine (each does its own set-up):
-#   make demo   train TSAC (and MT-SAC) on MT10 at a short horizon; leaves the executed notebook, curves and
+# Two commands on a fresh machine, and JupyterLab (each does its own set-up):
+#   make demo   train TSAC on MT10 at a short horizon; leaves the executed notebook, curves and
 #               video in runs/demo/ (DEMO_NOTEBOOK=01_sac_single_task for the single-task chapter)
 #   make test   the whole test suite, notebooks included
 #   make lab    JupyterLab on notebooks/ (also as root), and where to open it
@@ -12,15 +12,21 @@ export MUJOCO_GL ?= egl
 TORCH_INDEX ?= auto
 TORCH_CPU_INDEX := https://download.pytorch.org/whl/cpu
 
-.PHONY: setup system-deps test demo lab lint benchmarks clean
+.PHONY: setup system-deps test demo lab lint clean
 
-# Debian packages for offscreen rendering with EGL (Mesa); installed only where they are missing and apt-get exists.
+# Debian packages for offscreen rendering with EGL (Mesa); installed only where they are missing and apt-get exists,
+# as root or with password-less sudo; otherwise a warning names them (rendering alone needs them).
+EGL_PACKAGES := libegl1 libopengl0 libgl1-mesa-dri
 system-deps:
 	@if ! ldconfig -p | grep -q 'libEGL.so.1' || ! ldconfig -p | grep -q 'libOpenGL.so.0'; then \
-	  if command -v apt-get >/dev/null; then \
-	    echo "installing EGL/OpenGL libraries for offscreen MuJoCo rendering"; \
-	    apt-get update -qq && apt-get install -y -qq libegl1 libopengl0 libgl1-mesa-dri >/dev/null; \
-	  else echo "warning: libEGL/libOpenGL not found; see environment.md for MUJOCO_GL back-ends"; fi; \
+	  if command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ]; then SUDO=; \
+	  elif command -v apt-get >/dev/null && sudo -n true 2>/dev/null; then SUDO=sudo; \
+	  else SUDO=none; fi; \
+	  if [ "$$SUDO" = none ]; then \
+	    echo "warning: libEGL/libOpenGL not found and not installable here: install $(EGL_PACKAGES)," \
+	         "or see environment.md for other MUJOCO_GL back-ends (videos need one)"; \
+	  else echo "installing EGL/OpenGL libraries for offscreen MuJoCo rendering"; \
+	    $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq $(EGL_PACKAGES) >/dev/null; fi; \
 	fi
 
 $(STAMP): pyproject.toml
@@ -66,5 +72,6 @@ demo: setup
 lint: setup
 	$(BIN)/ruff check src tests benchmarks
 
+# The environment and build files only: runs/ holds your runs and the default study folders, delete it by hand.
 clean:
-	rm -rf $(VENV) runs
+	rm -rf $(VENV) build src/tsac_lite.egg-info

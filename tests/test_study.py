@@ -75,6 +75,15 @@ def test_plan_rejects_bad_studies_before_training(tmp_path):
     assert not (tmp_path / "none").exists()
 
 
+def test_the_study_file_in_the_docs_plans():
+    docs = (Path(__file__).resolve().parents[1] / "docs" / "studies.md").read_text()
+    (example,) = re.findall(r"```json\n(.*?)```", docs, flags=re.S)
+    specs = study_lib.plan(study_lib.Study.from_dict(json.loads(example)))
+    assert len(specs) == 9 and {s.config.algo for s in specs} == {"mtsac", "tsac-care"}
+    assert {s.config.tsac.acp_init_temperature for s in specs if s.method == "tsac-alpha-1"} == {1.0}
+    assert {s.config.sac.hidden_sizes for s in specs} == {(256, 256, 256)}
+
+
 def test_builtin_studies_plan_and_match_the_paper():
     for name, study in STUDIES.items():
         assert study_lib.plan(study), name
@@ -171,6 +180,17 @@ def test_cli_study_lists_runs_and_runs_a_json_study(tmp_path, capsys):
     assert "neither a built-in study" in capsys.readouterr().err
     assert cli.main(["study", "paper-short", "--device", "tpu", "--list"]) == 2
     assert "device: 'tpu'" in capsys.readouterr().err
+    # Flags that would do nothing where they are given are refused, and nothing is written.
+    assert cli.main(["study", str(spec), "--out", str(tmp_path / "x"), "--weights"]) == 2
+    assert "--weights adds the final policies to an export" in capsys.readouterr().err
+    assert cli.main(["study", str(spec), "--out", str(tmp_path / "x"), "--gpus-per-run", "0.5",
+                     "--ray-address", "auto"]) == 2
+    assert "--ray-address, --gpus-per-run apply only to a study on Ray" in capsys.readouterr().err
+    assert cli.main(["study", str(spec), "--out", str(tmp_path / "x"), "--workers", "0"]) == 2
+    assert "workers=0: a study needs at least 1 worker" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+    assert cli.main(["train", "--bogus", "1"]) == 2
+    assert "python -m tsac_lite train --help" in capsys.readouterr().err  # the help of the command in question
 
 
 def test_ray_runs_the_same_study_on_a_local_instance(tmp_path):

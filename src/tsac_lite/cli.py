@@ -154,7 +154,10 @@ def parse(argv: list[str]) -> Train | Study | Video:
     """The command that ``argv`` names, with its flags. ``train --resume RUN`` reads its defaults from the run's saved
     config, so that the flags given change that config and nothing else."""
     argv = _split_commas(argv)
-    command = tyro.extras.subcommand_cli_from_dict(COMMANDS, args=argv, prog="python -m tsac_lite")
+    if argv and argv[0] in COMMANDS:  # parsed on its own, so that a bad flag's message points to its own --help
+        command = tyro.cli(COMMANDS[argv[0]], args=argv[1:], prog=f"python -m tsac_lite {argv[0]}")
+    else:
+        command = tyro.extras.subcommand_cli_from_dict(COMMANDS, args=argv, prog="python -m tsac_lite")
     if isinstance(command, Train) and command.resume is not None:
         from tsac_lite.run.rundir import RunDir
 
@@ -210,6 +213,14 @@ def _study(args: Study) -> int:
     from tsac_lite.experiments import study as study_lib
     from tsac_lite.experiments.catalogue import STUDIES
 
+    if args.weights and args.export is None:
+        raise ValueError("--weights adds the final policies to an export: give it with --export DEST")
+    ray_only = [flag for flag, given in (("--ray-address", args.ray_address is not None),
+                                         ("--cpus-per-run", args.cpus_per_run != Study.cpus_per_run),
+                                         ("--gpus-per-run", args.gpus_per_run != Study.gpus_per_run)) if given]
+    if ray_only and not args.ray:
+        raise ValueError(f"{', '.join(ray_only)} {'applies' if len(ray_only) == 1 else 'apply'} only to a study on "
+                         "Ray: add --ray (or use --workers N on this machine)")
     if args.study is None:
         if not args.list:
             raise ValueError(f"name a study (one of {sorted(STUDIES)}, or a JSON file), or pass --list")
