@@ -20,6 +20,7 @@ from conftest import TIMING_COLUMNS, tiny_config
 
 from tsac_lite.algos import registry
 from tsac_lite.algos.contract import Agent, Batch
+from tsac_lite.algos.sac import apply_gradients, step_optimizer
 from tsac_lite.run.agents import make_agent
 from tsac_lite.run.config import SACConfig
 from tsac_lite.run.rundir import RunDir
@@ -86,6 +87,68 @@ def test_gradient_clipping_reaches_the_networks_and_never_the_temperatures(algo)
     temperatures = {name for name in clips if name.startswith("alpha")}
     assert temperatures and all(clips[n] is None for n in temperatures)
     assert all(clips[n] == 1.5 for n in clips if n not in temperatures)
+
+
+def _sgd_step(grads: list[list[float]], grad_clip: float | None) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    """Two parameters at 0 stepped once by SGD with lr 1 on ``grads``: (how far each moved, the .grad it stepped on)."""
+    params = [torch.nn.Parameter(torch.zeros(len(g))) for g in grads]
+    step_optimizer(torch.optim.SGD(params, lr=1.0), params, [torch.tensor(g) for g in grads], grad_clip)
+    return [-p.detach() for p in params], [p.grad for p in params]
+
+
+def test_a_clipped_step_moves_by_the_gradient_rescaled_to_the_clip_norm():
+    # Global norm over both tensors: |(3, 0, 4)| = 5 (no single tensor exceeds 4), so with clip 1 the step is
+    # (0.6, 0, 0.8): same direction, norm 1. A per-tensor clip would give (1, 0, 1) instead.
+    moved, seen = _sgd_step([[3.0, 0.0], [4.0]], grad_clip=1.0)
+    for got in (moved, seen):
+        torch.testing.assert_close(torch.cat(got), torch.tensor([0.6, 0.0, 0.8]), atol=1e-6, rtol=0)
+    assert torch.cat(moved).norm().item() == pytest.approx(1.0, abs=1e-6)
+
+
+@pytest.mark.parametrize("grad_clip", [1.0, None])
+def test_a_gradient_within_the_clip_or_without_one_is_stepped_untouched(grad_clip):
+    # |(0.3, 0, 0.4)| = 0.5 < 1: clipping must not rescale it up to the clip; and with no clip even norm 50 is kept.
+    moved, _ = _sgd_step([[0.3, 0.0], [0.4]], grad_clip)
+    torch.testing.assert_close(torch.cat(moved), torch.tensor([0.3, 0.0, 0.4]), atol=0, rtol=0)
+    if grad_clip is None:
+        moved, _ = _sgd_step([[30.0, 0.0], [40.0]], None)
+        torch.testing.assert_close(torch.cat(moved), torch.tensor([30.0, 0.0, 40.0]), atol=0, rtol=0)
+
+
+def test_apply_gradients_clips_the_gradient_of_its_loss():
+    # loss = 3 a + 4 b: gradient (3, 4), norm 5, clipped to (0.6, 0.8) and applied by SGD with lr 1.
+    a, b = torch.nn.Parameter(torch.tensor(1.0)), torch.nn.Parameter(torch.tensor(-1.0))
+    apply_gradients(torch.optim.SGD([a, b], lr=1.0), 3 * a + 4 * b, [a, b], grad_clip=1.0)
+    assert a.item() == pytest.approx(1.0 - 0.6, abs=1e-6) and b.item() == pytest.approx(-1.0 - 0.8, abs=1e-6)
+
+
+@pytest.mark.parametrize("algo", ["mtsac", "tsac", "pcgrad"])
+def test_an_update_clips_every_network_step_and_no_temperature_step(algo, monkeypatch):
+    # A clip far below any real gradient norm, so every clipped step really is rescaled; the spy records which
+    # parameters each clip saw and their global norm once clipped.
+    clip = 1e-3
+    agent = _agent(algo, sac=SACConfig(hidden_sizes=(16,), grad_clip=clip))
+    real, calls = torch.nn.utils.clip_grad_norm_, []
+
+    def spy(params, max_norm, *args, **kwargs):
+        params = list(params)
+        before = real(params, max_norm, *args, **kwargs)
+        after = torch.cat([p.grad.reshape(-1) for p in params]).norm().item()
+        calls.append(({id(p) for p in params}, max_norm, before.item(), after))
+        return before
+
+    monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_", spy)
+    agent.update(_batch())
+    owner = {id(p): name for name, o in agent.optimizers.items() for g in o.param_groups for p in g["params"]}
+    clipped = [{owner[i] for i in ids} for ids, *_ in calls]
+    assert all(len(names) == 1 for names in clipped)  # each clip covers one optimiser's parameters
+    clipped = [names.pop() for names in clipped]
+    temperatures = {n for n in agent.optimizers if n.startswith("alpha")}
+    assert temperatures and not temperatures & set(clipped)
+    assert sorted(clipped) == sorted(set(agent.optimizers) - temperatures)  # every network, once
+    for _, max_norm, before, after in calls:
+        assert max_norm == clip and before > 10 * clip
+        assert after == pytest.approx(clip, rel=1e-3)
 
 
 def test_the_loop_names_no_algorithm():

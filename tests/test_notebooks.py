@@ -210,7 +210,9 @@ def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
     assert re.search(r"^TSAC +0\.390 ± 0\.115 +1\.000 ± 0\.000 +1\.000 ± 0\.000 +3 of 3", text, re.M)
     assert re.search(r"^MT10/mtsac/seed3 +complete +150,000 +0\.000 +0\.000", text, re.M)  # where each run stands
     assert "MT-SAC, no task id, as in mtrl  0.198 ± 0.068" in text
-    assert "outcome: confirms Table I at 150k steps per task (mean success TSAC 1.00, CARE 0.50, MT-SAC 0.00" in text
+    assert ("outcome: confirms Table I's ordering (TSAC above CARE and MT-SAC) at 150k steps per task, at CPU scale: "
+            "mean success over the last 5 evaluations TSAC 1.00 (paper 0.390), CARE 0.50 (paper 0.260), MT-SAC 0.00 "
+            "(paper 0.198)") in text
     assert "P(TSAC > CARE) at step 150,000" in text
     assert "step 150,000: solved" in text and (tmp_path / "out" / "table1_tsac.mp4").exists()
     # 6.2 onwards.

@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 import torch
 
@@ -23,6 +24,64 @@ def test_projection_removes_the_conflict_and_order_is_random():
     results = {tuple(project_conflicting(g, torch.Generator().manual_seed(s)).round(decimals=5).tolist())
                for s in range(20)}
     assert len(results) > 1  # with three mutually conflicting tasks the visiting order matters
+
+
+# Three tasks that all conflict pairwise, chosen so that the visiting order, projecting against the original g_j
+# rather than the already projected one, and testing the running g_i' rather than the original g_i each change the
+# result.
+CONFLICTING = [[2.0, 0.0, 1.0], [-1.0, 1.0, 0.0], [-1.0, -2.0, 1.0]]
+
+
+def _pcgrad_by_hand(grads, orders):
+    """Yu et al. (2020), Algorithm 1, in plain numpy: task i visits the others in ``orders[i]``, projecting its running
+    g_i' off each original g_j it conflicts with; the mean over tasks."""
+    g = np.asarray(grads, dtype=np.float64)
+    out = []
+    for i, order in enumerate(orders):
+        gi = g[i].copy()
+        for j in order:
+            if j != i and gi @ g[j] < 0:
+                gi = gi - (gi @ g[j]) / (g[j] @ g[j]) * g[j]
+        out.append(gi)
+    return np.mean(out, axis=0)
+
+
+def _fixed_randperm(monkeypatch, orders):
+    """Make torch.randperm hand out ``orders`` in turn (one per task) and record what it was asked."""
+    queue, calls = list(orders), []
+
+    def randperm(n, generator=None, **kwargs):
+        calls.append((n, generator))
+        return torch.tensor(queue.pop(0))
+
+    monkeypatch.setattr(torch, "randperm", randperm)
+    return calls
+
+
+@pytest.mark.parametrize("order, expected", [
+    # Order (0, 1, 2), by hand with fractions: g_0' = (2/3, 1/3, 4/3), g_1' = (-13/30, 8/15, 19/30),
+    # g_2' = (-13/10, -13/10, 6/5).
+    ((0, 1, 2), [-16 / 45, -13 / 90, 19 / 18]),
+    # Order (2, 1, 0): g_0' = (3/4, 3/4, 7/6), g_1' = (-3/10, 2/3, 3/5), g_2' = (-7/10, -3/2, 7/5).
+    ((2, 1, 0), [-1 / 12, -1 / 36, 19 / 18]),
+])
+def test_projection_in_a_fixed_order_matches_pcgrad_by_hand(monkeypatch, order, expected):
+    g = torch.Generator().manual_seed(0)
+    calls = _fixed_randperm(monkeypatch, [order] * 3)
+    got = project_conflicting(torch.tensor(CONFLICTING, dtype=torch.float64), g)
+    np.testing.assert_allclose(_pcgrad_by_hand(CONFLICTING, [order] * 3), expected, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got.numpy(), expected, rtol=0, atol=1e-12)
+    assert calls == [(3, g)] * 3  # one random order per task, drawn from the caller's generator
+
+
+def test_each_task_visits_the_others_in_its_own_order(monkeypatch):
+    orders = [(0, 1, 2), (2, 1, 0), (0, 1, 2)]  # task 0 visits 1 then 2, task 1 visits 2 then 0, task 2: 0 then 1
+    _fixed_randperm(monkeypatch, orders)
+    got = project_conflicting(torch.tensor(CONFLICTING, dtype=torch.float64))
+    np.testing.assert_allclose(got.numpy(), _pcgrad_by_hand(CONFLICTING, orders), rtol=0, atol=1e-12)
+    # which is neither of the results of one order shared by all tasks: the per-task orders are what was used
+    for shared in set(orders):
+        assert not np.allclose(got.numpy(), _pcgrad_by_hand(CONFLICTING, [shared] * 3))
 
 
 def test_per_task_mean_and_gradients_agree_across_methods():

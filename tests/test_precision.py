@@ -1,6 +1,7 @@
 """Precision of the updates (``TrainConfig.precision``): bf16 matmuls with fp32 weights, outputs and losses."""
 
 import dataclasses
+import io
 
 import pytest
 import torch
@@ -106,3 +107,57 @@ def test_resuming_with_another_precision_is_the_config_error(tmp_path, tiny):
 def test_bf16_support_is_reported_for_this_cpu():
     assert isinstance(precision.supports_bf16(torch.device("cpu")), bool)
     assert precision.supports_bf16(torch.device("meta")) is False
+
+
+_CPUINFO = "processor\t: 0\nvendor_id\t: GenuineIntel\nflags\t\t: fpu sse2 avx2 avx512f {}\nvmx flags\t: ept\n\n"
+
+
+@pytest.mark.parametrize("flags, expected", [
+    ("amx_tile amx_bf16 amx_int8", True),
+    ("avx512_bf16 avx512_vnni", True),
+    ("avx512_vnni avx512_fp16 amx_int8", False),  # neither bf16 flag: fp16 or int8 support does not count
+    ("", False),
+])
+def test_cpu_bf16_support_is_read_from_the_cpuinfo_flags(monkeypatch, flags, expected):
+    opened = []
+
+    def fake_open(path, *args, **kwargs):
+        opened.append(path)
+        return io.StringIO(_CPUINFO.format(flags))
+
+    # The module's own global shadows the builtin, so only supports_bf16 reads the fake text.
+    monkeypatch.setattr(precision, "open", fake_open, raising=False)
+    assert precision.supports_bf16(torch.device("cpu")) is expected
+    assert opened == ["/proc/cpuinfo"]
+
+
+def test_a_bf16_flag_outside_the_flags_line_does_not_count(monkeypatch):
+    # Only the "flags" line lists the CPU's features: a model name or the "vmx flags" line mentioning bf16 is no flag.
+    text = "model name\t: amx_bf16 avx512_bf16\nvmx flags\t: amx_bf16\nflags\t\t: fpu sse2\n"
+    monkeypatch.setattr(precision, "open", lambda *a, **k: io.StringIO(text), raising=False)
+    assert precision.supports_bf16(torch.device("cpu")) is False
+
+
+@pytest.mark.parametrize("error", [FileNotFoundError, PermissionError])
+def test_cpu_bf16_support_is_false_where_cpuinfo_cannot_be_read(monkeypatch, error):
+    def fake_open(path, *args, **kwargs):
+        raise error(path)
+
+    monkeypatch.setattr(precision, "open", fake_open, raising=False)
+    assert precision.supports_bf16(torch.device("cpu")) is False
+
+
+@pytest.mark.parametrize("available, bf16, expected", [(True, True, True), (True, False, False), (False, None, False)])
+def test_cuda_bf16_support_asks_torch_only_when_cuda_is_available(monkeypatch, available, bf16, expected):
+    def is_bf16_supported(*args, **kwargs):
+        # torch raises here without a CUDA device: the check must not be reached then
+        assert available, "is_bf16_supported asked without CUDA"
+        return bf16
+
+    def no_cpuinfo(*args, **kwargs):
+        raise AssertionError("a CUDA device's support was read from /proc/cpuinfo")
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: available)
+    monkeypatch.setattr(torch.cuda, "is_bf16_supported", is_bf16_supported)
+    monkeypatch.setattr(precision, "open", no_cpuinfo, raising=False)
+    assert precision.supports_bf16(torch.device("cuda")) is expected

@@ -151,6 +151,56 @@ def test_aggregate_metrics_and_probability_of_improvement_by_hand(tmp_path):
     assert worse["value"] == pytest.approx(1 - better["value"])
 
 
+def test_improvement_is_rliables_probability_of_improvement_and_counts_ties_half():
+    from rliable import metrics as rly_metrics
+
+    # By hand: task 1, x (1, 0) against y (0, 0): pairs 1>0, 1>0, 0=0, 0=0 -> (2 + 2 / 2) / 4 = 0.75; task 2, x (0, 0)
+    # against y (1, 1): 0. Over the two tasks: 0.375.
+    x, y = np.array([[1.0, 0.0], [0.0, 0.0]]), np.array([[0.0, 1.0], [0.0, 1.0]])
+    assert results.improvement(x, y) == pytest.approx(0.375)
+    rng = np.random.default_rng(4)
+    for n, m in ((3, 3), (2, 5)):
+        a, b = rng.integers(0, 6, (n, 10)) / 5, rng.integers(0, 6, (m, 10)) / 5  # last-5 means: ties are common
+        assert results.improvement(a, b) == pytest.approx(rly_metrics.probability_of_improvement(a, b))
+    batched = results.improvement(np.stack([x, y]), np.stack([y, x]))  # replicates along a leading axis
+    np.testing.assert_allclose(batched, [0.375, 0.625])
+
+
+def test_the_interval_of_p_improvement_resamples_whole_seeds(tmp_path):
+    """One seed good on every task, one bad on every task: a resample of whole seeds can draw the bad one twice (P = 0)
+    or the good one twice (P = 1), so the interval runs from 0 to 1; drawing each task's seed apart, as rliable's
+    stratified bootstrap does, would almost never put the bad seed on all three tasks at once."""
+    tasks = ("a-v3", "b-v3", "c-v3")
+    _write_run(tmp_path, "MT10", "tsac", 1, [10], [(1.0, 1.0, 1.0)], tasks)
+    _write_run(tmp_path, "MT10", "tsac", 2, [10], [(0.0, 0.0, 0.0)], tasks)
+    for seed in (1, 2):
+        _write_run(tmp_path, "MT10", "mtsac", seed, [10], [(0.5, 0.5, 0.5)], tasks)
+    curves = results.load_curves(tmp_path)
+    p = results.probability_of_improvement(curves["tsac", "MT10"], curves["mtsac", "MT10"], reps=400, seed=1)
+    assert (p["value"], p["low"], p["high"]) == (0.5, 0.0, 1.0)
+    again = results.probability_of_improvement(curves["tsac", "MT10"], curves["mtsac", "MT10"], reps=400, seed=1)
+    assert again == p  # seeded: the same interval every time
+
+
+def test_task_success_over_the_last_evaluations_and_aggregates_per_group(tmp_path):
+    tasks = ("a-v3", "b-v3")
+    _write_run(tmp_path, "MT10", "tsac", 1, [10, 20, 30], [(0.0, 1.0), (1.0, 1.0), (1.0, 0.0)], tasks)
+    _write_run(tmp_path, "MT10", "tsac", 2, [10, 20, 30], [(0.0, 0.0), (0.0, 1.0), (1.0, 1.0)], tasks)
+    _write_run(tmp_path, "MT10", "mtsac", 1, [10, 20, 30], [(0.0, 0.0)] * 3, tasks)
+    _write_run(tmp_path, "MT10", "mtsac", 2, [10, 20, 30], [(1.0, 0.0)] * 3, tasks)
+    curves = results.load_curves(tmp_path)
+    tsac = curves["tsac", "MT10"]
+    np.testing.assert_allclose(results.task_success(tsac, 30, last=2), [[1.0, 0.5], [0.5, 1.0]])
+    np.testing.assert_allclose(results.task_success(tsac, 20, last=5), [[0.5, 1.0], [0.0, 0.5]])  # only two so far
+    with pytest.raises(ValueError, match="last=0"):
+        results.task_success(tsac, last=0)
+    # A group's interval is its own: the same alone as beside another group.
+    alone = results.aggregate_metrics({("tsac", "MT10"): tsac}, reps=100, last=2)
+    beside = [r for r in results.aggregate_metrics(curves, reps=100, last=2) if r["method"] == "TSAC"]
+    assert alone == beside
+    assert {r["metric"]: r["value"] for r in alone}["mean"] == pytest.approx(0.75)
+
+
 def test_aggregates_compare_groups_at_their_common_step_and_cells_need_an_exact_evaluation(tmp_path):
     tasks = ("a-v3", "b-v3")
     _write_run(tmp_path, "MT10", "tsac", 1, [10, 20], [(0.0, 0.0), (1.0, 1.0)], tasks)
@@ -285,7 +335,8 @@ def test_table1_outcome_at_150k(tmp_path, tsac, care, mtsac, expected):
     curves = results.load_curves(tmp_path)
     outcome = results.table1_outcome(curves, reps=200)
     assert outcome["outcome"] == expected, outcome["text"]
-    assert outcome["text"].startswith(expected) and len(outcome["comparisons"]) == 2
+    assert outcome["text"].startswith(f"{expected} Table I's ordering") and len(outcome["comparisons"]) == 2
+    assert f"TSAC {np.mean(tsac):.2f} (paper 0.390)" in outcome["text"]
     rows = results.table1_cells(curves, last=2)
     assert [r["paper_method"] for r in rows] == ["TSAC", "CARE", "MT-SAC"]
     assert all(r["reached"] and r["step"] == 150_000 for r in rows)
@@ -345,6 +396,31 @@ def test_a_growing_study_is_read_from_its_seeds_at_150k_and_each_run_on_its_own(
     assert (progress["MT10/care/seed2"]["state"], progress["MT10/care/seed2"]["steps"]) == ("partial", 6_000)
     assert progress["MT10/care/seed2"]["last_eval"] == 0.5 and progress["MT10/care/seed2"]["last"] == 0.25
     assert progress["MT10/tsac/seed2"]["state"] == "not started" and np.isnan(progress["MT10/tsac/seed2"]["last"])
+
+
+def test_table1_outcome_reads_the_last_five_evaluations_and_the_same_seeds(tmp_path):
+    """The outcome scores each seed by its mean over the last five evaluations to 150k, as the cell beside the
+    paper's does: a TSAC that solves both tasks at 150k alone, and nothing before, does not beat a baseline that
+    solves one of them at all five."""
+    steps = [3_000 * k for k in range(46, 51)]  # 138k to 150k
+    for seed in (1, 2, 3):
+        _write_run(tmp_path, "MT10", "tsac", seed, steps, [(0, 0)] * 4 + [(1, 1)])
+        _write_run(tmp_path, "MT10", "care", seed, steps, [(1, 0)] * 5)
+        _write_run(tmp_path, "MT10", "mtsac", seed, steps, [(0, 0)] * 5)
+    outcome = results.table1_outcome(results.load_curves(tmp_path), planned=3, reps=200)
+    # per task TSAC 0.2 against CARE (1, 0): P = (0 + 1) / 2 = 0.5; against MT-SAC (0, 0): 1
+    assert [p["value"] for p in outcome["comparisons"]] == [0.5, 1.0]
+    assert outcome["outcome"] == "partly confirms", outcome["text"]
+    assert "last 5 evaluations" in outcome["text"] and "3 a side" in outcome["text"]
+    # Seeds at 150k that differ between methods are not compared.
+    _write_run(tmp_path, "MT10", "tsac", 4, steps, [(1, 1)] * 5)
+    shifted = results.load_curves(tmp_path)
+    outcome = results.table1_outcome(shifted, planned=3, reps=50)
+    assert outcome["outcome"] == "not yet" and "TSAC [1, 2, 3, 4]" in outcome["text"]
+    # Trained past 150k but never evaluated there: the cell cannot be read.
+    _write_run(tmp_path / "off", "MT10", "tsac", 1, [140_000, 160_000], [(1, 1)] * 2)
+    with pytest.raises(ValueError, match="not at 150,000"):
+        results.table1_outcome(results.load_curves(tmp_path / "off"), reps=50)
 
 
 def test_table1_outcome_needs_two_seeds_at_150k_even_when_one_is_planned(tmp_path):

@@ -1,6 +1,7 @@
 import dataclasses
 import math
 
+import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
@@ -35,6 +36,98 @@ def test_shapes_and_valid_routing(num_tasks):
     other = obs.clone()
     other[:, 39:] = torch.roll(other[:, 39:], 1, dims=1)
     assert not torch.allclose(net.routing(other)[0], weights[0])
+
+
+def _tiny_net(learned_output_weights: bool) -> tuple[SoftModularNet, torch.Tensor]:
+    """3 modules per layer, 3 layers, embed 5, the one-hot of 3 tasks between a 4-d state and a 2-d action (the
+    critic's layout); every weight drawn N(0, 1), so that the routing is far from uniform. Its input: 6 rows."""
+    torch.manual_seed(0)
+    net = SoftModularNet(4 + 3 + 2, 2, num_tasks=3, task_start=4, modules=3, layers=3, width=6, embed=5,
+                         learned_output_weights=learned_output_weights).double()
+    with torch.no_grad():
+        for p in net.parameters():
+            p.normal_()
+    g = torch.Generator().manual_seed(1)
+    task = torch.tensor([0, 1, 2, 0, 1, 2])
+    x = torch.cat([torch.randn(6, 4, generator=g, dtype=torch.float64), torch.eye(3, dtype=torch.float64)[task],
+                   torch.randn(6, 2, generator=g, dtype=torch.float64)], -1)
+    return net, x
+
+
+def _np(layer):
+    """(W, b) of an nn.Linear as numpy, b = 0 where it has none."""
+    w = layer.weight.detach().numpy()
+    return w, (layer.bias.detach().numpy() if layer.bias is not None else np.zeros(w.shape[0]))
+
+
+def _softmax(z):
+    e = np.exp(z - z.max(-1, keepdims=True))
+    return e / e.sum(-1, keepdims=True)
+
+
+def _route_by_hand(net, x, m=3):
+    """The module docstring's routing in numpy, one sample at a time: e = ReLU(W_s s + b_s) * (W_z z) (the task
+    embedding a linear map of the one-hot z); step k's features h_k = ReLU(W_h,k u_k + b) with u_1 = e and, from the
+    second step on, u_k = h_{k-1} * (W_f vec(p_{k-1}) + b) (the previous weights fed back); p_k = row-wise softmax of
+    W_l,k h_k reshaped (m, m), row = target module; the last step's softmax over the m modules weighs the last layer."""
+    relu = lambda v: np.maximum(v, 0)  # noqa: E731
+    steps = len(net.routing_hidden)
+    all_p, all_last = [], []
+    for row in x.numpy():
+        s, z = np.concatenate([row[:4], row[7:]]), row[4:7]
+        (ws, bs), (wz, _) = _np(net.state_embedding), _np(net.task_embedding)
+        u = relu(ws @ s + bs) * (wz @ z)
+        ps, last, h = [], None, None
+        for k in range(steps):
+            if k > 0:
+                wf, bf = _np(net.routing_feedback[k - 1])
+                u = h * (wf @ ps[-1].reshape(-1) + bf)
+            wh, bh = _np(net.routing_hidden[k])
+            h = relu(wh @ u + bh)
+            if k < len(net.routing_logits):
+                wl, bl = _np(net.routing_logits[k])
+                ps.append(_softmax((wl @ h + bl).reshape(m, m)))
+            else:
+                wo, bo = _np(net.output_logits)
+                last = _softmax(wo @ h + bo)
+        all_p.append(ps)
+        all_last.append(last)
+    return [np.stack([p[k] for p in all_p]) for k in range(len(all_p[0]))], all_last
+
+
+@pytest.mark.parametrize("learned_output_weights", [True, False])
+def test_routing_probabilities_match_the_equations_by_hand(learned_output_weights):
+    net, x = _tiny_net(learned_output_weights)
+    weights, last = net.route(x)
+    expected, expected_last = _route_by_hand(net, x)
+    assert len(weights) == len(expected) == 2
+    for got, want in zip(weights, expected):
+        np.testing.assert_allclose(got.detach().numpy(), want, rtol=1e-10, atol=1e-12)
+        assert want.max() > 0.9 and want.min() < 0.05  # far from uniform: a wrong equation could not hide in it
+    if learned_output_weights:
+        np.testing.assert_allclose(last.detach().numpy(), np.stack(expected_last), rtol=1e-10, atol=1e-12)
+    else:
+        assert last is None and expected_last == [None] * 6
+
+
+def test_forward_mixes_each_target_module_by_its_row_of_routing_weights_by_hand():
+    # Module t of the next layer reads ReLU(sum_s p[t, s] out_s); the head reads ReLU(sum_t last_t out_t).
+    net, x = _tiny_net(True)
+    weights = [w.detach().numpy() for w in net.routing(x)]
+    last = net.output_weights(x).detach().numpy()
+    relu = lambda v: np.maximum(v, 0)  # noqa: E731
+    wb, bb = _np(net.base)
+    wh, bh = _np(net.head)
+    layer = [(lay.weight.detach().numpy(), lay.bias.detach().numpy()[:, 0]) for lay in net.module_layers]
+    for b, row in enumerate(x.numpy()):
+        s = np.concatenate([row[:4], row[7:]])
+        h = relu(wb @ s + bb)
+        outs = [h @ layer[0][0][t] + layer[0][1][t] for t in range(3)]
+        for k, p in enumerate(weights):
+            outs = [relu(sum(p[b, t, src] * outs[src] for src in range(3))) @ layer[k + 1][0][t] + layer[k + 1][1][t]
+                    for t in range(3)]
+        y = wh @ relu(sum(last[b, t] * outs[t] for t in range(3))) + bh
+        np.testing.assert_allclose(net(x)[b].detach().numpy(), y, rtol=1e-10, atol=1e-12)
 
 
 def test_the_one_hot_is_removed_from_the_base_input_and_action_kept():

@@ -3,9 +3,19 @@
 The base network embeds the state, then passes it through ``layers`` layers of ``modules`` modules each. Between
 consecutive layers a routing network decides, for every sample, how much each module of the next layer takes from
 each module of the previous one: softmax weights over source modules, computed from the elementwise product of a
-state embedding and a learned task embedding (the one-hot id through a linear map); from the second routing step on,
-the previous step's weights are fed back in. As in the authors' code, a module's input is the ReLU of the weighted
-sum of the previous modules' outputs (the outputs are mixed before their activation).
+state embedding and a learned task embedding (the one-hot id through a linear map). As in the authors' code, a
+module's input is the ReLU of the weighted sum of the previous modules' outputs (the outputs are mixed before their
+activation).
+
+The routing steps, as this module computes them (:meth:`SoftModularNet.route`): g = ReLU(W_s s) * (W_z z); step 1:
+h_1 = ReLU(H_1 g); step k > 1: h_k = ReLU(H_k (h_{k-1} * U_k p_{k-1})); each step's weights p_k = softmax(W_k h_k).
+Each step has a hidden layer H_k of its own, and the feedback U_k reads the previous step's softmax weights alone.
+Both reference codes differ: they compute one routing embedding e from the product (through shared layers) and form
+every step from it, p_k = softmax(W_k ReLU(U_k [p_1 ... p_{k-1}] * e)), so the fed-back weights multiply the same e at
+every step rather than the running h_{k-1}; the authors' code feeds back the softmax weights of all earlier steps,
+mtrl's the previous step's logits. With the default 2 layers and learned output weights there are two steps: the
+second multiplies the fed-back weights with h_1 where the references use e, and passes the product through a hidden
+layer of its own.
 
 Two details follow the authors' code rather than mtrl's re-implementation (``SoftModConfig``, both on by default):
 

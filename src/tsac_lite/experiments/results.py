@@ -349,18 +349,25 @@ def format_table(rows: list[dict], columns: dict[str, str], *, markdown: bool = 
     return "\n".join(lines)
 
 
-def task_success(c: Curves, step: int | None = None) -> np.ndarray:
-    """(S, T) per-task success of each seed at the last evaluation at or before ``step`` (default: the last)."""
-    return c.per_task[:, len(c.steps) - 1 if step is None else _index_at(c.steps, step), :]
+def task_success(c: Curves, step: int | None = None, last: int = 1) -> np.ndarray:
+    """(S, T) per-task success of each seed at the last evaluation at or before ``step`` (default: the last), or its
+    mean over the ``last`` evaluations up to that one (fewer where the curve has fewer)."""
+    if last < 1:
+        raise ValueError(f"last={last}: the mean needs at least one evaluation")
+    end = (len(c.steps) - 1 if step is None else _index_at(c.steps, step)) + 1
+    return c.per_task[:, max(0, end - last):end, :].mean(axis=1)
 
 
 def aggregate_metrics(curves: dict[tuple[str, str], Curves], step: int | None = None, reps: int = 2000,
-                      seed: int = 0) -> list[dict]:
+                      seed: int = 0, last: int = 1) -> list[dict]:
     """IQM, mean and median success over runs x tasks, with 95% stratified-bootstrap confidence intervals (rliable).
 
-    Scores are each seed's per-task success (unsmoothed) at the last evaluation at or before ``step``; the default
-    is the last evaluation that every group has reached, so groups are compared at one horizon. A group of one run
-    gets no interval (``low = high = nan``): resampling runs within a task has nothing to draw from.
+    Scores are each seed's per-task success at the last evaluation at or before ``step`` (unsmoothed), or its mean
+    over the ``last`` evaluations up to there; the default step is the last evaluation that every group has reached,
+    so groups are compared at one horizon. Each group's bootstrap starts from ``seed``, so its interval does not
+    depend on which other groups are passed. A group of one run gets no interval (``low = high = nan``): resampling
+    runs within a task has nothing to draw from. With one evaluation episode per task a single evaluation scores
+    each task 0 or 1, and the IQM of such scores moves in jumps; ``last`` > 1 gives it more to work with.
     """
     from rliable import library as rly
     from rliable import metrics as rly_metrics
@@ -372,9 +379,12 @@ def aggregate_metrics(curves: dict[tuple[str, str], Curves], step: int | None = 
                          rly_metrics.aggregate_median(scores)])
 
     step = common_step(curves.values()) if step is None else step
-    scores = {f"{c.label}|{b}": task_success(c, step) for (_, b), c in curves.items()}
-    np.random.seed(seed)  # rliable's bootstrap draws from numpy's global generator
-    point, interval = rly.get_interval_estimates(scores, aggregates, reps=reps)
+    scores = {f"{c.label}|{b}": task_success(c, step, last) for (_, b), c in curves.items()}
+    point, interval = {}, {}
+    for key, group in scores.items():
+        np.random.seed(seed)  # rliable's bootstrap draws from numpy's global generator
+        one_point, one_interval = rly.get_interval_estimates({key: group}, aggregates, reps=reps)
+        point[key], interval[key] = one_point[key], one_interval[key]
     rows = []
     for key in scores:
         method, benchmark = key.split("|")
@@ -392,23 +402,40 @@ def common_step(curves) -> int:
     return min(int(c.steps[-1]) for c in curves)
 
 
-def probability_of_improvement(x: Curves, y: Curves, step: int | None = None, reps: int = 2000,
-                               seed: int = 0) -> dict:
-    """P(X > Y) over tasks (rliable's probability of improvement) with its 95% bootstrap interval, both read at
-    ``step`` (default: the last evaluation both have reached); no interval (nan) where either side has one run."""
-    from rliable import library as rly
-    from rliable import metrics as rly_metrics
+def improvement(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """P(X > Y) of score matrices x (..., N, T) and y (..., M, T): for each task the chance that a run of x scores
+    above a run of y, ties counting one half (the Mann-Whitney U statistic over N x M), averaged over the T tasks.
+    rliable's ``probability_of_improvement`` for one pair; leading axes are batches (bootstrap replicates)."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    above = x[..., :, None, :] > y[..., None, :, :]
+    tied = x[..., :, None, :] == y[..., None, :, :]
+    return (above + 0.5 * tied).mean(axis=(-3, -2)).mean(axis=-1)
 
+
+def probability_of_improvement(x: Curves, y: Curves, step: int | None = None, reps: int = 10_000,
+                               seed: int = 0, last: int = 1) -> dict:
+    """P(X > Y) over tasks (rliable's probability of improvement, :func:`improvement`) with its 95% bootstrap
+    interval, read at ``step`` (default: the last evaluation both have reached) from each seed's per-task success
+    there, or its mean over the ``last`` evaluations up to there.
+
+    The interval resamples whole seeds: each replicate draws N of x's seeds and M of y's with replacement, every
+    drawn seed keeping its T task scores together. rliable's stratified bootstrap draws a run for each task on its
+    own, as if a seed's tasks were independent; a seed that trains well tends to do so on many tasks, and drawing the
+    tasks apart understates the spread between seeds. With few seeds a side the interval is still narrow for what
+    they can show (three seeds give ten distinct resamples a side). No interval (nan) where either side has one run.
+    """
     if x.tasks != y.tasks:
         raise ValueError(f"{x.label} on {x.benchmark} and {y.label} on {y.benchmark} have different tasks")
     step = common_step([x, y]) if step is None else step
-    pair = {"x,y": (task_success(x, step), task_success(y, step))}
-    np.random.seed(seed)
-    point, interval = rly.get_interval_estimates(pair, rly_metrics.probability_of_improvement, reps=reps)
-    one_run = min(len(x.seeds), len(y.seeds)) < 2
-    low, high = (np.nan, np.nan) if one_run else (float(np.ravel(interval["x,y"])[i]) for i in (0, 1))
-    return {"x": x.label, "y": y.label, "step": step, "value": float(np.ravel(point["x,y"])[0]), "low": low,
-            "high": high}
+    sx, sy = task_success(x, step, last), task_success(y, step, last)
+    value = float(improvement(sx, sy))
+    low = high = np.nan
+    if min(len(sx), len(sy)) >= 2:
+        rng = np.random.default_rng(seed)
+        draws = improvement(sx[rng.integers(0, len(sx), (reps, len(sx)))],
+                            sy[rng.integers(0, len(sy), (reps, len(sy)))])
+        low, high = (float(q) for q in np.percentile(draws, [2.5, 97.5]))
+    return {"x": x.label, "y": y.label, "step": step, "value": value, "low": low, "high": high}
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -463,31 +490,44 @@ def table1_cells(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10",
     return sorted(rows, key=lambda r: (order.get(r["paper_method"], len(order)), r["method"]))
 
 
-def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10", reps: int = 2000,
-                   planned: int | None = None) -> dict:
-    """Whether our runs confirm Table I's claim that TSAC beats CARE and MT-SAC at 150k steps per task, in one line.
+def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10", reps: int = 10_000,
+                   planned: int | None = None, last: int = 5, path: str | Path = PAPER_RESULTS) -> dict:
+    """Whether our runs bear out Table I's ordering at 150k steps per task (TSAC above CARE and MT-SAC), in one line.
 
-    The test is rliable's probability of improvement P(TSAC > baseline) over tasks at 150k, with its 95% bootstrap
-    interval: a baseline is beaten where the interval lies above 0.5 and beats TSAC where it lies below. "confirms":
-    both baselines beaten; "contradicts": a baseline beats TSAC; "partly confirms": one beaten, the other not;
-    otherwise the intervals span 0.5 and the runs "neither confirm nor contradict" it (the text then says which
-    method ranks first on the mean). The outcome is "not yet" until every method has its ``planned`` seeds (and at
-    least two, for an interval) evaluated at 150k; pass curves read with ``load_curves(folder, reached=150_000)``.
+    The scores are the cells' own: each seed's per-task success averaged over the ``last`` evaluations up to 150k,
+    as in :func:`table1_cells`' ``last`` column. The test is P(TSAC > baseline) over tasks
+    (:func:`probability_of_improvement`) with its 95% interval from a bootstrap over whole seeds: a baseline is beaten
+    where the interval lies above 0.5 and beats TSAC where it lies below. "confirms": both baselines beaten;
+    "contradicts": a baseline beats TSAC; "partly confirms": one beaten, the other not; otherwise the intervals span
+    0.5 and the runs "neither confirm nor contradict" it. It judges the ordering only, at CPU scale; the text gives
+    each method's mean beside the paper's cell, so that a level far from the paper's shows too.
+
+    The outcome is "not yet" until every method has its ``planned`` seeds (and at least two, for an interval)
+    evaluated at 150k, the same seeds for every method (under fixed goals a seed draws the tasks' goals); pass curves
+    read with ``load_curves(folder, reached=150_000)``. A group trained past 150k without an evaluation there is an
+    error: its cell cannot be read.
     """
     horizon = CHECKPOINT_STEPS["150k"]
     needed = max(2, planned or 0)
     groups = {c.paper_method: c for c in curves.values() if c.benchmark == benchmark and c.paper_method}
-    at_horizon = {m: len(groups[m].seeds) if m in groups and horizon in groups[m].steps else 0
-                  for m in TABLE1_METHODS}
-    if any(n < needed for n in at_horizon.values()):
-        counts = "; ".join(f"{m} {n} of {needed}" for m, n in at_horizon.items())
+    for m, c in groups.items():
+        if m in TABLE1_METHODS and c.steps[-1] >= horizon and horizon not in c.steps:
+            raise ValueError(f"{c.label} on {benchmark} is evaluated to {int(c.steps[-1]):,} steps but not at "
+                             f"{horizon:,}: Table I's cell needs the evaluation at 150k")
+    at_horizon = {m: groups[m].seeds if m in groups and horizon in groups[m].steps else [] for m in TABLE1_METHODS}
+    if any(len(seeds) < needed for seeds in at_horizon.values()):
+        counts = "; ".join(f"{m} {len(seeds)} of {needed}" for m, seeds in at_horizon.items())
         return {"outcome": "not yet", "comparisons": [],
                 "text": f"not yet: seeds at 150k steps per task: {counts}; nothing to state about Table I"}
+    if len({tuple(sorted(seeds)) for seeds in at_horizon.values()}) > 1:
+        listed = "; ".join(f"{m} {sorted(seeds)}" for m, seeds in at_horizon.items())
+        return {"outcome": "not yet", "comparisons": [],
+                "text": f"not yet: the methods' seeds at 150k differ ({listed}); the same seeds must be compared"}
     tsac = groups["TSAC"]
-    comparisons = [probability_of_improvement(tsac, groups[m], step=horizon, reps=reps) for m in TABLE1_METHODS[1:]]
+    comparisons = [probability_of_improvement(tsac, groups[m], step=horizon, reps=reps, last=last)
+                   for m in TABLE1_METHODS[1:]]
     beaten = [p["low"] > 0.5 for p in comparisons]
     beats_tsac = [p["high"] < 0.5 for p in comparisons]
-    mean_at = {m: float(task_success(groups[m], horizon).mean()) for m in TABLE1_METHODS}
     if all(beaten):
         outcome = "confirms"
     elif any(beats_tsac):
@@ -496,11 +536,17 @@ def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10
         outcome = "partly confirms"
     else:
         outcome = "neither confirms nor contradicts"
+    paper = {r["method"]: float(r["mean"]) for r in paper_results(path)
+             if r["table"] == "I" and r["checkpoint"] == "150k" and r["benchmark"] == benchmark}
+    mean = {m: float(task_success(groups[m], horizon, last).mean()) for m in TABLE1_METHODS}
+    means = ", ".join(f"{m} {mean[m]:.2f} (paper {paper[m]:.3f})" if m in paper else f"{m} {mean[m]:.2f}"
+                      for m in sorted(TABLE1_METHODS, key=lambda m: -mean[m]))
     detail = "; ".join(f"P(TSAC > {p['y']}) = {p['value']:.2f} [{p['low']:.2f}, {p['high']:.2f}]" for p in comparisons)
-    means = ", ".join(f"{m} {mean_at[m]:.2f}" for m in sorted(TABLE1_METHODS, key=lambda m: -mean_at[m]))
+    seeds = len(tsac.seeds)
     return {"outcome": outcome, "comparisons": comparisons,
-            "text": f"{outcome} Table I at 150k steps per task (mean success {means}; {detail}; 95% bootstrap "
-                    "intervals)"}
+            "text": f"{outcome} Table I's ordering (TSAC above CARE and MT-SAC) at 150k steps per task, at CPU scale: "
+                    f"mean success over the last {last} evaluations {means}; {detail} (95% bootstrap intervals over "
+                    f"seeds, {seeds} a side)"}
 
 
 def progress_table(folder: str | Path, last: int = 5, study: Study | None = None) -> list[dict]:
