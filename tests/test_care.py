@@ -101,6 +101,32 @@ def test_critic_loss_trains_the_whole_encoder_and_nothing_else_does(algo):
     assert any(not torch.equal(a, b) for a, b in zip(policy_before, after_policy))
 
 
+def test_the_policy_losses_carry_no_gradient_to_the_encoder(monkeypatch):
+    """The policies read CARE's features detached: their losses, as the update builds them, have no gradient path to
+    any encoder parameter, while the critic's loss has."""
+    cfg = TrainConfig(algo="care", benchmark="MT10", sac=SACConfig(hidden_sizes=(32, 32)))
+    torch.manual_seed(0)
+    agent = make_agent(cfg, 49, 4, 10)
+    encoder = list(agent.encoder.parameters())
+    reached = {}
+    original = type(agent).apply_loss
+
+    def recording(self, name, per_sample, task, params):
+        grads = torch.autograd.grad(per_sample.mean(), encoder, allow_unused=True, retain_graph=True)
+        reached[name] = [g is not None for g in grads]
+        return original(self, name, per_sample, task, params)
+
+    monkeypatch.setattr(type(agent), "apply_loss", recording)
+    agent.update(_batch())
+    assert all(reached["critic"]) and not any(reached["actor"]) and not any(reached["alpha"])
+    torch.manual_seed(0)
+    tsac = make_agent(dataclasses.replace(cfg, algo="tsac-care"), 49, 4, 10)
+    losses = tsac.policy_losses(_batch())
+    grads = torch.autograd.grad(losses["sp_loss"] + losses["acp_loss"], list(tsac.encoder.parameters()),
+                                allow_unused=True)
+    assert all(g is None for g in grads)
+
+
 def test_target_encoder_follows_with_encoder_tau():
     cfg = TrainConfig(algo="care", benchmark="MT10", sac=SACConfig(hidden_sizes=(16,), encoder_tau=0.25))
     agent = make_agent(cfg, 49, 4, 10)

@@ -58,15 +58,30 @@ def _grads(loss, module):
     return [g for g in grads if g is not None and g.abs().sum() > 0]
 
 
-def test_gradient_paths_critic_loss_reaches_no_actor_and_actor_loss_no_critic():
+def test_gradient_paths_critic_loss_reaches_no_actor_and_actor_loss_no_critic(monkeypatch):
     agent = small_agent()
     b = synthetic_batch()
-    with torch.no_grad():
-        na, nlp = agent.actor.sample(b.next_obs)
-        y = soft_td_target(b.reward, b.terminal, agent.critic_target(b.next_obs, na).min(0).values, nlp,
-                           agent.log_alpha.exp()[b.task], 0.99)
+    # The target built with gradients on: critic_loss itself must keep it out of the critic's gradient.
+    na, nlp = agent.actor.sample(b.next_obs)
+    y = soft_td_target(b.reward, b.terminal, agent.critic_target(b.next_obs, na).min(0).values, nlp,
+                       agent.log_alpha.exp()[b.task], 0.99)
+    assert y.requires_grad
     loss_q = critic_loss(agent.critic(b.obs, b.action), y)
     assert _grads(loss_q, agent.actor) == [] and _grads(loss_q, agent.critic)
+    assert torch.autograd.grad(loss_q, agent.log_alpha, allow_unused=True, retain_graph=True)[0] is None
+    # In the update, each loss steps its own parameters only: the actor's step holds no critic parameter.
+    stepped = {}
+    original = MTSAC.apply_loss
+
+    def recording(self, name, per_sample, task, params):
+        stepped[name] = {id(p) for p in params}
+        return original(self, name, per_sample, task, params)
+
+    monkeypatch.setattr(MTSAC, "apply_loss", recording)
+    agent.update(b)
+    critic, actor = {id(p) for p in agent.critic.parameters()}, {id(p) for p in agent.actor.parameters()}
+    assert stepped["actor"] == actor and stepped["critic"] >= critic and not stepped["critic"] & actor
+    assert stepped["alpha"] == {id(agent.log_alpha)}
     a, lp = agent.actor.sample(b.obs)
     loss_pi = actor_loss(agent.critic(b.obs, a).min(0).values, lp, agent.log_alpha.exp()[b.task])
     assert _grads(loss_pi, agent.actor)

@@ -133,8 +133,18 @@ def batch(n=12, seed=0) -> Batch:
 
 @pytest.mark.parametrize("terms", ["none", "sp", "acp", "both"])
 def test_critic_targets_recomputed_independently(terms):
-    """Eq. 7 for both critics: y_s = r_s + gamma (1 - d) min Q_s', y = r + gamma (1 - d) (min Q' - entropy)."""
-    agent, b = tsac_agent(entropy_in_targets=terms), batch()
+    """Eq. 7 for both critics: y_s = r_s + gamma (1 - d) min Q_s', y = c r + gamma (1 - d) (min Q' - entropy), with
+    the target critic (moved away from the online one, so that reading the wrong one shows), a reward scale c and a
+    discount other than the defaults, and temperatures that differ by task; the sparse reward is never scaled."""
+    torch.manual_seed(0)
+    agent = TSAC(8, 4, 2, SACConfig(hidden_sizes=(16, 16), reward_scale=3.0, gamma=0.9),
+                 TSACConfig(entropy_in_targets=terms))
+    b = batch()
+    with torch.no_grad():
+        for p in agent.critic_target.parameters():
+            p.add_(torch.randn_like(p) * 0.5)
+        agent.log_alpha_sp.copy_(torch.tensor([0.3, -1.0]))
+        agent.log_alpha_acp.copy_(torch.tensor([-2.0, 0.5]))
     torch.manual_seed(3)
     target = agent.critic_targets(b)
     torch.manual_seed(3)
@@ -143,11 +153,13 @@ def test_critic_targets_recomputed_independently(terms):
         delta, lp_acp = agent.acp.sample(torch.cat([b.next_obs, a_hat], -1))
         a = torch.clamp(2 * a_hat + delta, -1, 1)
         qs = agent.critic_target(b.next_obs, a)
-        alpha_sp, alpha_acp = agent.log_alpha_sp.exp()[b.task], agent.log_alpha_acp.exp()[b.task]
+        assert not torch.allclose(qs, agent.critic(b.next_obs, a))  # the two critics tell apart
+        alpha_sp = torch.tensor([0.3, -1.0]).exp()[b.task]
+        alpha_acp = torch.tensor([-2.0, 0.5]).exp()[b.task]
         entropy = {"none": 0.0, "sp": alpha_sp * lp_sp, "acp": alpha_acp * lp_acp,
                    "both": alpha_sp * lp_sp + alpha_acp * lp_acp}[terms]
-        y = b.reward + 0.99 * (1 - b.terminal) * (torch.minimum(qs[0], qs[1]) - entropy)
-        y_s = b.sparse_reward + 0.99 * (1 - b.terminal) * torch.minimum(qs[2], qs[3])
+        y = 3.0 * b.reward + 0.9 * (1 - b.terminal) * (torch.minimum(qs[0], qs[1]) - entropy)
+        y_s = b.sparse_reward + 0.9 * (1 - b.terminal) * torch.minimum(qs[2], qs[3])
     torch.testing.assert_close(target, torch.stack([y, y, y_s, y_s]))
     assert target[2, 5] == b.sparse_reward[5]  # terminal: no bootstrap
 
@@ -205,9 +217,10 @@ def test_critic_losses_reach_no_policy():
     assert not _reach(loss, list(agent.sp.parameters()) + list(agent.acp.parameters()))
 
 
-def test_hinge_q_hat_carries_no_gradient_inside_the_acp_loss():
-    """Moving Q(s, a_hat) must not be a way for the ACP to lower its loss: the gradient of the ACP loss equals the
-    one computed with Q(s, a_hat) as a plain number."""
+def test_acp_gradient_is_eq9b_by_hand_under_the_papers_editing():
+    """The ACP's gradient of Eq. 9b under sp_dominated editing (the clip), rebuilt by hand from one draw: alpha_acp
+    log pi_psi + relu(Q(s, a_hat) - Q(s, a)) - lambda Q_s(s, a), with Q(s, a_hat) a plain number (the hinge's
+    reference: test_hinge_zero_and_nonzero_and_no_gradient_to_q_hat checks that it carries no gradient)."""
     agent, b = tsac_agent(), batch()
     params = list(agent.acp.parameters())
     torch.manual_seed(2)
