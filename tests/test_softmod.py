@@ -66,30 +66,30 @@ def _softmax(z):
 
 
 def _route_by_hand(net, x, m=3):
-    """The module docstring's routing in numpy, one sample at a time: e = ReLU(W_s s + b_s) * (W_z z) (the task
-    embedding a linear map of the one-hot z); step k's features h_k = ReLU(W_h,k u_k + b) with u_1 = e and, from the
-    second step on, u_k = h_{k-1} * (W_f vec(p_{k-1}) + b) (the previous weights fed back); p_k = row-wise softmax of
-    W_l,k h_k reshaped (m, m), row = target module; the last step's softmax over the m modules weighs the last layer."""
+    """The authors' routing in numpy, one sample at a time: e = W_e ReLU(ReLU(W_s s + b_s) * (W_z z)) + b_e (the task
+    embedding a linear map of the one-hot z); the first step's weights p_1 = row-wise softmax of W_1 ReLU(e) + b
+    reshaped (m, m), row = target module; step k > 1: p_k from ReLU((U_k [vec p_1, ..., vec p_{k-1}] + b) * e), the
+    same e every step; with learned output weights, one more such step gives a softmax over the last layer's
+    m modules."""
     relu = lambda v: np.maximum(v, 0)  # noqa: E731
-    steps = len(net.routing_hidden)
     all_p, all_last = [], []
     for row in x.numpy():
         s, z = np.concatenate([row[:4], row[7:]]), row[4:7]
-        (ws, bs), (wz, _) = _np(net.state_embedding), _np(net.task_embedding)
-        u = relu(ws @ s + bs) * (wz @ z)
-        ps, last, h = [], None, None
-        for k in range(steps):
-            if k > 0:
+        (ws, bs), (wz, _), (we, be) = _np(net.state_embedding), _np(net.task_embedding), _np(net.routing_embedding)
+        e = we @ relu(relu(ws @ s + bs) * (wz @ z)) + be
+        ps, last = [], None
+        for k in range(2 + int(net.output_logits is not None)):
+            if k == 0:
+                u = relu(e)
+            else:
                 wf, bf = _np(net.routing_feedback[k - 1])
-                u = h * (wf @ ps[-1].reshape(-1) + bf)
-            wh, bh = _np(net.routing_hidden[k])
-            h = relu(wh @ u + bh)
-            if k < len(net.routing_logits):
+                u = relu((wf @ np.concatenate([p.reshape(-1) for p in ps]) + bf) * e)
+            if k < 2:
                 wl, bl = _np(net.routing_logits[k])
-                ps.append(_softmax((wl @ h + bl).reshape(m, m)))
+                ps.append(_softmax((wl @ u + bl).reshape(m, m)))
             else:
                 wo, bo = _np(net.output_logits)
-                last = _softmax(wo @ h + bo)
+                last = _softmax(wo @ u + bo)
         all_p.append(ps)
         all_last.append(last)
     return [np.stack([p[k] for p in all_p]) for k in range(len(all_p[0]))], all_last
@@ -182,7 +182,7 @@ def test_last_layer_is_combined_by_learned_weights_that_get_gradient():
     m = net.module_layers[1](F.relu(torch.einsum("bts,sbw->tbw", weights[0], m)))
     torch.testing.assert_close(net(obs), net.head(F.relu(torch.einsum("bs,sbw->bw", last, m))))
     net(obs).pow(2).sum().backward()
-    for layer in (net.output_logits, net.routing_hidden[1], net.routing_feedback[0]):
+    for layer in (net.output_logits, net.routing_embedding, net.routing_feedback[0]):
         assert layer.weight.grad is not None and layer.weight.grad.abs().sum() > 0
     assert isinstance(net.head, OutputLinear)
 
@@ -190,7 +190,7 @@ def test_last_layer_is_combined_by_learned_weights_that_get_gradient():
 def test_without_learned_output_weights_the_last_layer_is_averaged():
     torch.manual_seed(0)
     net = SoftModularNet(49, 3, 10, task_start=39, width=16, embed=8, learned_output_weights=False)
-    assert net.output_logits is None and len(net.routing_hidden) == 1 and len(net.routing_feedback) == 0
+    assert net.output_logits is None and len(net.routing_feedback) == 0
     obs = _obs(10)
     (w,), last = net.route(obs)
     assert last is None
@@ -256,7 +256,9 @@ def test_sizes_come_from_the_config():
     agent = _agent(cfg)
     for net in (agent.actor.net, *agent.critic.nets):
         assert [tuple(m.weight.shape) for m in net.module_layers] == [(3, 16, 16)] * 3
-        assert len(net.routing_logits) == 2 and len(net.routing_hidden) == 3 and len(net.routing_feedback) == 2
+        assert len(net.routing_logits) == 2 and len(net.routing_feedback) == 2
+        # each later step reads the weights of every step before it
+        assert [f.in_features for f in net.routing_feedback] == [9, 18]
         assert (net.output_logits.in_features, net.output_logits.out_features) == (8, 3)
         assert net.task_embedding.out_features == 8
     assert agent.softmod == cfg

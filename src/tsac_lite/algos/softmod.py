@@ -7,15 +7,11 @@ state embedding and a learned task embedding (the one-hot id through a linear ma
 module's input is the ReLU of the weighted sum of the previous modules' outputs (the outputs are mixed before their
 activation).
 
-The routing steps, as this module computes them (:meth:`SoftModularNet.route`): g = ReLU(W_s s) * (W_z z); step 1:
-h_1 = ReLU(H_1 g); step k > 1: h_k = ReLU(H_k (h_{k-1} * U_k p_{k-1})); each step's weights p_k = softmax(W_k h_k).
-Each step has a hidden layer H_k of its own, and the feedback U_k reads the previous step's softmax weights alone.
-Both reference codes differ: they compute one routing embedding e from the product (through shared layers) and form
-every step from it, p_k = softmax(W_k ReLU(U_k [p_1 ... p_{k-1}] * e)), so the fed-back weights multiply the same e at
-every step rather than the running h_{k-1}; the authors' code feeds back the softmax weights of all earlier steps,
-mtrl's the previous step's logits. With the default 2 layers and learned output weights there are two steps: the
-second multiplies the fed-back weights with h_1 where the references use e, and passes the product through a hidden
-layer of its own.
+The routing steps follow the authors' code (:meth:`SoftModularNet.route`). One routing embedding is made of the
+state and the task, e = H ReLU(ReLU(W_s s) * (W_z z)); the first step's weights are p_1 = softmax(W_1 ReLU(e)), and
+every later step feeds back the softmax weights of all the steps before it, p_k = softmax(W_k ReLU(U_k [p_1 ...
+p_{k-1}] * e)), always multiplying the same e; the last layer's weights are one more such step. mtrl's
+re-implementation feeds back the previous step's logits alone.
 
 Two details follow the authors' code rather than mtrl's re-implementation (``SoftModConfig``, both on by default):
 
@@ -59,9 +55,11 @@ class SoftModularNet(nn.Module):
         self.task_embedding = nn.Linear(num_tasks, embed, bias=False)
         self.base = nn.Linear(base_in, width)
         self.module_layers = nn.ModuleList(EnsembleLinear(modules, width, width) for _ in range(layers))
-        self.routing_hidden = nn.ModuleList(nn.Linear(embed, embed) for _ in range(steps))
+        self.routing_embedding = nn.Linear(embed, embed)
+        """H: the routing embedding e = H ReLU(state embedding * task embedding), shared by every step."""
         self.routing_logits = nn.ModuleList(nn.Linear(embed, modules * modules) for _ in range(layers - 1))
-        self.routing_feedback = nn.ModuleList(nn.Linear(modules * modules, embed) for _ in range(steps - 1))
+        self.routing_feedback = nn.ModuleList(nn.Linear(k * modules * modules, embed) for k in range(1, steps))
+        """U_k, k = 2, 3, ...: the softmax weights of every earlier step, concatenated, onto the embedding's width."""
         self.output_logits = nn.Linear(embed, modules) if learned_output_weights else None
         """The last routing step's logits: one per module of the last layer (None when they are averaged)."""
         self.head = OutputLinear(width, out_dim)
@@ -80,17 +78,18 @@ class SoftModularNet(nn.Module):
         """
         base_in, onehot = self.split(x)
         m = self.modules_per_layer
-        g = F.relu(self.state_embedding(base_in)) * self.task_embedding(onehot)
+        e = self.routing_embedding(F.relu(F.relu(self.state_embedding(base_in)) * self.task_embedding(onehot)))
         weights: list[torch.Tensor] = []
         last = None
-        for step, hidden in enumerate(self.routing_hidden):
-            if step > 0:
-                g = g * self.routing_feedback[step - 1](weights[-1].flatten(1))
-            g = F.relu(hidden(g))
-            if step < len(self.routing_logits):
-                weights.append(F.softmax(self.routing_logits[step](g).view(-1, m, m), dim=-1))
+        for step in range(len(self.routing_logits) + int(self.output_logits is not None)):
+            if step == 0:
+                u = F.relu(e)
             else:
-                last = F.softmax(self.output_logits(g), dim=-1)
+                u = F.relu(self.routing_feedback[step - 1](torch.cat([w.flatten(1) for w in weights], -1)) * e)
+            if step < len(self.routing_logits):
+                weights.append(F.softmax(self.routing_logits[step](u).view(-1, m, m), dim=-1))
+            else:
+                last = F.softmax(self.output_logits(u), dim=-1)
         return weights, last
 
     def routing(self, x: torch.Tensor) -> list[torch.Tensor]:
