@@ -1,5 +1,6 @@
 import dataclasses
 
+import numpy as np
 import pytest
 import torch
 
@@ -254,6 +255,20 @@ def test_update_batch_mode_moves_lambda_by_eq12_and_both_temperature_sets():
     assert all((after[k] != before[k]).all() for k in after)
     agent.observe(torch.ones(2).numpy())  # batch mode: the rollout does not move lambda
     assert agent.lagrange.value.item() == pytest.approx(1.0 - 0.1 * expected_grad)
+
+
+@pytest.mark.parametrize("target, direction", [(50.0, 1), (-50.0, -1)])
+def test_each_temperature_moves_towards_its_own_entropy_target(target, direction):
+    """alpha grows while the policy's entropy is below its target and shrinks while above (SAC's temperature rule,
+    for the SP and the ACP each): a target far above any entropy of a 4-d squashed Gaussian raises both temperatures
+    of every task in the batch, one far below lowers them; the other policy's target is left at its default."""
+    for which in ("sp", "acp"):
+        agent = tsac_agent(**{f"{which}_target_entropy": target})
+        before = agent.temperatures()
+        agent.update(batch())
+        after = agent.temperatures()
+        moved = np.sign(after[f"alpha_{which}"] - before[f"alpha_{which}"])
+        assert (moved == direction).all(), (which, before, after)
 
 
 def test_rollout_mode_moves_lambda_in_observe():
