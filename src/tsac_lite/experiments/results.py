@@ -445,6 +445,12 @@ TABLE1_METHODS = ("TSAC", "CARE", "MT-SAC")
 """The paper methods of Table I that the CPU study trains, by their paper names."""
 
 
+def table1_paper_cells(benchmark: str = "MT10", path: str | Path = PAPER_RESULTS) -> dict[str, dict[str, str]]:
+    """The paper's Table I rows at 150k on ``benchmark``, by method name."""
+    return {r["method"]: r for r in paper_results(path)
+            if r["table"] == "I" and r["checkpoint"] == "150k" and r["benchmark"] == benchmark}
+
+
 def table1_cells(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10", last: int = 5,
                  planned: int | None = None, path: str | Path = PAPER_RESULTS) -> list[dict]:
     """One row per Table I method and per other group of runs on ``benchmark``: the paper's cell (150k) beside ours.
@@ -459,8 +465,7 @@ def table1_cells(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10",
     that stand for no paper method (MT-SAC with the one-hot id, a variant) get no paper numbers.
     """
     horizon = CHECKPOINT_STEPS["150k"]
-    published = {(r["method"], benchmark): r for r in paper_results(path)
-                 if r["table"] == "I" and r["checkpoint"] == "150k" and r["benchmark"] == benchmark}
+    published = {(method, benchmark): r for method, r in table1_paper_cells(benchmark, path).items()}
     of = f" of {planned}" if planned is not None else ""
     rows = []
     for c in curves.values():
@@ -536,8 +541,7 @@ def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10
         outcome = "partly confirms"
     else:
         outcome = "neither confirms nor contradicts"
-    paper = {r["method"]: float(r["mean"]) for r in paper_results(path)
-             if r["table"] == "I" and r["checkpoint"] == "150k" and r["benchmark"] == benchmark}
+    paper = {m: float(r["mean"]) for m, r in table1_paper_cells(benchmark, path).items()}
     mean = {m: float(task_success(groups[m], horizon, last).mean()) for m in TABLE1_METHODS}
     means = ", ".join(f"{m} {mean[m]:.2f} (paper {paper[m]:.3f})" if m in paper else f"{m} {mean[m]:.2f}"
                       for m in sorted(TABLE1_METHODS, key=lambda m: -mean[m]))
