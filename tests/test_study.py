@@ -159,6 +159,18 @@ def test_a_run_killed_between_its_last_row_and_its_final_checkpoint_is_resumed_n
     assert untimed(run.metrics().rows()) == untimed(rows)  # steps 21-40 trained again exactly as the first time
 
 
+def test_a_study_run_again_finishes_the_runs_it_began_before_starting_new_ones(tmp_path):
+    out = tmp_path / "study"
+    study_lib.run_local(tiny_study(methods=["tsac"]), out, workers=1, progress=False)
+    # Plan order: mtsac 1, tsac 1, mtsac 2, tsac 2; tsac 1 has a checkpoint at 40 steps of 60.
+    grown = tiny_study(methods=["mtsac", "tsac"], seeds=[1, 2], steps=60)
+    assert [(s.method, s.seed) for s in study_lib.started_first(study_lib.plan(grown), out)] == [
+        ("tsac", 1), ("mtsac", 1), ("mtsac", 2), ("tsac", 2)]
+    done = study_lib.run_local(tiny_study(methods=["mtsac", "tsac"], steps=60), out, workers=1, progress=False)
+    assert [(r["run"], r["status"]) for r in done] == [("reach-v3/tsac/seed1", "resumed"),
+                                                       ("reach-v3/mtsac/seed1", "trained")]
+
+
 def test_a_reexport_keeps_only_final_policies_and_carries_a_failure_record(tmp_path):
     out, dest = tmp_path / "study", tmp_path / "export"
     study_lib.run_local(tiny_study(methods=["mtsac"]), out, workers=1, progress=False)

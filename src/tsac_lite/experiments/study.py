@@ -410,8 +410,18 @@ def _raise_failures(failures: list[str], runs: int) -> None:
         raise StudyError(f"{len(failures)} of {runs} runs failed:\n" + "\n".join(failures))
 
 
+def started_first(specs: list[RunSpec], out: str | Path) -> list[RunSpec]:
+    """The order a study takes its runs in: those already begun in ``out`` (a checkpoint to resume from) first, then
+    the rest, each group in plan order. A study stopped and run again finishes what it began before starting more, so
+    a study that grew (a method or seeds added) still finishes its first runs first."""
+    states = {str(s.path): run_state(Path(out) / s.path, s.config) for s in specs}
+    return ([s for s in specs if states[str(s.path)] == "partial"]
+            + [s for s in specs if states[str(s.path)] != "partial"])
+
+
 def run_local(study: Study, out: str | Path, *, workers: int | None = None, progress: bool = True) -> list[dict]:
-    """Run the study on this machine, ``workers`` runs at a time (default: one per core), each on its own process.
+    """Run the study on this machine, ``workers`` runs at a time (default: one per core), each on its own process,
+    in :func:`started_first`'s order.
 
     With one worker the runs go one after another in this process, with their own progress bars. With more, each
     run's progress bar goes to its ``train.log`` and this process shows the steps of the whole study.
@@ -428,6 +438,7 @@ def run_local(study: Study, out: str | Path, *, workers: int | None = None, prog
 
 def _run_local(study: Study, specs: list[RunSpec], out: Path, workers: int, progress: bool) -> list[dict]:
     _write_study(study, out)
+    specs = started_first(specs, out)
     results, failures = [], []
     with _StudyStop(study, out) as stop:
         if workers == 1:
@@ -554,6 +565,7 @@ def run_ray(study: Study, out: str | Path, *, address: str | None = None, cpus_p
 def _run_ray(ray, study: Study, specs: list[RunSpec], out: Path, address: str | None, cpus_per_run: float,
              gpus_per_run: float, progress: bool) -> list[dict]:
     _write_study(study, out)
+    specs = started_first(specs, out)  # submitted in this order, which Ray follows as far as resources allow
     started_here = not ray.is_initialized()
     if started_here and address is None:
         # Ray nices its workers (15) by default: on a busy machine a training run would then get almost no CPU.
