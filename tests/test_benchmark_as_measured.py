@@ -262,7 +262,10 @@ def test_paper_studies_and_the_table1_study_use_mtrls_values():
             else:
                 assert c.one_hot_input
     table1 = study_lib.plan(STUDIES["table1-mt10-cpu"])
-    assert [(s.method, s.seed) for s in table1] == [(m, k) for k in (1, 2, 3) for m in ("tsac", "care", "mtsac")]
+    assert [(s.method, s.seed) for s in table1] == [(m, k) for k in (1, 2, 3)
+                                                    for m in ("tsac", "care", "mtsac", "mtsac-one-hot")]
+    assert {(s.config.algo, s.config.one_hot_input) for s in table1 if s.method == "mtsac-one-hot"} == {
+        ("mtsac", True)}
     c = table1[0].config
     assert (c.algo, c.steps, c.eval_every, c.checkpoint_every, c.batch_size_per_task, c.sac.hidden_sizes) == (
         "tsac-care", 150_000, 3_000, 1_500, 64, (256, 256, 256))

@@ -174,7 +174,7 @@ def _table1_study(folder):
     specs = {(s.method, s.seed): s for s in study_lib.plan(STUDIES["table1-mt10-cpu"])}
     tasks = ("reach-v3", "push-v3")
     for (method, _), spec in specs.items():
-        per_task = {"tsac": (1.0, 1.0), "care": (1.0, 0.0), "mtsac": (0.0, 0.0)}[method]
+        per_task = {"tsac": (1.0, 1.0), "care": (1.0, 0.0), "mtsac": (0.0, 0.0), "mtsac-one-hot": (0.0, 1.0)}[method]
         run = folder / spec.path
         log = MetricsLog(run / "metrics.csv")
         log.path.parent.mkdir(parents=True)
@@ -210,6 +210,8 @@ def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
     assert re.search(r"^TSAC +0\.390 ± 0\.115 +1\.000 ± 0\.000 +1\.000 ± 0\.000 +3 of 3", text, re.M)
     assert re.search(r"^MT10/mtsac/seed3 +complete +150,000 +0\.000 +0\.000", text, re.M)  # where each run stands
     assert "MT-SAC, no task id, as in mtrl  0.198 ± 0.068" in text
+    # One-hot MT-SAC, trained beside them, gets a row of its own and no paper cell.
+    assert re.search(r"^MT-SAC with one-hot task id +\S+ +0\.500 ± 0\.000 +0\.500 ± 0\.000 +3 of 3", text, re.M)
     assert ("outcome: confirms Table I's ordering (TSAC above CARE and MT-SAC) at 150k steps per task, at CPU scale: "
             "mean success over the last 5 evaluations TSAC 1.00 (paper 0.390), CARE 0.50 (paper 0.260), MT-SAC 0.00 "
             "(paper 0.198)") in text

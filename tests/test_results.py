@@ -347,15 +347,18 @@ def _write_config(folder, benchmark, method, seed, **fields):
 
 def test_mtsac_labels_tell_the_task_id_apart_and_only_mtrls_fills_the_papers_cell(tmp_path):
     steps = [150_000]
-    for method, one_hot in (("mtsac", False), ("mtsac-one-hot", True)):
+    for method, one_hot in (("mtsac", False), ("mtsac-one-hot", True), ("wide-mtsac", True)):
         _write_run(tmp_path, "MT10", method, 1, steps, [(0.5, 0.5)])
         _write_config(tmp_path, "MT10", method, 1, algo="mtsac", one_hot_input=one_hot)
     curves = results.load_curves(tmp_path)
     assert curves["mtsac", "MT10"].label == "MT-SAC, no task id, as in mtrl"
     assert curves["mtsac", "MT10"].paper_method == "MT-SAC"
-    # A study's own method name: not a paper method, so named as the study names it, and no paper cell.
-    assert curves["mtsac-one-hot", "MT10"].label == "mtsac-one-hot"
+    # The Table I study's one-hot MT-SAC is named by what it trained, and fills no paper cell.
+    assert curves["mtsac-one-hot", "MT10"].label == "MT-SAC with one-hot task id"
     assert curves["mtsac-one-hot", "MT10"].paper_method is None
+    # A study's own method name: not a paper method, so named as the study names it, and no paper cell.
+    assert curves["wide-mtsac", "MT10"].label == "wide-mtsac"
+    assert curves["wide-mtsac", "MT10"].paper_method is None
     filled = [r for r in results.beside_paper(curves, "I", window=1) if not np.isnan(r["ours_mean"])]
     assert [(r["method"], r["ours_mean"]) for r in filled] == [("MT-SAC", 0.5)]
     # Under a paper method's name, one-hot MT-SAC runs say so and fill no paper cell.

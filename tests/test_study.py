@@ -91,6 +91,16 @@ def test_the_study_file_in_the_docs_plans():
     assert {s.config.sac.hidden_sizes for s in specs} == {(256, 256, 256)}
 
 
+def test_a_catalogue_method_list_joins_its_sets_in_order_and_refuses_a_label_twice():
+    from tsac_lite.experiments import catalogue
+
+    joined = catalogue._methods(["TABLE1_METHODS", {"methods": {"mtsac-one-hot": "MTSAC_ONE_HOT"}}])
+    assert list(joined) == ["tsac", "care", "mtsac", "mtsac-one-hot"]
+    assert joined["mtsac"] == {"algo": "mtsac", "one_hot_input": False} and joined["mtsac-one-hot"] == {"algo": "mtsac"}
+    with pytest.raises(ValueError, match=r"\['mtsac'\] given twice"):
+        catalogue._methods(["TABLE1_METHODS", {"methods": {"mtsac": "MTSAC_ONE_HOT"}}])
+
+
 def test_builtin_studies_plan_and_match_the_paper():
     for name, study in STUDIES.items():
         assert study_lib.plan(study), name

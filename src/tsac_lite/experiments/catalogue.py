@@ -10,7 +10,7 @@ the :class:`~tsac_lite.experiments.study.Study` field that study.json keeps):
   ``{"methods": {label: overrides}}``; ``{"from": SET, "only": [label, ...]}`` (those methods of another set, in
   that order); ``{"base": overrides, "vary": FIELD, "values": [...]}`` (one method per value, labelled by it);
 - ``studies``: name -> the fields of a :class:`~tsac_lite.experiments.study.Study`, where ``methods`` names a method
-  set or is one.
+  set or is one, or is a list of these joined in order (a label may appear once).
 
 Wherever overrides are given they are a dict, the name of a block, or a list of these merged in order: a later value
 wins and a key keeps the place where it first appears, as in ``{**a, **b}``.
@@ -43,8 +43,17 @@ def _overrides(spec: str | dict | list, where: str = "top level") -> dict[str, A
     return copy.deepcopy(spec)
 
 
-def _methods(spec: str | dict, where: str = "top level") -> dict[str, dict[str, Any]]:
-    """The method set ``spec`` stands for (its name, or the set itself): label -> overrides."""
+def _methods(spec: str | dict | list, where: str = "top level") -> dict[str, dict[str, Any]]:
+    """The method set ``spec`` stands for (its name, the set itself, or a list of these joined): label -> overrides."""
+    if isinstance(spec, list):
+        joined: dict[str, dict[str, Any]] = {}
+        for part in spec:
+            methods = _methods(part, where)
+            repeated = sorted(set(methods) & set(joined))
+            if repeated:
+                raise ValueError(f"catalogue.json, {where}: method label(s) {repeated} given twice")
+            joined.update(methods)
+        return joined
     if isinstance(spec, str):
         if spec not in CATALOGUE["method_sets"]:
             raise KeyError(f"catalogue.json, {where}: no method set {spec!r}; method sets are "

@@ -114,6 +114,9 @@ PAPER_LABELS = {"tsac": "TSAC", "care": "CARE", "mtsac": "MT-SAC", "softmod": "S
 """The paper studies' method names -> the paper's method names (as in paper_results.csv)."""
 MTSAC_LABELS = {"mtsac": {False: "MT-SAC, no task id, as in mtrl", True: "MT-SAC with one-hot task id"}}
 """MT-SAC's labels by whether its input carries the task id (``one_hot_input``)."""
+NAMED_BY_ALGORITHM = {*PAPER_LABELS, "mtsac-one-hot"}
+"""The study method names whose runs are labelled by the algorithm they trained: the paper's methods, and one-hot
+MT-SAC where a study trains it beside the paper's MT-SAC (``table1-mt10-cpu``)."""
 PLAIN_TRUNK_LABEL = registry.ALGORITHMS["tsac"].label
 """The label of runs of algorithm 'tsac' (TSAC without CARE's encoder): not the paper's TSAC, which builds upon CARE."""
 CHECKPOINT_STEPS = {"150k": 150_000, "0.8M": 800_000, "1M": 1_000_000}
@@ -142,8 +145,9 @@ class Curves:
     @property
     def label(self) -> str:
         """A paper method's runs are named by the algorithm they trained ('tsac' runs are not the paper's TSAC, and
-        MT-SAC with and without the task id are told apart); any other method (a study's variant) by its own name."""
-        if self.method in PAPER_LABELS and self.algo in registry.ALGORITHMS:
+        MT-SAC with and without the task id are told apart), and so are 'mtsac-one-hot' runs
+        (:data:`NAMED_BY_ALGORITHM`); any other method (a study's variant) by its own name."""
+        if self.method in NAMED_BY_ALGORITHM and self.algo in registry.ALGORITHMS:
             if self.algo in MTSAC_LABELS:
                 return MTSAC_LABELS[self.algo][self.one_hot_input]
             return registry.ALGORITHMS[self.algo].label
