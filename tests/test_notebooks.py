@@ -215,7 +215,7 @@ def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
     assert ("outcome: confirms Table I's ordering (TSAC above CARE and MT-SAC) at 150k steps per task, at CPU scale: "
             "mean success over the last 5 evaluations TSAC 1.00 (paper 0.390), CARE 0.50 (paper 0.260), MT-SAC 0.00 "
             "(paper 0.198)") in text
-    assert "P(TSAC > CARE) at step 150,000" in text
+    assert "P(TSAC > CARE) at step 150,000" in text and "P(TSAC > MT-SAC with one-hot task id) at step 150,000" in text
     assert "step 150,000: solved" in text and (tmp_path / "out" / "table1_tsac.mp4").exists()
     # 6.2 onwards.
     assert "0.390 ± 0.115  0.400 ± 0.100" in text  # Table I, TSAC on MT10: the paper's cell, then ours
