@@ -97,6 +97,7 @@ def test_a_catalogue_method_list_joins_its_sets_in_order_and_refuses_a_label_twi
     joined = catalogue._methods(["TABLE1_METHODS", {"methods": {"mtsac-one-hot": "MTSAC_ONE_HOT"}}])
     assert list(joined) == ["tsac", "care", "mtsac", "mtsac-one-hot"]
     assert joined["mtsac"] == {"algo": "mtsac", "one_hot_input": False} and joined["mtsac-one-hot"] == {"algo": "mtsac"}
+    assert STUDIES["table1-mt10-cpu"].methods["mtsac-one-hot"] == {"algo": "mtsac", "one_hot_input": True}
     with pytest.raises(ValueError, match=r"\['mtsac'\] given twice"):
         catalogue._methods(["TABLE1_METHODS", {"methods": {"mtsac": "MTSAC_ONE_HOT"}}])
 
@@ -169,16 +170,23 @@ def test_a_run_killed_between_its_last_row_and_its_final_checkpoint_is_resumed_n
     assert untimed(run.metrics().rows()) == untimed(rows)  # steps 21-40 trained again exactly as the first time
 
 
-def test_a_study_run_again_finishes_the_runs_it_began_before_starting_new_ones(tmp_path):
+def test_a_study_run_again_finishes_what_it_began_then_what_it_planned_then_what_it_grew_by(tmp_path):
     out = tmp_path / "study"
-    study_lib.run_local(tiny_study(methods=["tsac"]), out, workers=1, progress=False)
-    # Plan order: mtsac 1, tsac 1, mtsac 2, tsac 2; tsac 1 has a checkpoint at 40 steps of 60.
-    grown = tiny_study(methods=["mtsac", "tsac"], seeds=[1, 2], steps=60)
-    assert [(s.method, s.seed) for s in study_lib.started_first(study_lib.plan(grown), out)] == [
-        ("tsac", 1), ("mtsac", 1), ("mtsac", 2), ("tsac", 2)]
-    done = study_lib.run_local(tiny_study(methods=["mtsac", "tsac"], steps=60), out, workers=1, progress=False)
-    assert [(r["run"], r["status"]) for r in done] == [("reach-v3/tsac/seed1", "resumed"),
-                                                       ("reach-v3/mtsac/seed1", "trained")]
+    first = tiny_study(methods=["tsac"], seeds=[1, 2])
+    study_lib._write_study(first, out)
+    study_lib.execute(study_lib.plan(first)[0], out, progress=False)  # tsac seed 1 trained to 40 steps; seed 2 not
+    grown = tiny_study(methods=["mtsac", "tsac"], seeds=[1, 2], steps=60)  # plan: mtsac 1, tsac 1, mtsac 2, tsac 2
+    order = study_lib.run_order(study_lib.plan(grown), out)
+    assert [(s.method, s.seed, state) for s, state in order] == [
+        ("tsac", 1, "partial"), ("tsac", 2, "new"), ("mtsac", 1, "new"), ("mtsac", 2, "new")]
+    done = study_lib.run_local(grown, out, workers=1, progress=False)
+    assert [(r["run"], r["status"]) for r in done] == [
+        ("reach-v3/tsac/seed1", "resumed"), ("reach-v3/tsac/seed2", "trained"), ("reach-v3/mtsac/seed1", "trained"),
+        ("reach-v3/mtsac/seed2", "trained")]
+    # A run folder holding another run is refused by that run alone, when it starts (the others go on).
+    other = tiny_study(methods=["mtsac", "tsac"], seeds=[1, 2], steps=80, overrides={**TINY, "sac.tau": 0.5})
+    states = [state for _, state in study_lib.run_order(study_lib.plan(other), out)]
+    assert all(state.startswith("refused: ") and "sac.tau: 0.005 -> 0.5" in state for state in states)
 
 
 def test_a_reexport_keeps_only_final_policies_and_carries_a_failure_record(tmp_path):

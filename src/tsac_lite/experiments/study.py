@@ -410,18 +410,36 @@ def _raise_failures(failures: list[str], runs: int) -> None:
         raise StudyError(f"{len(failures)} of {runs} runs failed:\n" + "\n".join(failures))
 
 
-def started_first(specs: list[RunSpec], out: str | Path) -> list[RunSpec]:
-    """The order a study takes its runs in: those already begun in ``out`` (a checkpoint to resume from) first, then
-    the rest, each group in plan order. A study stopped and run again finishes what it began before starting more, so
-    a study that grew (a method or seeds added) still finishes its first runs first."""
-    states = {str(s.path): run_state(Path(out) / s.path, s.config) for s in specs}
-    return ([s for s in specs if states[str(s.path)] == "partial"]
-            + [s for s in specs if states[str(s.path)] != "partial"])
+def run_order(specs: list[RunSpec], out: str | Path) -> list[tuple[RunSpec, str]]:
+    """The order a study takes its runs in, each with its state in ``out`` (:func:`run_state`'s, or the reason a run
+    folder holding another run is refused, which that run reports when it is started): first the runs already begun
+    (a checkpoint to resume from), then the other runs of the study that ``out`` records, then the runs it grew by
+    (methods, seeds or benchmarks study.json does not list yet), each group in plan order. So a study stopped and run
+    again finishes what it began first, and one that grew queues its new runs after those it had already planned.
+    Read before the study is recorded again."""
+    out = Path(out)
+    try:
+        saved = Study.from_dict(load_json(out / STUDY_FILE)) if (out / STUDY_FILE).exists() else None
+        recorded = {str(s.path) for s in plan(saved)} if saved else None
+    except (ConfigError, OSError, ValueError):  # an unreadable record: plan order after the runs begun
+        recorded = None
+
+    def state(spec: RunSpec) -> str:
+        try:
+            return run_state(out / spec.path, spec.config)
+        except ConfigError as err:
+            return f"refused: {err}"
+
+    def group(item: tuple[RunSpec, str]) -> int:
+        spec, run = item
+        return 0 if run == "partial" else 1 if recorded is None or str(spec.path) in recorded else 2
+
+    return sorted(((spec, state(spec)) for spec in specs), key=group)  # a stable sort keeps plan order in a group
 
 
 def run_local(study: Study, out: str | Path, *, workers: int | None = None, progress: bool = True) -> list[dict]:
     """Run the study on this machine, ``workers`` runs at a time (default: one per core), each on its own process,
-    in :func:`started_first`'s order.
+    in :func:`run_order`'s order.
 
     With one worker the runs go one after another in this process, with their own progress bars. With more, each
     run's progress bar goes to its ``train.log`` and this process shows the steps of the whole study.
@@ -437,12 +455,12 @@ def run_local(study: Study, out: str | Path, *, workers: int | None = None, prog
 
 
 def _run_local(study: Study, specs: list[RunSpec], out: Path, workers: int, progress: bool) -> list[dict]:
+    order = run_order(specs, out)
     _write_study(study, out)
-    specs = started_first(specs, out)
     results, failures = [], []
     with _StudyStop(study, out) as stop:
         if workers == 1:
-            for spec in specs:
+            for spec, _ in order:
                 try:
                     results.append(execute(spec, out, progress=progress))
                 except TrainingStopped as stopped:
@@ -454,9 +472,8 @@ def _run_local(study: Study, specs: list[RunSpec], out: Path, workers: int, prog
             stop.raise_if_stopped(results)
             _raise_failures(failures, len(specs))
             return results
-        complete = {str(s.path) for s in specs if run_state(out / s.path, s.config) == "complete"}
-        results = [_summary(s, out / s.path, "skipped (complete)") for s in specs if str(s.path) in complete]
-        todo = [s for s in specs if str(s.path) not in complete]
+        results = [_summary(s, out / s.path, "skipped (complete)") for s, state in order if state == "complete"]
+        todo = [s for s, state in order if state != "complete"]
         threads = max(1, (os.cpu_count() or 1) // workers)
         os.environ.update(sleeping_workers())  # read when a worker's torch loads
         for name, value in _LOG_BAR.items():
@@ -564,8 +581,8 @@ def run_ray(study: Study, out: str | Path, *, address: str | None = None, cpus_p
 
 def _run_ray(ray, study: Study, specs: list[RunSpec], out: Path, address: str | None, cpus_per_run: float,
              gpus_per_run: float, progress: bool) -> list[dict]:
+    specs = [spec for spec, _ in run_order(specs, out)]  # submitted in this order; Ray does not promise to keep it
     _write_study(study, out)
-    specs = started_first(specs, out)  # submitted in this order, which Ray follows as far as resources allow
     started_here = not ray.is_initialized()
     if started_here and address is None:
         # Ray nices its workers (15) by default: on a busy machine a training run would then get almost no CPU.
