@@ -279,9 +279,13 @@ def _study(args: Study) -> int:
         from tsac_lite.experiments import results
 
         print(f"{study.name}: {study.description}\nfolder: {out}\n")
-        print(results.format_table(results.progress_table(out, study=study), {
+        todo = [spec for spec, state in study_lib.run_order(study_lib.plan(study), out) if state != "complete"]
+        queue = {str(spec.path): str(k) for k, spec in enumerate(todo, 1)}
+        rows = [{**row, "queue": queue.get(row["run"], "")} for row in results.progress_table(out, study=study)]
+        print(results.format_table(rows, {
             "run": "run", "state": "state", "steps": f"steps of {study.steps:,}", "last_eval": "last evaluation",
-            "last": "last 5", "sessions": "sessions", "commit": "last commit"}))
+            "last": "last 5", "sessions": "sessions", "commit": "last commit", "queue": "queue"}))
+        print("\nqueue: the order in which the study, started now, takes the runs not complete (those begun first)")
         return 0
     if args.ray:
         results = study_lib.run_ray(study, out, address=args.ray_address, cpus_per_run=args.cpus_per_run,
