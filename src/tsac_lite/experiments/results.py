@@ -116,7 +116,8 @@ MTSAC_LABELS = {"mtsac": {False: "MT-SAC, no task id, as in mtrl", True: "MT-SAC
 """MT-SAC's labels by whether its input carries the task id (``one_hot_input``)."""
 NAMED_BY_ALGORITHM = {*PAPER_LABELS, "mtsac-one-hot"}
 """The study method names whose runs are labelled by the algorithm they trained: the paper's methods, and one-hot
-MT-SAC where a study trains it beside the paper's MT-SAC (``table1-mt10-cpu``)."""
+MT-SAC where a study trains it beside the paper's MT-SAC (``table1-mt10-cpu``). A study that trains one-hot MT-SAC
+under both names gets two groups of one label."""
 PLAIN_TRUNK_LABEL = registry.ALGORITHMS["tsac"].label
 """The label of runs of algorithm 'tsac' (TSAC without CARE's encoder): not the paper's TSAC, which builds upon CARE."""
 CHECKPOINT_STEPS = {"150k": 150_000, "0.8M": 800_000, "1M": 1_000_000}
