@@ -159,6 +159,7 @@ def test_cli_evaluate_scores_a_run_as_its_last_evaluation_did(tmp_path, tiny, ca
     assert cli.main(["evaluate", str(run)]) == 0
     out = capsys.readouterr().out
     assert "trained 40 steps per task; 1 episode(s) per task" in out and "reach-v3" in out
+    assert "v2 rewards, success test 'standard'" in out
     assert f"mean success {float(last['eval_success']):.3f} over 1 tasks" in out
     assert f"mean return {float(last['eval_return']):.1f}" in out
     exported = tmp_path / "exported"
@@ -170,8 +171,32 @@ def test_cli_evaluate_scores_a_run_as_its_last_evaluation_did(tmp_path, tiny, ca
     assert "2 episode(s) per task" in out and f"mean return {float(last['eval_return']):.1f}" in out
     assert cli.main(["evaluate", str(run), "--episodes", "0"]) == 2
     assert "--episodes 0: give at least 1" in capsys.readouterr().err
+    assert cli.main(["evaluate", str(run), "--success", "v1"]) == 2
+    assert "success: 'v1' is not one of ['standard', 'reward_version']" in capsys.readouterr().err
     assert cli.main(["evaluate", str(tmp_path / "none")]) == 2
     assert "is not a run directory" in capsys.readouterr().err
+
+
+def test_cli_evaluate_scores_with_the_success_test_asked_for(tmp_path, tiny, capsys, monkeypatch):
+    """--success changes only the test the evaluation scores with: the env is built with it, the rest of the run's
+    config stays as it was."""
+    run = tmp_path / "r"
+    train(tiny(steps=40, warmup_steps=20, checkpoint_every=20, eval_every=40, goals="fixed", reward_version="v1"),
+          run, progress=False)
+    seen = []
+    real = training.MultiTaskEnv
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs["success"])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(training, "MultiTaskEnv", spy)
+    capsys.readouterr()
+    assert cli.main(["evaluate", str(run), "--success", "reward_version"]) == 0
+    assert "v1 rewards, success test 'reward_version'" in capsys.readouterr().out
+    assert seen and set(seen) == {"reward_version"}
+    assert cli.main(["evaluate", str(run)]) == 0
+    assert seen[-1] == "standard"
 
 
 def test_load_run_restores_the_policy_and_buffer(tmp_path, tiny):

@@ -110,6 +110,9 @@ class Evaluate:
     """Evaluation episodes per task."""
     device: Annotated[str | None, _none_means("STR", "the run's device; cpu for an exported policy")] = None
     """Torch device to act on (cpu, cuda)."""
+    success: Annotated[str | None, _none_means("STR", "the run's success")] = None
+    """Success test to score with: 'standard' (Meta-World v3's own) or 'reward_version' (the one Meta-World computes
+    from the run's reward version); the policy is the same, only the scoring changes."""
 
 
 COMMANDS = {"train": Train, "study": Study, "video": Video, "evaluate": Evaluate}
@@ -237,11 +240,14 @@ def _evaluate(args: Evaluate) -> int:
     cfg = trained.config
     if args.episodes is not None:
         cfg = dataclasses.replace(cfg, eval_episodes=args.episodes)
+    if args.success is not None:
+        cfg = dataclasses.replace(cfg, success=args.success).validate()  # the error names the valid tests
     result = evaluate_policy(cfg, trained.agent)
     rows = [{"task": name, "success": float(s), "return": float(r)}
             for name, s, r in zip(trained.task_names, result["success"], result["return"])]
     print(f"{args.run}: {cfg.algo} on {cfg.benchmark}, seed {cfg.seed}, trained {trained.step:,} steps per task; "
-          f"{cfg.eval_episodes} episode(s) per task, deterministic policy, {cfg.goals} goals")
+          f"{cfg.eval_episodes} episode(s) per task, deterministic policy, {cfg.goals} goals, {cfg.reward_version} "
+          f"rewards, success test {cfg.success!r}")
     print(format_table(rows, {"task": "task", "success": "success", "return": "return"}, digits=2))
     print(f"mean success {result['success'].mean():.3f} over {len(rows)} tasks "
           f"({int((result['success'] > 0).sum())} solved at least once), mean return {result['return'].mean():.1f}")
