@@ -1,0 +1,56 @@
+"""Every final policy of an exported study, scored again by its run's success test and by the other one.
+
+For each run holding ``policy.safetensors``: evaluated as its run evaluates it (``training.evaluate_policy``), does
+it give the per-task success and the return of the run's last evaluation again; and scored by the other success test
+Meta-World 3.1.1 offers (``TrainConfig.success``: 'standard' or 'reward_version'), which tasks change. One line per
+run; too slow for the test suite (an MT10 policy takes about 25 s per test on one thread).
+
+    python benchmarks/policy_success.py data/results/table1-mt10-cpu
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from tsac_lite.run.checkpoint import load_metrics
+from tsac_lite.run.envs import SUCCESS_CRITERIA
+from tsac_lite.run.policy import POLICY_WEIGHTS_FILE, load_policy
+from tsac_lite.run.training import evaluate_policy
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("study", type=Path, help="an exported study folder (or a study folder)")
+    p.add_argument("--torch-threads", type=int, default=1)
+    args = p.parse_args()
+    torch.set_num_threads(args.torch_threads)
+    found = sorted(args.study.glob(f"*/*/seed*/{POLICY_WEIGHTS_FILE}"))
+    if not found:
+        raise SystemExit(f"no {POLICY_WEIGHTS_FILE} under {args.study}: export the study with --weights")
+    print("run | step | last evaluation | again, same test | return again | other test | tasks that change")
+    for weights in found:
+        folder = weights.parent
+        policy = load_policy(folder)
+        metrics = load_metrics(folder)
+        cfg = policy.config
+        recorded = np.array([metrics[f"eval_success/{t}"][-1] for t in policy.task_names])
+        again = evaluate_policy(cfg, policy.agent)
+        other_test = next(s for s in SUCCESS_CRITERIA if s != cfg.success)
+        other = evaluate_policy(dataclasses.replace(cfg, success=other_test).validate(), policy.agent)
+        changed = [f"{t.removesuffix('-v3')} {a:.0f}->{b:.0f}"
+                   for t, a, b in zip(policy.task_names, again["success"], other["success"]) if a != b]
+        same_return = np.isclose(again["return"].mean(), metrics["eval_return"][-1], rtol=1e-9, atol=0)
+        same_tasks = "every task the same" if (again["success"] == recorded).all() else "tasks differ"
+        print(f"{folder.relative_to(args.study)} | {policy.step:,} | {recorded.mean():.2f} | "
+              f"{again['success'].mean():.2f} ({same_tasks}) | "
+              f"{'the same' if same_return else 'differs'} | {other_test}: {other['success'].mean():.2f} | "
+              f"{', '.join(changed) or 'none'}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
