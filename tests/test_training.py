@@ -178,8 +178,8 @@ def test_cli_evaluate_scores_a_run_as_its_last_evaluation_did(tmp_path, tiny, ca
 
 
 def test_cli_evaluate_scores_with_the_success_test_asked_for(tmp_path, tiny, capsys, monkeypatch):
-    """--success changes only the test the evaluation scores with: the env is built with it, the rest of the run's
-    config stays as it was."""
+    """--success changes the test the evaluation scores with: every env the evaluation builds gets it, the run's
+    other settings (here its v1 rewards) stay, and without the flag the run's own test is used."""
     run = tmp_path / "r"
     train(tiny(steps=40, warmup_steps=20, checkpoint_every=20, eval_every=40, goals="fixed", reward_version="v1"),
           run, progress=False)
