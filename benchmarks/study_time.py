@@ -28,9 +28,11 @@ def measure(cfg, warmup: int, updates: int) -> float:
     """Steps/s (per task) of the training loop after a short warm-up, for ``cfg`` cut to warmup + updates steps.
 
     An evaluation at the end of the warm-up restarts the loop's clock, so the last row's steps/s covers updating
-    steps only (the last ``warmup`` of them, or all when ``updates <= warmup``)."""
+    steps only (the last ``warmup`` of them, or all when ``updates <= warmup``). A burst of updates at the end of the
+    warm-up (``warmup_updates``, mtrl's 1,500) is left out: it is paid once per run, not per step."""
     short = config_lib.with_overrides(cfg, {
-        "steps": warmup + updates, "warmup_steps": warmup, "eval_every": warmup, "eval_episodes": 1,
+        "steps": warmup + updates, "warmup_steps": warmup, "warmup_updates": 0, "eval_every": warmup,
+        "eval_episodes": 1,
         "checkpoint_every": cfg.max_episode_steps * (1 + (warmup + updates) // cfg.max_episode_steps),
         "buffer_capacity": min(cfg.buffer_capacity, 100_000)})
     out = Path(tempfile.mkdtemp()) / "run"

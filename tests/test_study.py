@@ -189,6 +189,19 @@ def test_a_study_run_again_finishes_what_it_began_then_what_it_planned_then_what
     assert all(state.startswith("refused: ") and "sac.tau: 0.005 -> 0.5" in state for state in states)
 
 
+def test_a_start_restricted_to_methods_and_seeds_trains_those_runs_and_records_the_whole_study(tmp_path):
+    out = tmp_path / "study"
+    study = tiny_study(methods=["mtsac", "tsac"], seeds=[1, 2])
+    done = study_lib.run_local(study, out, workers=1, progress=False, methods=["tsac"], seeds=[2])
+    assert [(r["run"], r["status"]) for r in done] == [("reach-v3/tsac/seed2", "trained")]
+    assert not (out / "reach-v3/mtsac/seed1").exists() and not (out / "reach-v3/tsac/seed1").exists()
+    assert json.loads((out / study_lib.STUDY_FILE).read_text())["seeds"] == [1, 2]
+    with pytest.raises(ValueError, match=r"method\(s\) \['sac'\] not in this study; its methods are \['mtsac', 'tsac'\]"):
+        study_lib.select(study_lib.plan(study), methods=["sac"])
+    with pytest.raises(ValueError, match=r"seed\(s\) \[3\] not in this study; its seeds are \[1, 2\]"):
+        study_lib.select(study_lib.plan(study), seeds=[3])
+
+
 def test_a_reexport_keeps_only_final_policies_and_carries_a_failure_record(tmp_path):
     out, dest = tmp_path / "study", tmp_path / "export"
     study_lib.run_local(tiny_study(methods=["mtsac"]), out, workers=1, progress=False)
@@ -468,6 +481,24 @@ def test_provenance_reads_the_source_commit_once_per_process(monkeypatch):
         assert rundir.provenance()["commit"] == "abc123"
     finally:
         rundir.source_state.cache_clear()
+
+
+def test_provenance_of_a_dirty_tree_names_a_hash_of_its_diff(monkeypatch):
+    """A run trained from a tree with changes records which changes: the SHA-256 of ``git diff HEAD``."""
+    import hashlib
+
+    from tsac_lite.run import rundir
+
+    out = {"rev-parse": "abc123\n", "status": " M src/x.py\n", "diff": "diff --git a/src/x.py b/src/x.py\n"}
+    monkeypatch.setattr(rundir.subprocess, "run", lambda args, **k: rundir.subprocess.CompletedProcess(
+        args, 0, stdout=next(v for key, v in out.items() if key in args)))
+    rundir.source_state.cache_clear()
+    try:
+        state = rundir.source_state()
+    finally:
+        rundir.source_state.cache_clear()
+    assert state == {"commit": "abc123", "dirty": True,
+                     "diff_sha256": hashlib.sha256(out["diff"].strip().encode()).hexdigest()}
 
 
 def test_committed_final_policies_give_their_runs_last_evaluation_again():

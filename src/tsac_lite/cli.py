@@ -69,6 +69,10 @@ class Study:
     """CPUs Ray reserves for each run."""
     gpus_per_run: float = 0.0
     """GPUs Ray reserves for each run (0.5 puts two runs on a GPU)."""
+    methods: Annotated[tuple[str, ...] | None, _none_means("STR", "all of the study's")] = None
+    """Train only these methods of the study this time (study.json still records them all)."""
+    seeds: Annotated[tuple[int, ...] | None, _none_means("INT", "all of the study's")] = None
+    """Train only these seeds of the study this time."""
     list: bool = False
     """List the built-in studies, or the runs of STUDY and their states, and exit."""
     export: Annotated[Path | None, _none_means("PATH")] = None
@@ -293,11 +297,16 @@ def _study(args: Study) -> int:
             "last": "last 5", "sessions": "sessions", "commit": "last commit", "queue": "queue"}))
         print("\nqueue: the order in which the study, started now, takes the runs not complete (those begun first)")
         return 0
+    if args.ray and (args.methods is not None or args.seeds is not None):
+        raise ValueError("--methods and --seeds restrict a study on this machine; on Ray give a study file of those "
+                         "runs")
     if args.ray:
         results = study_lib.run_ray(study, out, address=args.ray_address, cpus_per_run=args.cpus_per_run,
                                     gpus_per_run=args.gpus_per_run, progress=args.progress)
     else:
-        results = study_lib.run_local(study, out, workers=args.workers, progress=args.progress)
+        results = study_lib.run_local(study, out, workers=args.workers, progress=args.progress,
+                                      methods=None if args.methods is None else list(args.methods),
+                                      seeds=None if args.seeds is None else list(args.seeds))
     for r in results:
         print(f"  {r['run']:40s} {r['status']:20s} {r['steps']:,d} steps")
     print(f"study {study.name} written to {out}")

@@ -437,9 +437,23 @@ def run_order(specs: list[RunSpec], out: str | Path) -> list[tuple[RunSpec, str]
     return sorted(((spec, state(spec)) for spec in specs), key=group)  # a stable sort keeps plan order in a group
 
 
-def run_local(study: Study, out: str | Path, *, workers: int | None = None, progress: bool = True) -> list[dict]:
+def select(specs: list[RunSpec], *, methods: list[str] | None = None, seeds: list[int] | None = None
+           ) -> list[RunSpec]:
+    """The runs of ``specs`` of the given methods and seeds (all of either when None), in their order; a method or
+    seed the study does not have is a :class:`ValueError` naming the valid ones."""
+    for name, given, valid in (("method", methods, list(dict.fromkeys(s.method for s in specs))),
+                               ("seed", seeds, sorted({s.seed for s in specs}))):
+        unknown = [v for v in given or [] if v not in valid]
+        if unknown:
+            raise ValueError(f"{name}(s) {unknown} not in this study; its {name}s are {valid}")
+    return [s for s in specs if (methods is None or s.method in methods) and (seeds is None or s.seed in seeds)]
+
+
+def run_local(study: Study, out: str | Path, *, workers: int | None = None, progress: bool = True,
+              methods: list[str] | None = None, seeds: list[int] | None = None) -> list[dict]:
     """Run the study on this machine, ``workers`` runs at a time (default: one per core), each on its own process,
-    in :func:`run_order`'s order.
+    in :func:`run_order`'s order. ``methods`` and ``seeds`` restrict this start to those runs (:func:`select`); the
+    folder's study.json records the whole study all the same.
 
     With one worker the runs go one after another in this process, with their own progress bars. With more, each
     run's progress bar goes to its ``train.log`` and this process shows the steps of the whole study.
@@ -449,7 +463,7 @@ def run_local(study: Study, out: str | Path, *, workers: int | None = None, prog
     if workers < 1:
         raise ValueError(f"workers={workers}: a study needs at least 1 worker (leave it out for one per core)")
     out = Path(out)
-    specs = plan(study)
+    specs = select(plan(study), methods=methods, seeds=seeds)
     with _StudyLock(out):
         return _run_local(study, specs, out, workers, progress)
 

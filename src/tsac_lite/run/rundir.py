@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import hashlib
 import os
 import platform
 import subprocess
@@ -200,8 +201,9 @@ def provenance() -> dict[str, Any]:
 
 @functools.cache
 def source_state() -> dict[str, Any]:
-    """``commit`` (HEAD of the git checkout the package runs from, or None) and ``dirty`` (tracked files changed),
-    read at this process's first call; a study's workers call it as they start."""
+    """``commit`` (HEAD of the git checkout the package runs from, or None), ``dirty`` (tracked files changed) and,
+    for a dirty tree, ``diff_sha256`` (the SHA-256 of ``git diff HEAD``, so the changes a run trained with can be
+    told apart), read at this process's first call; a study's workers call it as they start."""
     source = Path(__file__).resolve().parent
 
     def git(*args: str) -> str | None:
@@ -212,7 +214,11 @@ def source_state() -> dict[str, Any]:
         return result.stdout.strip() if result.returncode == 0 else None
 
     status = git("status", "--porcelain", "--untracked-files=no")
-    return {"commit": git("rev-parse", "HEAD"), "dirty": bool(status) if status is not None else None}
+    state = {"commit": git("rev-parse", "HEAD"), "dirty": bool(status) if status is not None else None}
+    if state["dirty"]:
+        diff = git("diff", "HEAD")
+        state["diff_sha256"] = hashlib.sha256(diff.encode()).hexdigest() if diff is not None else None
+    return state
 
 
 def _cpu_model() -> str:
