@@ -194,6 +194,72 @@ def test_a_task_description_that_meta_world_would_unpickle_into_code_is_refused(
     assert not marker.exists()
 
 
+def _description(**changes) -> bytes:
+    """A reach-v3 task description as Meta-World pickles one, with ``changes`` to its fields."""
+    from metaworld.envs.sawyer_reach_v3 import SawyerReachEnvV3
+
+    fields = {"rand_vec": np.linspace(-0.1, 0.2, 6), "env_cls": SawyerReachEnvV3, "partially_observable": False}
+    return pickle.dumps({**fields, **changes}, protocol=4)
+
+
+def _refused_description(tmp_path, data: bytes) -> str:
+    state = ckpt_lib.load_checkpoint(FORMAT2_RUN / "checkpoint.pt")
+    state["env_rng"][0][1]["tasks"][7]["data"] = base64.b64encode(data).decode()
+    path = tmp_path / "checkpoint.pt"
+    ckpt_lib.save_checkpoint(path, state)
+    with pytest.raises(ckpt_lib.CheckpointError, match=r"refused, unloaded: env_rng\[0\] task 7 \('reach-v3'\) is "
+                                                       r"not a task description as Meta-World writes one") as err:
+        ckpt_lib.load_checkpoint(path)
+    return str(err.value)
+
+
+def test_a_task_description_that_would_read_raw_bytes_as_object_pointers_is_refused(tmp_path):
+    """An object dtype with its flags cleared makes numpy read the array's bytes as pointers (a crash in Meta-World's
+    reset): the description is read without building any dtype, and only float64 is accepted."""
+    valid = _description()
+    crafted = valid.replace(b"\x8c\x02f8", b"\x8c\x02O8")
+    assert crafted != valid and len(crafted) == len(valid)
+    assert "not of dtype float64" in _refused_description(tmp_path, crafted)
+
+
+@pytest.mark.parametrize(("change", "named"), [
+    ("an extra keyword", "holds the keys ['rand_vec', 'env_cls', 'partially_observable', 'goal']"),
+    ("another env class", "its env class is metaworld.envs.sawyer_pick_place_v3.SawyerPickPlaceEnvV3, where "
+                          "Meta-World's reach-v3 is metaworld.envs.sawyer_reach_v3.SawyerReachEnvV3"),
+    ("a missing module", "its env class is metaworld.envs.sawyer_reach_v9.SawyerReachEnvV3"),
+    ("float32", "not of dtype float64"),
+    ("another shape", "its rand_vec holds 7 values, where reach-v3 draws 6"),
+    ("partially observable", "its partially_observable is True"),
+    ("not finite", "its rand_vec is not finite"),
+])
+def test_a_task_description_other_than_meta_worlds_own_is_refused_naming_the_env_and_task(tmp_path, change, named):
+    from metaworld.envs.sawyer_pick_place_v3 import SawyerPickPlaceEnvV3
+
+    data = {"an extra keyword": lambda: _description(goal=1.0),
+            "another env class": lambda: _description(env_cls=SawyerPickPlaceEnvV3),
+            "a missing module": lambda: _description().replace(b"sawyer_reach_v3", b"sawyer_reach_v9"),
+            "float32": lambda: _description(rand_vec=np.zeros(6, dtype=np.float32)),
+            "another shape": lambda: _description(rand_vec=np.zeros(7)),
+            "partially observable": lambda: _description(partially_observable=True),
+            "not finite": lambda: _description(rand_vec=np.full(6, np.nan))}[change]()
+    assert named in _refused_description(tmp_path, data)
+
+
+def test_an_accepted_task_description_is_written_anew_from_its_checked_values(tmp_path):
+    """Meta-World then unpickles this package's pickle, not the file's: the same description, byte for byte, where
+    the file held Meta-World's own; a float64 vector pickled by protocol 5 (numpy's other layout) is read too."""
+    state = ckpt_lib.load_checkpoint(FORMAT2_RUN / "checkpoint.pt")
+    tasks = state["env_rng"][0][1]["tasks"]
+    assert tasks[7]["data"] == base64.b64encode(_description(rand_vec=pickle.loads(
+        base64.b64decode(tasks[7]["data"]))["rand_vec"])).decode()
+    rand_vec = np.linspace(0.0, 0.5, 6)
+    protocol_5 = pickle.dumps(pickle.loads(_description(rand_vec=rand_vec)), protocol=5)
+    tasks[7]["data"] = base64.b64encode(protocol_5).decode()
+    ckpt_lib.save_checkpoint(tmp_path / "checkpoint.pt", state)
+    loaded = ckpt_lib.load_checkpoint(tmp_path / "checkpoint.pt")["env_rng"][0][1]["tasks"][7]
+    assert loaded == {"env_name": "reach-v3", "data": base64.b64encode(_description(rand_vec=rand_vec)).decode()}
+
+
 # --- a checkpoint of format 2 -----------------------------------------------------------------------------------------
 
 

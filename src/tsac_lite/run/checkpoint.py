@@ -11,8 +11,11 @@ What is guaranteed, and how:
   builds tensors, numbers, strings, lists and dicts and refuses everything else; numpy arrays and scalars are stored as
   tensors. Files of formats 1 and 2, which hold numpy arrays as numpy pickles them, are read through an allow-list of
   numpy's array and dtype types. Meta-World's task descriptions inside the env states are pickles that Meta-World
-  unpickles on its next reset; each is checked to hold only numpy arrays, numbers and the name of a Meta-World env
-  class before the checkpoint is returned. A file that holds anything else is a :class:`CheckpointError`, unloaded.
+  unpickles on its next reset; each is read without building anything, checked to be what Meta-World writes (its
+  keys, the task's own env class, a float64 goal vector of the task's length) and pickled anew from those values
+  before the checkpoint is returned. A file that holds anything else is a :class:`CheckpointError`, unloaded.
+- Only a regular file is read (not a device or a pipe), and a checkpoint's length is checked against its header
+  before its payload is read.
 - ``metrics.csv`` is appended row by row. A last row cut short (the process died while writing it) is left out by
   the readers, with a warning that names the file; a resume rewrites the file without it. A damaged row elsewhere is a
   :class:`MetricsError` that names the file and the line.
@@ -21,7 +24,9 @@ What is guaranteed, and how:
 from __future__ import annotations
 
 import base64
+import contextlib
 import csv
+import functools
 import hashlib
 import io
 import json
@@ -29,6 +34,7 @@ import math
 import os
 import pickle
 import re
+import stat
 import warnings
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -86,8 +92,39 @@ def save_json(path: Path, data: dict) -> None:
     _atomic_write(path, lambda p: p.write_text(json.dumps(data, indent=2) + "\n"))
 
 
-def load_json(path: Path) -> dict:
-    return json.loads(Path(path).read_text())
+JSON_FILE_LIMIT = 64 * 2**20
+"""The largest JSON file of a run or a study that is read (64 MiB; a study's metadata is kilobytes)."""
+
+
+def read_regular_file(path: Path, limit: int | None = None) -> bytes:
+    """The bytes of ``path``, which must be a regular file (a link to one is followed): at most the size it has when
+    opened, and a RunFileError if that is over ``limit``. A device, a pipe or a folder is a RunFileError, read
+    nothing from (a pipe is opened without waiting for a writer)."""
+    with _open_regular(path) as (f, size):
+        if limit is not None and size > limit:
+            raise RunFileError(f"{path} is {size:,} bytes, more than the {limit:,} such a file may be")
+        return f.read(size)
+
+
+@contextlib.contextmanager
+def _open_regular(path: Path):
+    """``(file, size)`` of ``path`` opened for reading, if it is a regular file; a RunFileError if not."""
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
+    with os.fdopen(fd, "rb") as f:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise RunFileError(f"{path} is not a regular file (a device, a pipe or a folder) and is not read")
+        yield f, info.st_size
+
+
+def load_json(path: Path) -> Any:
+    """A JSON file of a run or a study (:func:`read_regular_file`, up to :data:`JSON_FILE_LIMIT`). A file that is not
+    JSON is a ValueError (json's), one nested too deeply to parse a RunFileError naming the file."""
+    text = read_regular_file(Path(path), JSON_FILE_LIMIT).decode("utf-8", errors="strict")
+    try:
+        return json.loads(text)
+    except RecursionError:
+        raise RunFileError(f"{path} is nested too deeply to be read as JSON") from None
 
 
 def save_checkpoint(path: Path, state: dict) -> None:
@@ -118,27 +155,26 @@ def load_checkpoint(path: Path) -> dict:
     :class:`CheckpointError` if it is not whole or holds anything a checkpoint of this package never holds."""
     path = Path(path)
     try:
-        data = path.read_bytes()
-    except OSError as err:
-        raise CheckpointError(f"{path} cannot be read: {err.strerror or err}") from err
-    if data.startswith(_MAGIC):
-        end = data.find(b"\n")
-        try:
-            _, version, digest, length = data[:end].decode().split(" ")
-            version, digest, length = int(version), digest.removeprefix("sha256="), int(length.removeprefix("bytes="))
-        except ValueError:
-            raise CheckpointError(f"{path} has a damaged header") from None
-        if version > CHECKPOINT_VERSION:
-            raise CheckpointError(f"{path} is format {version}, newer than this tsac_lite reads "
-                                  f"({CHECKPOINT_VERSION}): upgrade tsac_lite")
-        payload = memoryview(data)[end + 1:]
-        if len(payload) != length:
-            raise CheckpointError(f"{path} is cut short: {len(payload):,} of {length:,} bytes")
-        if hashlib.sha256(payload).hexdigest() != digest:
-            raise CheckpointError(f"{path} is damaged: its content does not match its checksum")
-        source = io.BytesIO(payload)
-    else:
-        version, source = 1, io.BytesIO(data)  # format 1: torch.save's bytes alone, no checksum
+        with _open_regular(path) as (f, size):
+            head = f.read(min(size, 512))
+            if head.startswith(_MAGIC):
+                version, length, digest, start = _header(head, path)
+                if size - start != length:
+                    if size - start < length:
+                        raise CheckpointError(f"{path} is cut short: {size - start:,} of {length:,} bytes")
+                    raise CheckpointError(f"{path} is damaged: it holds {size - start:,} bytes after its header, "
+                                          f"which says {length:,}")
+                f.seek(start)
+                payload = f.read(length)
+                if hashlib.sha256(payload).hexdigest() != digest:
+                    raise CheckpointError(f"{path} is damaged: its content does not match its checksum")
+                source = io.BytesIO(payload)
+            else:  # format 1: torch.save's bytes alone, no checksum
+                version, source = 1, io.BytesIO(head + f.read(size - len(head)))
+    except (OSError, RunFileError) as err:
+        if isinstance(err, CheckpointError):
+            raise
+        raise CheckpointError(f"{path} cannot be read: {getattr(err, 'strerror', None) or err}") from None
     allowed = [] if version >= 3 else _numpy_pickle_globals()
     try:
         with torch.serialization.safe_globals(allowed):
@@ -162,6 +198,25 @@ def load_checkpoint(path: Path) -> dict:
             raise CheckpointError(f"{path} is damaged: a stored numpy value cannot be read back ({err})") from None
     _check_env_tasks(state, path)
     return state
+
+
+def _header(head: bytes, path: Path) -> tuple[int, int, str, int]:
+    """``(version, payload length, SHA-256, offset of the payload)`` from a checkpoint's header line."""
+    end = head.find(b"\n")
+    try:
+        magic, version, digest, length = head[:end].decode("ascii").split(" ")
+        version, length = int(version), int(length.removeprefix("bytes="))
+        if end < 0 or magic != _MAGIC.decode() or not digest.startswith("sha256=") or length < 0:
+            raise ValueError
+    except ValueError:
+        raise CheckpointError(f"{path} has a damaged header") from None
+    if version > CHECKPOINT_VERSION:
+        raise CheckpointError(f"{path} is format {version}, newer than this tsac_lite reads "
+                              f"({CHECKPOINT_VERSION}): upgrade tsac_lite")
+    if version < 2:
+        raise CheckpointError(f"{path} has a damaged header: it says format {version}, and only formats 2 and up "
+                              "have a header")
+    return version, length, digest.removeprefix("sha256="), end + 1
 
 
 # --- what a checkpoint may hold --------------------------------------------------------------------------------------
@@ -260,7 +315,7 @@ def _refusal(message: str) -> str | None:
 
 
 class _EnvClassName:
-    """Stands for a Meta-World env class while a task description is checked: calling it or building on it fails."""
+    """Stands for a Meta-World env class while a task description is read: calling it or building on it fails."""
 
     __slots__ = ("name",)
 
@@ -274,26 +329,161 @@ class _EnvClassName:
         raise pickle.UnpicklingError(f"it builds on {self.name}, where a task description only names its env class")
 
 
-class _TaskDataCheck(pickle.Unpickler):
-    """Unpickles a Meta-World task description with no callable but numpy's array and dtype constructors; an env
-    class is named by an :class:`_EnvClassName`, so a pickle that calls one or builds on one fails."""
+class _Recorded:
+    """What a task description's pickle asked numpy to build, recorded instead of built: the call's arguments and the
+    state it then set. Nothing of numpy runs while a description is read; :func:`_float64_vector` reads the record."""
 
-    _NUMPY = {("numpy", "ndarray"): np.ndarray, ("numpy", "dtype"): np.dtype,
-              **{(module, "_reconstruct"): np.empty(0).__reduce__()[0] for module in _NUMPY_ARRAY_MODULES}}
+    __slots__ = ("kind", "args", "state")
+
+    def __init__(self, kind: str, args: tuple):
+        self.kind, self.args, self.state = kind, args, None
+
+    def __setstate__(self, state):
+        if self.state is not None:
+            raise pickle.UnpicklingError(f"it sets the state of a numpy {self.kind} twice")
+        self.state = state
+
+
+class _Constructor:
+    """Stands for one of numpy's constructors in a task description: a call is recorded (:class:`_Recorded`)."""
+
+    __slots__ = ("kind",)
+
+    def __init__(self, kind: str):
+        self.kind = kind
+
+    def __call__(self, *args):
+        return _Recorded(self.kind, args)
+
+    def __setstate__(self, state):
+        raise pickle.UnpicklingError(f"it builds on numpy's {self.kind} constructor")
+
+
+_NDARRAY = object()
+"""Stands for ``numpy.ndarray``, which a description's pickle names as the first argument of ``_reconstruct``."""
+
+
+class _TaskDataReader(pickle.Unpickler):
+    """Reads a Meta-World task description without building anything but dicts, strings, numbers and records: numpy's
+    array and dtype constructors become :class:`_Constructor` records, an env class an :class:`_EnvClassName`."""
+
+    _NAMES = {**{(module, "_reconstruct"): "array" for module in _NUMPY_ARRAY_MODULES},
+              **{(module, "_frombuffer"): "buffer" for module in ("numpy.core.numeric", "numpy._core.numeric")},
+              ("numpy", "dtype"): "dtype"}
 
     def find_class(self, module: str, name: str):
-        if (module, name) in self._NUMPY:
-            return self._NUMPY[module, name]
+        if (module, name) == ("numpy", "ndarray"):
+            return _NDARRAY
+        if (module, name) in self._NAMES:
+            return _Constructor(self._NAMES[module, name])
         if module.startswith("metaworld.envs.") and name.isidentifier():
             return _EnvClassName(f"{module}.{name}")
-        raise pickle.UnpicklingError(f"it names {module}.{name}, which a task description never holds")
+        raise pickle.UnpicklingError(f"it names {_short(module)}.{_short(name)}, which a task description never holds")
 
     def persistent_load(self, pid):
         raise pickle.UnpicklingError("it holds a persistent reference, which a task description never holds")
 
 
+TASK_DESCRIPTION_KEYS = ("rand_vec", "env_cls", "partially_observable")
+"""What Meta-World's multi-task benchmarks write into a task description, in the order they write it: the goal and
+initial positions (a float64 vector), the env class, and ``partially_observable`` (False: the goal is observed)."""
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    """``value`` as its repr, shortened to about ``limit`` characters: how an error quotes a value read from a file."""
+    text = value if isinstance(value, str) else repr(value)
+    return text if len(text) <= limit else text[:limit] + f"... ({len(text):,} characters)"
+
+
+def _float64_vector(record: Any) -> np.ndarray:
+    """The 1-d float64 array a description's pickle describes, as numpy (protocols 2-4: ``_reconstruct`` and a state;
+    protocol 5: ``_frombuffer``) writes one, built anew from its bytes; an UnpicklingError for anything else."""
+    def dtype_order(dtype: Any) -> str:
+        if not (isinstance(dtype, _Recorded) and dtype.kind == "dtype" and dtype.args == ("f8", False, True)
+                and isinstance(dtype.state, tuple) and len(dtype.state) == 8 and dtype.state[0] == 3
+                and dtype.state[1] in ("<", ">") and dtype.state[2:] == (None, None, None, -1, -1, 0)):
+            raise pickle.UnpicklingError("its rand_vec is not of dtype float64")
+        return dtype.state[1]
+
+    if not isinstance(record, _Recorded) or record.kind not in ("array", "buffer"):
+        raise pickle.UnpicklingError(f"its rand_vec is {_short(type(record).__name__)}, not a numpy array")
+    if record.kind == "array":
+        state = record.state
+        if record.args != (_NDARRAY, (0,), b"b") or not (isinstance(state, tuple) and len(state) == 5
+                                                          and state[0] == 1 and state[3] is False):
+            raise pickle.UnpicklingError("its rand_vec is not a numpy array as numpy pickles one")
+        shape, order, data = state[1], dtype_order(state[2]), state[4]
+    else:
+        if record.state is not None or len(record.args) != 4 or record.args[3] not in ("C", "F"):
+            raise pickle.UnpicklingError("its rand_vec is not a numpy array as numpy pickles one")
+        data, order, shape = record.args[0], dtype_order(record.args[1]), record.args[2]
+    if not (isinstance(shape, tuple) and len(shape) == 1 and type(shape[0]) is int and 0 <= shape[0] <= 64):
+        raise pickle.UnpicklingError(f"its rand_vec has the shape {_short(shape)}, not that of a vector")
+    if not isinstance(data, (bytes, bytearray)) or len(data) != 8 * shape[0]:
+        raise pickle.UnpicklingError(f"its rand_vec's data is not {shape[0]} float64 values")
+    return np.frombuffer(bytes(data), dtype=np.dtype(f"{order}f8")).astype(np.float64)
+
+
+@functools.cache
+def _rand_vec_size(env_cls: type) -> int:
+    """The length of the goal vector an env class draws: its random reset space's (built once per class)."""
+    env = env_cls()
+    try:
+        return int(env._random_reset_space.shape[0])
+    finally:
+        env.close()
+
+
+def checked_task_description(env_name: Any, data: Any) -> str:
+    """A Meta-World task description (base64 of a pickle, as an env state holds it) checked and written anew.
+
+    It must hold exactly what Meta-World's multi-task benchmarks write (:data:`TASK_DESCRIPTION_KEYS`): the env class
+    Meta-World has for ``env_name``, ``partially_observable`` False, and ``rand_vec`` a float64 vector of the length
+    that class draws. The description returned is pickled here from those checked values, so what Meta-World
+    unpickles on its next reset is this package's pickle, not the file's. Anything else is an UnpicklingError."""
+    from metaworld.env_dict import ALL_V3_ENVIRONMENTS  # here: reading a checkpoint without env states needs none
+
+    if not isinstance(env_name, str) or env_name not in ALL_V3_ENVIRONMENTS:
+        raise pickle.UnpicklingError(f"its task {_short(env_name)} is not a Meta-World v3 task")
+    if not isinstance(data, str) or len(data) > 4096:
+        raise pickle.UnpicklingError("its data is not a short base64 string")
+    try:
+        raw = base64.b64decode(data, validate=True)
+    except ValueError:
+        raise pickle.UnpicklingError("its data is not base64") from None
+    try:
+        description = _TaskDataReader(io.BytesIO(raw)).load()
+    except pickle.UnpicklingError:
+        raise
+    except Exception as err:  # a pickle cut short or malformed fails inside the unpickler, with any of several errors
+        raise pickle.UnpicklingError(f"its data is not a pickle ({type(err).__name__}: {_short(str(err))})") from None
+    if not isinstance(description, dict):
+        raise pickle.UnpicklingError(f"it is a {_short(type(description).__name__)}, not a dict")
+    if list(description) != list(TASK_DESCRIPTION_KEYS):
+        raise pickle.UnpicklingError(f"it holds the keys {_short([_short(k, 30) for k in description])}, where "
+                                     f"Meta-World writes {list(TASK_DESCRIPTION_KEYS)}")
+    env_cls = ALL_V3_ENVIRONMENTS[env_name]
+    own = f"{env_cls.__module__}.{env_cls.__qualname__}"
+    named = description["env_cls"]
+    if not isinstance(named, _EnvClassName) or named.name != own:
+        given = named.name if isinstance(named, _EnvClassName) else type(named).__name__
+        raise pickle.UnpicklingError(f"its env class is {_short(given)}, where Meta-World's {env_name} is {own}")
+    if description["partially_observable"] is not False:
+        raise pickle.UnpicklingError(f"its partially_observable is {_short(description['partially_observable'])}, "
+                                     "where Meta-World's multi-task benchmarks write False")
+    rand_vec = _float64_vector(description["rand_vec"])
+    if rand_vec.shape != (_rand_vec_size(env_cls),):
+        raise pickle.UnpicklingError(f"its rand_vec holds {rand_vec.size} values, where {env_name} draws "
+                                     f"{_rand_vec_size(env_cls)}")
+    if not np.all(np.isfinite(rand_vec)):
+        raise pickle.UnpicklingError("its rand_vec is not finite")
+    rebuilt = {"rand_vec": rand_vec, "env_cls": env_cls, "partially_observable": False}
+    return base64.b64encode(pickle.dumps(rebuilt, protocol=4)).decode("ascii")
+
+
 def _check_env_tasks(state: dict, path: Path) -> None:
-    """Refuse a checkpoint whose env states hold a task description that could run code when Meta-World unpickles it.
+    """Check every task description in the checkpoint's env states and put the one written anew in its place
+    (:func:`checked_task_description`); a CheckpointError naming the env and the task for any that fails.
 
     Meta-World restores an env's tasks from ``{"env_name": ..., "data": base64 of a pickle}`` and unpickles the data
     when it next sets a task; every such entry of every env state is checked here, in the layout Meta-World reads.
@@ -308,21 +498,20 @@ def _check_env_tasks(state: dict, path: Path) -> None:
             if not (isinstance(entry, (list, tuple)) and len(entry) == 2 and isinstance(entry[1], dict)):
                 raise CheckpointError(f"{path} is damaged: {key}[{i}] is not an (env id, state) pair")
             tasks = entry[1].get("tasks", [])
-            if not isinstance(tasks, (list, tuple)):
+            if not isinstance(tasks, list):
                 raise CheckpointError(f"{path} is damaged: {key}[{i}]'s tasks are a {type(tasks).__name__}")
             for j, task in enumerate(tasks):
                 where = f"{key}[{i}] task {j}"
-                if not (isinstance(task, dict) and isinstance(task.get("data"), str)):
+                if not (isinstance(task, dict) and set(task) == {"env_name", "data"}):
                     raise CheckpointError(f"{path} is damaged: {where} is not a task description")
                 try:
-                    description = _TaskDataCheck(io.BytesIO(base64.b64decode(task["data"]))).load()
-                    if not isinstance(description, dict):
-                        raise pickle.UnpicklingError(f"it is a {type(description).__name__}, not a dict")
-                except Exception as err:
-                    reason = err if isinstance(err, pickle.UnpicklingError) else f"{type(err).__name__}: {err}"
-                    raise CheckpointError(f"{path} is refused, unloaded: {where} ({task.get('env_name')!r}) is not a "
-                                          f"plain task description ({reason}); Meta-World would unpickle it on its "
-                                          "next reset, which could run code") from None
+                    tasks[j] = {"env_name": task["env_name"],
+                                "data": checked_task_description(task["env_name"], task["data"])}
+                except pickle.UnpicklingError as reason:
+                    named = _short(repr(task["env_name"]))
+                    raise CheckpointError(f"{path} is refused, unloaded: {where} ({named}) is not a task description "
+                                          f"as Meta-World writes one ({reason}); Meta-World "
+                                          "would unpickle it on its next reset") from None
 
 
 def find_checkpoint(run_dir: str | Path) -> tuple[dict | None, Path | None, list[str]]:
