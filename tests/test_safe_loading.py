@@ -20,12 +20,14 @@ import numpy as np
 import pytest
 import torch
 from conftest import TIMING_COLUMNS, tiny_config
+from crossmachine import assert_matches, written_by
 from safetensors.torch import load_file, save_file
 
 from tsac_lite import cli
 from tsac_lite.experiments import study as study_lib
 from tsac_lite.run import checkpoint as ckpt_lib
 from tsac_lite.run import config as config_lib
+from tsac_lite.run import envs
 from tsac_lite.run.agents import make_agent
 from tsac_lite.run.config import TrainConfig
 from tsac_lite.run.policy import (
@@ -274,7 +276,9 @@ def test_a_format_2_checkpoint_loads_through_the_safe_loader_and_round_trips_in_
 
 
 def test_a_run_resumes_from_a_format_2_checkpoint_exactly(tmp_path):
-    """Resumed from the format-2 checkpoint at step 40, the run writes what a run trained straight to 80 writes."""
+    """Resumed from the format-2 checkpoint at step 40, the run writes what a run trained straight to 80 writes:
+    exactly on the machine that wrote the checkpoint (``tests/data/written-by.json``), to ``crossmachine.RTOL``
+    elsewhere, where the straight run's first 40 steps compute a little differently from the checkpoint's."""
     cfg = config_lib.from_dict(TrainConfig, ckpt_lib.load_json(FORMAT2_RUN / "config.json"))
     cfg.steps = 80
     straight = train(cfg, tmp_path / "straight", progress=False)
@@ -282,7 +286,10 @@ def test_a_run_resumes_from_a_format_2_checkpoint_exactly(tmp_path):
     shutil.copytree(FORMAT2_RUN, resumed)
     train(cfg, resumed, resume=True, progress=False)
     assert [row["env_steps"] for row in _rows(resumed)] == ["40", "80"]
-    assert _rows(resumed) == _rows(straight)
+    assert_matches(_rows(straight), _rows(resumed), written_by(FORMAT2_RUN.parent).get(FORMAT2_RUN.name),
+                   "the run resumed from the format-2 checkpoint",
+                   "The package that wrote this checkpoint (format 2) is gone, so it cannot be regenerated: a "
+                   "difference beyond the tolerance means that resuming it now computes something else.")
     assert (resumed / "checkpoint.pt").read_bytes().startswith(b"TSAC-LITE-CHECKPOINT 3 ")
 
 
@@ -311,7 +318,7 @@ def test_a_policy_saved_as_safetensors_acts_as_the_agent_did(tmp_path, algo):
     dims = {"obs_dim": 39 + 10, "act_dim": 4, "num_tasks": 10} if benchmark == "MT10" else \
         {"obs_dim": 40, "act_dim": 4, "num_tasks": 1}
     agent = make_agent(cfg, **dims)
-    save_policy(agent, cfg, tmp_path, dims=dims, task_names=[f"task{i}" for i in range(dims["num_tasks"])], step=9)
+    save_policy(agent, cfg, tmp_path, dims=dims, task_names=envs.task_names(benchmark), step=9)
     names = set(load_file(tmp_path / POLICY_WEIGHTS_FILE))
     assert {name.split(".", 1)[0] for name in names} == set(policy_modules(algo)) - (
         set() if algo in ("care", "tsac-care") else {"encoder"})  # an encoder without parameters holds no tensor
@@ -427,3 +434,81 @@ def test_a_policy_saved_again_unchanged_keeps_its_file_and_a_changed_one_is_rewr
     weights.write_bytes(before[:40])  # damaged: written anew
     save_policy(agent, cfg, folder, dims=dims, task_names=["reach-v3"], step=1)
     assert torch.equal(next(load_policy(folder).agent.sp.parameters()), next(agent.sp.parameters()))
+
+
+def _edit_spec(folder: Path, **changes) -> None:
+    spec = json.loads((folder / POLICY_CONFIG_FILE).read_text())
+    spec.update(changes)
+    (folder / POLICY_CONFIG_FILE).write_text(json.dumps(spec))
+
+
+@pytest.mark.parametrize("hidden", [[20000, 20000], [10**9]])
+def test_a_policy_json_asking_for_huge_networks_is_refused_before_any_is_built(tmp_path, hidden):
+    """A few hundred bytes of policy.json once built networks of gigabytes; the header is checked against the sizes
+    the config implies (laid out without memory) first, and the weights file does not hold them."""
+    folder = _saved_policy(tmp_path)
+    spec = json.loads((folder / POLICY_CONFIG_FILE).read_text())
+    _edit_spec(folder, config={**spec["config"], "sac": {**spec["config"]["sac"], "hidden_sizes": hidden}})
+    with pytest.raises(PolicyFileError, match=rf"policy.safetensors does not fit policy.json: .*shape \[32, 40\], the "
+                                              rf"config's network needs \[{hidden[0]}, 40\]"):
+        load_policy(folder)
+
+
+def test_only_the_acting_modules_of_a_loaded_policy_hold_numbers(tmp_path):
+    policy = load_policy(_saved_policy(tmp_path))
+    for name, tensor in policy.agent.state_dict().items():
+        assert tensor.is_meta == (name.split(".", 1)[0] not in policy_modules("tsac")), name
+
+
+@pytest.mark.parametrize("which", [POLICY_CONFIG_FILE, POLICY_WEIGHTS_FILE])
+@pytest.mark.parametrize("kind", ["a link to /dev/zero", "a pipe"])
+def test_a_policy_file_that_is_not_a_regular_file_is_refused_unread(tmp_path, which, kind):
+    import os
+
+    folder = _saved_policy(tmp_path)
+    (folder / which).unlink()
+    if kind == "a pipe":
+        os.mkfifo(folder / which)  # opened for reading, a pipe with no writer would wait for one
+    else:
+        (folder / which).symlink_to("/dev/zero")
+    with pytest.raises(PolicyFileError, match=rf"{which} cannot be read.*is not a regular file"):
+        load_policy(folder)
+
+
+def test_a_safetensors_file_longer_than_its_header_declares_is_refused_before_it_is_read(tmp_path):
+    folder = _saved_policy(tmp_path)
+    weights = folder / POLICY_WEIGHTS_FILE
+    size = weights.stat().st_size
+    with weights.open("r+b") as f:
+        f.truncate(2 * 2**30)  # sparse: two gigabytes on paper, none on disk
+    with pytest.raises(PolicyFileError, match=rf"not a whole safetensors file: 2,147,483,648 bytes where its header "
+                                              rf"declares {size:,}"):
+        load_policy(folder)
+
+
+@pytest.mark.parametrize(("changes", "named"), [
+    ({"extra": 1}, r"policy.json: unknown field\(s\) \['extra'\]"),
+    ({"task_names": ["pick-place-v3"]}, r"names the tasks \['pick-place-v3'\], where its benchmark reach-v3 has "
+                                        r"\['reach-v3'\]"),
+    ({"step": -5}, r"field 'step' is -5, where the steps trained are >= 0"),
+    ({"step": True}, r"field 'step' is True, where a int belongs"),
+    ({"weights": "../other.safetensors"}, r"field 'weights' is '../other.safetensors', not 'policy.safetensors'"),
+    ({"dims": {"obs_dim": 40, "act_dim": 4, "num_tasks": 1, "more": 2}}, r"dims holds \['act_dim', 'more'"),
+    ({"algo": "x" * 10_000}, r"says algo 'xxxx[x]*\.\.\. \(10,002 characters\) with modules"),
+])
+def test_policy_json_metadata_is_validated_and_a_value_from_the_file_is_quoted_shortened(tmp_path, changes, named):
+    folder = _saved_policy(tmp_path)
+    _edit_spec(folder, **changes)
+    with pytest.raises(PolicyFileError, match=named) as err:
+        load_policy(folder)
+    assert len(str(err.value)) < 600
+
+
+def test_deeply_nested_json_is_a_named_error(tmp_path):
+    folder = _saved_policy(tmp_path)
+    (folder / POLICY_CONFIG_FILE).write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(PolicyFileError, match="policy.json is nested too deeply"):
+        load_policy(folder)
+    (tmp_path / "config.json").write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(ckpt_lib.RunFileError, match="config.json is nested too deeply"):
+        ckpt_lib.load_json(tmp_path / "config.json")

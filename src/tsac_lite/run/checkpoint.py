@@ -378,7 +378,8 @@ class _TaskDataReader(pickle.Unpickler):
             return _Constructor(self._NAMES[module, name])
         if module.startswith("metaworld.envs.") and name.isidentifier():
             return _EnvClassName(f"{module}.{name}")
-        raise pickle.UnpicklingError(f"it names {_short(module)}.{_short(name)}, which a task description never holds")
+        named = _short(f"{module}.{name}", raw=True)
+        raise pickle.UnpicklingError(f"it names {named}, which a task description never holds")
 
     def persistent_load(self, pid):
         raise pickle.UnpicklingError("it holds a persistent reference, which a task description never holds")
@@ -389,9 +390,10 @@ TASK_DESCRIPTION_KEYS = ("rand_vec", "env_cls", "partially_observable")
 initial positions (a float64 vector), the env class, and ``partially_observable`` (False: the goal is observed)."""
 
 
-def _short(value: Any, limit: int = 60) -> str:
-    """``value`` as its repr, shortened to about ``limit`` characters: how an error quotes a value read from a file."""
-    text = value if isinstance(value, str) else repr(value)
+def _short(value: Any, limit: int = 60, *, raw: bool = False) -> str:
+    """``value`` as its repr (a string as itself where ``raw``), shortened to about ``limit`` characters: how an error
+    quotes a value read from a file."""
+    text = value if raw else repr(value)
     return text if len(text) <= limit else text[:limit] + f"... ({len(text):,} characters)"
 
 
@@ -406,7 +408,7 @@ def _float64_vector(record: Any) -> np.ndarray:
         return dtype.state[1]
 
     if not isinstance(record, _Recorded) or record.kind not in ("array", "buffer"):
-        raise pickle.UnpicklingError(f"its rand_vec is {_short(type(record).__name__)}, not a numpy array")
+        raise pickle.UnpicklingError(f"its rand_vec is {_short(type(record).__name__, raw=True)}, not a numpy array")
     if record.kind == "array":
         state = record.state
         if record.args != (_NDARRAY, (0,), b"b") or not (isinstance(state, tuple) and len(state) == 5
@@ -456,18 +458,21 @@ def checked_task_description(env_name: Any, data: Any) -> str:
     except pickle.UnpicklingError:
         raise
     except Exception as err:  # a pickle cut short or malformed fails inside the unpickler, with any of several errors
-        raise pickle.UnpicklingError(f"its data is not a pickle ({type(err).__name__}: {_short(str(err))})") from None
+        why = _short(str(err), raw=True)
+        raise pickle.UnpicklingError(f"its data is not a pickle ({type(err).__name__}: {why})") from None
     if not isinstance(description, dict):
-        raise pickle.UnpicklingError(f"it is a {_short(type(description).__name__)}, not a dict")
+        raise pickle.UnpicklingError(f"it is a {_short(type(description).__name__, raw=True)}, not a dict")
     if list(description) != list(TASK_DESCRIPTION_KEYS):
-        raise pickle.UnpicklingError(f"it holds the keys {_short([_short(k, 30) for k in description])}, where "
+        keys = _short(", ".join(_short(k, 30) for k in description), 200, raw=True)
+        raise pickle.UnpicklingError(f"it holds the keys [{keys}], where "
                                      f"Meta-World writes {list(TASK_DESCRIPTION_KEYS)}")
     env_cls = ALL_V3_ENVIRONMENTS[env_name]
     own = f"{env_cls.__module__}.{env_cls.__qualname__}"
     named = description["env_cls"]
     if not isinstance(named, _EnvClassName) or named.name != own:
         given = named.name if isinstance(named, _EnvClassName) else type(named).__name__
-        raise pickle.UnpicklingError(f"its env class is {_short(given)}, where Meta-World's {env_name} is {own}")
+        raise pickle.UnpicklingError(f"its env class is {_short(given, raw=True)}, where Meta-World's {env_name} is "
+                                     f"{own}")
     if description["partially_observable"] is not False:
         raise pickle.UnpicklingError(f"its partially_observable is {_short(description['partially_observable'])}, "
                                      "where Meta-World's multi-task benchmarks write False")
@@ -508,7 +513,7 @@ def _check_env_tasks(state: dict, path: Path) -> None:
                     tasks[j] = {"env_name": task["env_name"],
                                 "data": checked_task_description(task["env_name"], task["data"])}
                 except pickle.UnpicklingError as reason:
-                    named = _short(repr(task["env_name"]))
+                    named = _short(task["env_name"])
                     raise CheckpointError(f"{path} is refused, unloaded: {where} ({named}) is not a task description "
                                           f"as Meta-World writes one ({reason}); Meta-World "
                                           "would unpickle it on its next reset") from None

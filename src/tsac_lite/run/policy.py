@@ -9,7 +9,8 @@ CARE's holds its own. Critics, temperatures, the multiplier, optimiser states an
 and task names, the modules the weights cover and the step they were trained to.
 
 Reading either file runs no code from it: a safetensors file is a JSON header and raw numbers, and every tensor is
-checked by name, shape and dtype against the networks the config builds before any is used.
+checked by name, shape, dtype and size against the networks the config describes before any number is read or any
+network built; only the acting modules are built.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from safetensors.torch import save as save_safetensors
 from tsac_lite.algos import registry
 from tsac_lite.run import config as config_lib
 from tsac_lite.run.agents import make_agent
-from tsac_lite.run.checkpoint import RunFileError, _atomic_write, save_json
+from tsac_lite.run.checkpoint import RunFileError, _atomic_write, _open_regular, _short, read_regular_file, save_json
 from tsac_lite.run.config import ConfigError, TrainConfig
 from tsac_lite.run.rundir import RunDir
 
@@ -107,7 +108,8 @@ def export_run_policy(run_dir: str | Path, dest: str | Path, *, finished_only: b
 class LoadedPolicy:
     """A published policy, ready to act: ``agent.act(obs, deterministic=True)`` on observations of ``task_names``.
 
-    The agent's critics, temperatures and optimisers are as a new agent's: it acts as trained, it does not train on.
+    Only the modules it acts with hold numbers (:func:`policy_modules`); its critics, temperatures and optimisers are
+    laid out on torch's meta device, shapes without storage: it acts as trained, it does not train on.
     """
 
     agent: object
@@ -119,8 +121,11 @@ class LoadedPolicy:
 def load_policy(folder: str | Path, device: str = "cpu") -> LoadedPolicy:
     """Rebuild the policy that :func:`save_policy` wrote in ``folder``, on ``device``.
 
-    :class:`PolicyFileError` names the file and what is wrong: a file missing or damaged, a tensor missing, extra, or
-    of another shape or dtype than the config's networks have.
+    Everything is checked before any network holds a number: policy.json's fields (known keys only, the config
+    valid, the task names the benchmark's, the step not negative), then the safetensors header, each tensor by name,
+    shape, dtype and byte range against the networks the config describes (laid out on torch's meta device, which
+    allocates nothing) and the file's length against what the header declares. Only then are the acting modules
+    built and the tensors read. :class:`PolicyFileError` names the file and what is wrong.
     """
     folder = Path(folder)
     spec_path, weights_path = folder / POLICY_CONFIG_FILE, folder / POLICY_WEIGHTS_FILE
@@ -128,79 +133,176 @@ def load_policy(folder: str | Path, device: str = "cpu") -> LoadedPolicy:
     try:
         cfg = dataclasses.replace(config_lib.from_dict(TrainConfig, spec["config"]), device=device).validate()
     except (ConfigError, TypeError) as err:
-        raise PolicyFileError(f"{spec_path}: its config is not valid: {err}") from None
+        raise PolicyFileError(f"{spec_path}: its config is not valid: {_short(str(err), 400, raw=True)}") from None
     modules = policy_modules(cfg.algo)
     if spec["algo"] != cfg.algo or spec["modules"] != list(modules):
-        raise PolicyFileError(f"{spec_path} says algo {spec['algo']!r} with modules {spec['modules']}, but its config "
-                              f"trains {cfg.algo!r}, whose policy reads the modules {list(modules)}")
+        raise PolicyFileError(f"{spec_path} says algo {_short(spec['algo'])} with modules {_short(spec['modules'])}, "
+                              f"but its config trains {cfg.algo!r}, whose policy reads the modules {list(modules)}")
+    from tsac_lite.run import envs
+
+    names = envs.task_names(cfg.benchmark)
+    if spec["task_names"] != names:
+        raise PolicyFileError(f"{spec_path} names the tasks {_short(spec['task_names'])}, where its benchmark "
+                              f"{cfg.benchmark} has {_short(names)}")
     try:
-        with torch.random.fork_rng(devices=[]):  # building the networks draws numbers; the caller's stream stays
-            agent = make_agent(cfg, **spec["dims"])
+        with torch.random.fork_rng(devices=[]), torch.device("meta"):  # shapes only: no memory, no random draws
+            agent = make_agent(dataclasses.replace(cfg, device="meta"), **spec["dims"])
     except ValueError as err:
-        raise PolicyFileError(f"{spec_path}: its config and dims build no agent: {err}") from None
+        why = _short(str(err), 200, raw=True)
+        raise PolicyFileError(f"{spec_path}: its config and dims build no agent: {why}") from None
     expected = _policy_tensors(agent, modules)
-    tensors = _read_weights(weights_path)
-    problems = []
-    for name in sorted(set(expected) - set(tensors)):
-        problems.append(f"tensor {name!r} is missing (the {cfg.algo} policy's {name.split('.', 1)[0]} needs it, "
-                        f"shape {list(expected[name].shape)})")
-    for name in sorted(set(tensors) - set(expected)):
-        problems.append(f"tensor {name!r} (shape {list(tensors[name].shape)}) belongs to no network of the "
-                        f"{cfg.algo} policy its config describes")
-    for name in sorted(set(expected) & set(tensors)):
-        want, got = expected[name], tensors[name]
-        if got.shape != want.shape:
-            problems.append(f"tensor {name!r} has shape {list(got.shape)}, the config's network needs "
-                            f"{list(want.shape)}")
-        elif got.dtype != want.dtype:
-            problems.append(f"tensor {name!r} is {got.dtype}, the config's network holds {want.dtype}")
-    if problems:
-        raise PolicyFileError(f"{weights_path} does not fit {spec_path.name}: " + "; ".join(problems))
-    agent.load_state_dict({**agent.state_dict(), **{name: tensors[name] for name in expected}})
+    tensors = _read_weights(weights_path, spec_path.name, cfg.algo, expected)
+    for name in modules:
+        getattr(agent, name).to_empty(device=torch.device(device))
+    agent.device = torch.device(device)
+    agent.load_state_dict(tensors, strict=False)
     return LoadedPolicy(agent, cfg, list(spec["task_names"]), spec["step"])
 
 
+POLICY_JSON_LIMIT = 2**20
+"""The largest policy.json read (1 MiB; one is a few kilobytes)."""
+POLICY_WEIGHTS_LIMIT = 4 * 2**30
+"""The largest policy.safetensors read (4 GiB; the paper's TSAC policy on MT50 is a few megabytes)."""
+_SPEC_FIELDS = {"format": int, "algo": str, "modules": list, "weights": str, "step": int, "dims": dict,
+                "task_names": list, "config": dict}
+"""policy.json's fields and their types; every one is required."""
+
+
 def _read_spec(path: Path) -> dict:
-    """``policy.json``, with every field :func:`load_policy` reads present and of its type."""
+    """``policy.json``, with every field :func:`load_policy` reads present, of its type and in its range, and no
+    other field."""
     try:
-        spec = json.loads(path.read_text())
+        spec = json.loads(read_regular_file(path, POLICY_JSON_LIMIT).decode("utf-8"))
     except FileNotFoundError:
         raise PolicyFileError(f"{path} does not exist: a policy folder holds {POLICY_CONFIG_FILE} and "
                               f"{POLICY_WEIGHTS_FILE}") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise PolicyFileError(f"{path} cannot be read as JSON: {err}") from None
-    fields = {"format": int, "algo": str, "modules": list, "step": int, "dims": dict, "task_names": list,
-              "config": dict}
+    except RecursionError:
+        raise PolicyFileError(f"{path} is nested too deeply to be read as JSON") from None
+    except (OSError, RunFileError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise PolicyFileError(f"{path} cannot be read as JSON: {_short(str(err), 200, raw=True)}") from None
     if not isinstance(spec, dict):
         raise PolicyFileError(f"{path} holds a {type(spec).__name__}, not a JSON object")
-    for name, kind in fields.items():
-        if not isinstance(spec.get(name), kind):
-            raise PolicyFileError(f"{path}: field {name!r} is {spec.get(name)!r}, where a {kind.__name__} belongs")
-    if spec["format"] > POLICY_FORMAT:
-        raise PolicyFileError(f"{path} is format {spec['format']}, newer than this tsac_lite reads ({POLICY_FORMAT}): "
-                              "upgrade tsac_lite")
+    unknown = sorted(set(spec) - set(_SPEC_FIELDS))
+    if unknown:
+        named = _short(", ".join(_short(k, 30) for k in unknown), 200, raw=True)
+        raise PolicyFileError(f"{path}: unknown field(s) [{named}]; a policy.json "
+                              f"holds {sorted(_SPEC_FIELDS)}")
+    for name, kind in _SPEC_FIELDS.items():
+        value = spec.get(name)
+        if not isinstance(value, kind) or isinstance(value, bool):
+            raise PolicyFileError(f"{path}: field {name!r} is {_short(value)}, where a {kind.__name__} belongs")
+    if not 1 <= spec["format"] <= POLICY_FORMAT:
+        if spec["format"] > POLICY_FORMAT:
+            raise PolicyFileError(f"{path} is format {spec['format']}, newer than this tsac_lite reads "
+                                  f"({POLICY_FORMAT}): upgrade tsac_lite")
+        raise PolicyFileError(f"{path}: field 'format' is {spec['format']}, where formats start at 1")
+    if spec["weights"] != POLICY_WEIGHTS_FILE:
+        raise PolicyFileError(f"{path}: field 'weights' is {_short(spec['weights'])}, not {POLICY_WEIGHTS_FILE!r}")
+    if spec["step"] < 0:
+        raise PolicyFileError(f"{path}: field 'step' is {spec['step']}, where the steps trained are >= 0")
     dims = spec["dims"]
-    for name in ("obs_dim", "act_dim", "num_tasks"):
-        if not (isinstance(dims.get(name), int) and dims[name] > 0):
-            raise PolicyFileError(f"{path}: dims.{name} is {dims.get(name)!r}, where a positive int belongs")
     if set(dims) != {"obs_dim", "act_dim", "num_tasks"}:
-        raise PolicyFileError(f"{path}: dims holds {sorted(dims)}, not obs_dim, act_dim and num_tasks")
+        raise PolicyFileError(f"{path}: dims holds {_short(sorted(map(str, dims)))}, not obs_dim, act_dim and "
+                              "num_tasks")
+    for name in ("obs_dim", "act_dim", "num_tasks"):
+        value = dims[name]
+        if not (type(value) is int and 0 < value <= 100_000):
+            raise PolicyFileError(f"{path}: dims.{name} is {_short(value)}, where a positive int (at most 100,000) "
+                                  "belongs")
     if len(spec["task_names"]) != dims["num_tasks"]:
         raise PolicyFileError(f"{path} names {len(spec['task_names'])} tasks, its dims.num_tasks is "
                               f"{dims['num_tasks']}")
     return spec
 
 
-def _read_weights(path: Path) -> dict[str, torch.Tensor]:
+_SAFETENSORS_DTYPES = {"F32": torch.float32, "F64": torch.float64, "F16": torch.float16, "BF16": torch.bfloat16,
+                       "I64": torch.int64, "I32": torch.int32, "I16": torch.int16, "I8": torch.int8,
+                       "U8": torch.uint8, "BOOL": torch.bool}
+"""safetensors' dtype names, for reading a header before any tensor."""
+
+
+def _read_weights(path: Path, spec_name: str, algo: str, expected: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """The tensors of ``path``, once its header declares exactly the names, shapes and dtypes of ``expected`` (meta
+    tensors) and the file is exactly as long as the header says; only then are the numbers read."""
     try:
-        return load_safetensors(path.read_bytes())
+        with _open_regular(path) as (f, size):
+            if size > POLICY_WEIGHTS_LIMIT:
+                raise PolicyFileError(f"{path} is {size:,} bytes, more than the {POLICY_WEIGHTS_LIMIT:,} a policy may "
+                                      "be")
+            header, start = _safetensors_header(f, size, path)
+            problems, end = _header_problems(header, expected, algo)
+            if problems:
+                raise PolicyFileError(f"{path} does not fit {spec_name}: " + "; ".join(problems))
+            if start + end != size:
+                raise PolicyFileError(f"{path} is not a whole safetensors file: {size:,} bytes where its header "
+                                      f"declares {start + end:,}")
+            f.seek(0)
+            data = f.read(size)
     except FileNotFoundError:
         raise PolicyFileError(f"{path} does not exist: a policy folder holds {POLICY_CONFIG_FILE} and "
                               f"{POLICY_WEIGHTS_FILE}") from None
-    except OSError as err:
-        raise PolicyFileError(f"{path} cannot be read: {err.strerror or err}") from None
+    except (OSError, RunFileError) as err:
+        if isinstance(err, PolicyFileError):
+            raise
+        raise PolicyFileError(f"{path} cannot be read: {getattr(err, 'strerror', None) or err}") from None
+    try:
+        return load_safetensors(data)
     except SafetensorError as err:
-        raise PolicyFileError(f"{path} is not a whole safetensors file: {err}") from None
+        raise PolicyFileError(f"{path} is not a whole safetensors file: {_short(str(err), 200, raw=True)}") from None
+
+
+def _safetensors_header(f, size: int, path: Path) -> tuple[dict, int]:
+    """A safetensors file's JSON header (without its metadata) and where its data starts."""
+    def damaged(why: str) -> PolicyFileError:
+        return PolicyFileError(f"{path} is not a whole safetensors file: {why}")
+
+    if size < 8:
+        raise damaged(f"{size} bytes, too few for a header")
+    length = int.from_bytes(f.read(8), "little")
+    if not 2 <= length <= min(size - 8, 100 * 2**20):
+        raise damaged(f"its header length {length:,} does not fit the file's {size:,} bytes")
+    try:
+        header = json.loads(f.read(length).decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+        raise damaged("its header is not JSON") from None
+    if not isinstance(header, dict):
+        raise damaged("its header is not a JSON object")
+    metadata = header.pop("__metadata__", {})
+    if not (isinstance(metadata, dict) and all(isinstance(v, str) for v in metadata.values())):
+        raise damaged("its metadata is not a map of strings")
+    return header, 8 + length
+
+
+def _header_problems(header: dict, expected: dict[str, torch.Tensor], algo: str) -> tuple[list[str], int]:
+    """What in a safetensors header does not fit the ``expected`` tensors, and where the data it declares ends."""
+    problems, end = [], 0
+    for name in sorted(set(expected) - set(header)):
+        problems.append(f"tensor {name!r} is missing (the {algo} policy's {name.split('.', 1)[0]} needs it, "
+                        f"shape {list(expected[name].shape)})")
+    for name in sorted(set(header) - set(expected)):
+        entry = header[name]
+        shape = entry.get("shape") if isinstance(entry, dict) else None
+        problems.append(f"tensor {_short(name)} (shape {_short(shape)}) belongs to no network of the {algo} policy "
+                        "its config describes")
+    for name in sorted(set(expected) & set(header)):
+        want, entry = expected[name], header[name]
+        if not (isinstance(entry, dict) and set(entry) == {"dtype", "shape", "data_offsets"}):
+            problems.append(f"tensor {name!r} has a damaged header entry")
+            continue
+        shape, dtype, offsets = entry["shape"], _SAFETENSORS_DTYPES.get(entry["dtype"]), entry["data_offsets"]
+        if shape != list(want.shape):
+            problems.append(f"tensor {name!r} has shape {_short(shape)}, the config's network needs "
+                            f"{list(want.shape)}")
+        elif dtype != want.dtype:
+            problems.append(f"tensor {name!r} is {dtype or _short(entry['dtype'])}, the config's network holds "
+                            f"{want.dtype}")
+        elif not (isinstance(offsets, list) and len(offsets) == 2 and all(type(o) is int for o in offsets)
+                  and 0 <= offsets[0] and offsets[1] - offsets[0] == want.numel() * want.element_size()):
+            problems.append(f"tensor {name!r} declares the bytes {_short(offsets)}, not the "
+                            f"{want.numel() * want.element_size():,} its shape needs")
+        else:
+            end = max(end, offsets[1])
+    return problems, end
 
 
 def load_trained(run_dir: str | Path, device: str | None = None):
