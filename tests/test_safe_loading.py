@@ -512,3 +512,65 @@ def test_deeply_nested_json_is_a_named_error(tmp_path):
     (tmp_path / "config.json").write_text("[" * 100_000 + "]" * 100_000)
     with pytest.raises(ckpt_lib.RunFileError, match="config.json is nested too deeply"):
         ckpt_lib.load_json(tmp_path / "config.json")
+
+
+# --- study folders and exports ---------------------------------------------------------------------------------------
+
+
+def _study_folder(tmp_path: Path, name: str) -> Path:
+    study = tmp_path / name
+    shutil.copytree(FORMAT2_RUN, study / "reach-v3" / "tsac" / "seed1")
+    (study / study_lib.STUDY_FILE).write_text(json.dumps({"name": name}))
+    return study
+
+
+def _snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_an_export_never_overwrites_or_deletes_another_studys_files(tmp_path):
+    theirs = study_lib.export(_study_folder(tmp_path, "theirs"), tmp_path / "shared")
+    (theirs / "reach-v3" / "tsac" / "seed1" / "failure.json").write_text("{}")
+    before = _snapshot(theirs)
+    with pytest.raises(FileExistsError, match=r"cannot export study 'mine' to .*shared: it holds an export of "
+                                              r"'theirs'"):
+        study_lib.export(_study_folder(tmp_path, "mine"), theirs)
+    assert _snapshot(theirs) == before
+    (tmp_path / "notes").mkdir()
+    (tmp_path / "notes" / "todo.txt").write_text("mine")
+    with pytest.raises(FileExistsError, match="holds files and no study.json"):
+        study_lib.export(tmp_path / "mine", tmp_path / "notes")
+    assert (tmp_path / "notes" / "todo.txt").read_text() == "mine"
+    assert cli.main(["study", str(tmp_path / "mine" / "study.json"), "--out", str(tmp_path / "mine"), "--export",
+                     str(theirs)]) == 2
+    assert _snapshot(theirs) == before
+
+
+def test_an_export_writes_through_no_link_and_goes_again_into_its_own_earlier_export(tmp_path):
+    study = _study_folder(tmp_path, "mine")
+    dest = study_lib.export(study, tmp_path / "export")
+    outside = tmp_path / "outside.csv"
+    outside.write_text("not the export's")
+    metrics = dest / "reach-v3" / "tsac" / "seed1" / "metrics.csv"
+    metrics.unlink()
+    metrics.symlink_to(outside)
+    with pytest.raises(FileExistsError, match=r"metrics.csv is a link, which an export does not write through"):
+        study_lib.export(study, dest)
+    assert outside.read_text() == "not the export's"
+    metrics.unlink()
+    assert study_lib.export(study, dest) == dest  # its own earlier export: written again
+    assert metrics.read_bytes() == (study / "reach-v3" / "tsac" / "seed1" / "metrics.csv").read_bytes()
+    with pytest.raises(FileExistsError, match="the study folder itself"):
+        study_lib.export(study, study)
+
+
+@pytest.mark.parametrize("name", ["../../../escaped", "/tmp/absolute", "a/b", "..", "a\\b"])
+def test_a_studys_name_is_a_plain_folder_name(tmp_path, monkeypatch, capsys, name):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "study.json").write_text(json.dumps({"name": name, "methods": ["mtsac"], "benchmarks": ["reach-v3"],
+                                                    "seeds": [1], "steps": 40}))
+    with pytest.raises(config_lib.ConfigError, match="study.json: study name .* must be a plain folder name"):
+        study_lib.load_study(tmp_path / "study.json")
+    assert cli.main(["study", "study.json", "--no-progress"]) == 2
+    assert "must be a plain folder name" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["study.json"]

@@ -13,6 +13,7 @@ reporting on it is :mod:`tsac_lite.experiments.results`.
 
 from __future__ import annotations
 
+import collections
 import concurrent.futures
 import contextlib
 import dataclasses
@@ -26,13 +27,23 @@ import sys
 import time
 import uuid
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Any
 
 from tqdm.auto import tqdm
 
 from tsac_lite.run import config as config_lib
-from tsac_lite.run.checkpoint import CONFIG_FILE, METRICS_FILE, load_json, run_path, save_json, study_runs
+from tsac_lite.run.checkpoint import (
+    CONFIG_FILE,
+    METRICS_FILE,
+    RunFileError,
+    _atomic_write,
+    _short,
+    load_json,
+    run_path,
+    save_json,
+    study_runs,
+)
 from tsac_lite.run.config import ConfigError, TrainConfig
 from tsac_lite.run.faults import FAILURE_FILE, StopRequest, TrainingStopped, utc_now
 from tsac_lite.run.rundir import PROVENANCE_FILE, RunDir, provenance, source_state
@@ -72,6 +83,7 @@ class Study:
     """[method, benchmark] pairs left out (the paper runs no PCGrad on MT50 at the long horizon)."""
 
     def __post_init__(self) -> None:
+        check_plain_name("study name", self.name)
         if isinstance(self.methods, (list, tuple)):
             self.methods = {m: {"algo": m} for m in self.methods}
 
@@ -94,6 +106,18 @@ class Study:
         return dataclasses.replace(self, steps=steps)
 
 
+def check_plain_name(what: str, name: Any) -> None:
+    """A ConfigError unless ``name`` is a plain folder name: a non-empty string with no path separator, not '.' or
+    '..', not absolute and without a drive. A study's name becomes the folder runs/study/<name>, a method's label
+    the folder of its runs: neither may lead elsewhere (``--out`` is how another folder is chosen)."""
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"{what} {_short(name)} must be a non-empty string")
+    if (any(c in name for c in "/\\\0") or name in (".", "..") or PurePosixPath(name).is_absolute()
+            or PureWindowsPath(name).drive):
+        raise ConfigError(f"{what} {_short(name)} must be a plain folder name: no path separator, not '.' or '..', "
+                          "not absolute (choose the folder with --out)")
+
+
 @dataclass
 class RunSpec:
     """One run of a study: its labels, its full config and its directory relative to the study's folder."""
@@ -113,13 +137,14 @@ def plan(study: Study) -> list[RunSpec]:
     if not study.methods or not study.benchmarks or not study.seeds:
         raise ConfigError(f"study {study.name!r}: methods, benchmarks and seeds must each name at least one")
     for field_name in ("benchmarks", "seeds"):
-        values = [str(v) for v in getattr(study, field_name)]
-        repeated = sorted({v for v in values if values.count(v) > 1})
+        counts = collections.Counter(str(v) for v in getattr(study, field_name))
+        repeated = sorted(v for v, n in counts.items() if n > 1)
         if repeated:
             raise ConfigError(f"study {study.name!r}: {field_name} names {repeated} more than once (each run would be "
                               "trained twice, into one folder)")
     for label in study.methods:
-        if not label or "/" in label or label.startswith("."):
+        check_plain_name(f"study {study.name!r}: method label", label)
+        if label.startswith("."):
             raise ConfigError(f"study {study.name!r}: method label {label!r} must be a plain folder name")
     specs = []
     for method, method_overrides in study.methods.items():
@@ -640,10 +665,15 @@ def load_study(spec: str | Path) -> Study:
     if not path.exists():
         raise ConfigError(f"study {str(spec)!r} is neither a built-in study {sorted(STUDIES)} nor a JSON file")
     try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise ConfigError(f"{path} is not valid JSON: {err}") from None
-    return Study.from_dict(data)
+        data = load_json(path)
+    except ValueError as err:
+        raise ConfigError(f"{path} is not valid JSON: {_short(str(err), 200, raw=True)}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path} holds a {type(data).__name__}, not a study (a JSON object)")
+    try:
+        return Study.from_dict(data)
+    except ConfigError as err:
+        raise ConfigError(f"{path}: {err}") from None
 
 
 def export(out: str | Path, dest: str | Path, *, weights: bool = False) -> Path:
@@ -662,15 +692,16 @@ def export(out: str | Path, dest: str | Path, *, weights: bool = False) -> Path:
         raise FileNotFoundError(f"{out / STUDY_FILE} does not exist: {out} is not a study folder")
     from tsac_lite.run.policy import POLICY_CONFIG_FILE, POLICY_WEIGHTS_FILE, export_run_policy
 
+    _check_export_folder(out, dest, load_json(out / STUDY_FILE).get("name"))
     dest.mkdir(parents=True, exist_ok=True)
-    shutil.copy2(out / STUDY_FILE, dest / STUDY_FILE)
+    _copy(out / STUDY_FILE, dest / STUDY_FILE)
     for run in study_runs(out):
         run_dir = run.path
         target = dest / run_dir.relative_to(out)
         target.mkdir(parents=True, exist_ok=True)
         for name in (CONFIG_FILE, PROVENANCE_FILE, METRICS_FILE, FAILURE_FILE):
             if (run_dir / name).exists():
-                shutil.copy2(run_dir / name, target / name)
+                _copy(run_dir / name, target / name)
             elif name == FAILURE_FILE:
                 (target / name).unlink(missing_ok=True)  # an earlier export's, of a run trained anew since
         written = weights and export_run_policy(run_dir, target, finished_only=True) is not None
@@ -679,3 +710,41 @@ def export(out: str | Path, dest: str | Path, *, weights: bool = False) -> Path:
             for name in (POLICY_CONFIG_FILE, POLICY_WEIGHTS_FILE):
                 (target / name).unlink(missing_ok=True)
     return dest
+
+
+def _copy(source: Path, target: Path) -> None:
+    """Copy ``source`` to ``target`` through a temporary file renamed into place: a link at ``target`` is replaced,
+    never written through."""
+    _atomic_write(target, lambda tmp: shutil.copy2(source, tmp))
+
+
+def _check_export_folder(out: Path, dest: Path, name: Any) -> None:
+    """A FileExistsError unless ``dest`` may receive an export of the study in ``out``, named ``name``: a folder that
+    does not exist yet, an empty one, or an earlier export of the same study (its study.json names it), with no link
+    anywhere inside it, and neither the study folder itself nor a folder within it."""
+    if dest.is_symlink():
+        raise FileExistsError(f"cannot export to {dest}: it is a link; give the folder it points to, or another")
+    if dest.exists() and not dest.is_dir():
+        raise FileExistsError(f"cannot export to {dest}: it is a file, not a folder")
+    source, target = out.resolve(), dest.resolve()
+    if target == source or source in target.parents:
+        raise FileExistsError(f"cannot export {out} to {dest}: that is the study folder itself, or inside it")
+    if not dest.exists() or not any(dest.iterdir()):
+        return
+    recorded = dest / STUDY_FILE
+    if not recorded.is_file() or recorded.is_symlink():
+        raise FileExistsError(f"cannot export to {dest}: it holds files and no {STUDY_FILE}, so it is not an earlier "
+                              "export of this study; export into an empty or new folder")
+    try:
+        other = load_json(recorded).get("name")
+    except (OSError, ValueError, AttributeError, RunFileError):
+        other = None
+    if other != name:
+        raise FileExistsError(f"cannot export study {_short(name)} to {dest}: it holds an export of "
+                              f"{_short(other) if other is not None else 'another study'}, whose files an export "
+                              "would overwrite; export into an empty or new folder")
+    for folder, dirs, files in os.walk(dest):
+        for entry in (*dirs, *files):
+            if os.path.islink(os.path.join(folder, entry)):
+                raise FileExistsError(f"cannot export to {dest}: {Path(folder, entry)} is a link, which an export "
+                                      "does not write through; remove it, or export into a new folder")
