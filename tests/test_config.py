@@ -23,6 +23,8 @@ from tsac_lite.run.config import ConfigError, SACConfig, TrainConfig
     (dict(checkpoint_every=750), "checkpoint_every: 750 is not a multiple of max_episode_steps \\(500\\)"),
     (dict(utd_ratio=0), "utd_ratio: 0 must be a positive number"),
     (dict(reward_version="v3"), "reward_version: 'v3' is not one of \\['v2', 'v1'\\]"),
+    (dict(observation="v2"), "observation: 'v2' is not one of \\['v3', 'v1'\\]"),
+    (dict(time_limit_next_obs="next"), "time_limit_next_obs: 'next' is not one of \\['final', 'reset'\\]"),
     (dict(sac=SACConfig(gamma=1.0)), "sac.gamma: 1.0 must lie in \\[0, 1\\)"),
     (dict(sac=SACConfig(hidden_sizes=())), "sac.hidden_sizes"),
     (dict(sac=SACConfig(actor_lr=-1e-3)), "sac.actor_lr: -0.001 must be a positive number"),
@@ -93,3 +95,15 @@ def test_resume_ignores_only_the_sections_an_algorithm_does_not_read():
     assert config_lib.resume_differences(TrainConfig(algo="mtsac"), TrainConfig(algo="mtsac", steps=9)) == []
     sac_changed = TrainConfig(algo="mtsac", sac=SACConfig(tau=0.01))
     assert config_lib.resume_differences(TrainConfig(algo="mtsac"), sac_changed) == ["sac.tau: 0.005 -> 0.01"]
+
+
+def test_a_config_saved_before_the_observation_options_is_v3_with_final_next_observations():
+    data = config_lib.to_dict(TrainConfig())
+    assert (data["observation"], data["time_limit_next_obs"]) == ("v3", "final")
+    del data["observation"], data["time_limit_next_obs"]
+    old = config_lib.from_dict(TrainConfig, data)
+    assert (old.observation, old.time_limit_next_obs) == ("v3", "final") and old == TrainConfig()
+    mtrl_like = TrainConfig(observation="v1", time_limit_next_obs="reset")
+    assert config_lib.from_dict(TrainConfig, config_lib.to_dict(mtrl_like)) == mtrl_like.validate()
+    assert config_lib.resume_differences(mtrl_like, TrainConfig()) == [
+        "observation: 'v1' -> 'v3'", "time_limit_next_obs: 'reset' -> 'final'"]

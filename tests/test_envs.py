@@ -128,3 +128,52 @@ def test_record_episode_shapes():
     with MultiTaskEnv("MT10", seed=0, max_episode_steps=7, terminate_on_success=True) as env:
         with pytest.raises(ValueError, match="10 tasks and terminate_on_success=True"):
             record_episode(RandomPolicy(), env)
+
+
+V1_OBJECT = {"reach-v3": ("geom", "objGeom"), "push-v3": ("geom", "objGeom"), "pick-place-v3": ("geom", "objGeom"),
+             "door-open-v3": ("geom", "handle"), "window-open-v3": ("site", "handleOpenStart"),
+             "window-close-v3": ("site", "handleCloseStart"), "peg-insert-side-v3": ("site", "pegGrasp"),
+             "button-press-topdown-v3": ("body", "button", [0.0, 0.0, 0.193]),
+             "drawer-open-v3": ("body", "drawer_link", [0.0, -0.16, 0.0]),
+             "drawer-close-v3": ("body", "drawer_link", [0.0, -0.16, 0.05])}
+"""The point of each MT10 task's object that v3's env reads: on seven tasks the geom or site V1's env read too; v3's
+drawer models have no 'handle' geom, its button is read at a fixed offset from its body rather than at V1's
+'buttonStart' site, and its peg at the 'pegGrasp' site rather than at the peg body."""
+
+
+def _object_position(task_env, name: str) -> np.ndarray:
+    kind, where, *offset = V1_OBJECT[name]
+    if kind == "geom":
+        return task_env.data.geom(where).xpos.copy()
+    if kind == "site":
+        return task_env.data.site(where).xpos.copy()
+    return task_env.data.body(where).xpos + np.array(offset[0])
+
+
+def test_v1_observation_is_hand_object_and_goal_read_from_the_mujoco_state():
+    """Every MT10 task under observation='v1': 12 entries (hand, object, three zeros where V1 padded its objects to
+    two, goal) and the one-hot id, each read here straight from MuJoCo's data and the env's goal; the dynamics and
+    rewards are those of the v3 env, step for step."""
+    rng = np.random.default_rng(0)
+    with MultiTaskEnv("MT10", seed=3, max_episode_steps=6, observation="v1") as env, \
+            MultiTaskEnv("MT10", seed=3, max_episode_steps=6) as v3:
+        assert (env.obs_dim, v3.obs_dim, envs.V1_STATE_DIM) == (22, 49, 12)
+        obs, full = env.reset(), v3.reset()
+        for t in range(6):
+            assert obs.shape == (10, 22) and obs.dtype == np.float32
+            for i, (name, task_env) in enumerate(zip(env.task_names, env.vec.envs)):
+                u = task_env.unwrapped
+                expected = np.concatenate([u.data.body("hand").xpos, _object_position(u, name), np.zeros(3),
+                                           u._target_pos, np.eye(10)[i]])
+                np.testing.assert_allclose(obs[i], expected, atol=1e-6, err_msg=f"{name}, step {t}")
+            np.testing.assert_array_equal(obs, envs.v1_observation(full))
+            action = rng.uniform(-1, 1, size=(10, 4))
+            step, step_v3 = env.step(action), v3.step(action)
+            np.testing.assert_array_equal(step.reward, step_v3.reward)
+            obs, full = step.obs, step_v3.obs
+        assert step.truncated.all()
+
+
+def test_an_unknown_observation_is_named():
+    with pytest.raises(envs.ConfigError, match="observation: 'v2' is not one of \\['v3', 'v1'\\]"):
+        MultiTaskEnv("reach-v3", seed=0, observation="v2")

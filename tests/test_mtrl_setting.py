@@ -210,3 +210,59 @@ def test_diagnosis_study_changes_one_thing_per_variant():
         default = with_overrides(TrainConfig(), {**study.overrides, "algo": "tsac-care", "benchmark": benchmark,
                                                  "seed": 1, "steps": study.steps})
         assert differences(default, specs["acp-alpha-0.05"]) == []
+
+
+def test_time_limit_next_obs_reset_stores_the_next_episodes_first_observation(tmp_path, tiny):
+    """Over the warm-up both settings see the same data; they differ only in the next observation stored where the
+    time limit ended an episode (slots 19 and 39 of 20-step episodes): 'final' keeps the episode's last observation,
+    'reset' stores the observation the reset gave, the one the next transition starts from. Both stay bootstrapped."""
+    cfg = tiny(steps=40, warmup_steps=39, eval_every=40, checkpoint_every=20, max_episode_steps=20)
+    stored = {}
+    for mode in ("final", "reset"):
+        run = train(dataclasses.replace(cfg, time_limit_next_obs=mode), tmp_path / mode, progress=False)
+        stored[mode] = ckpt_lib.load_checkpoint(run / "checkpoint.pt")["buffer"]
+    final, reset = stored["final"], stored["reset"]
+    for name in ("obs", "action", "reward", "sparse_reward", "terminal"):
+        np.testing.assert_array_equal(final[name], reset[name])
+    assert not final["terminal"].any()
+    ends = [19, 39]
+    inside = [t for t in range(40) if t not in ends]
+    np.testing.assert_array_equal(final["next_obs"][:, inside], reset["next_obs"][:, inside])
+    np.testing.assert_array_equal(reset["next_obs"][:, 19], reset["obs"][:, 20])  # the next episode's first
+    np.testing.assert_array_equal(final["next_obs"][:, 18], final["obs"][:, 19])
+    assert not np.allclose(final["next_obs"][:, 19], final["obs"][:, 20], atol=1e-3)  # the true last one
+    for buffer in (final, reset):
+        np.testing.assert_array_equal(buffer["next_obs"][:, 17], buffer["obs"][:, 18])
+    assert not np.allclose(reset["next_obs"][:, 39], final["next_obs"][:, 39], atol=1e-3)
+
+
+def test_v1_observation_and_reset_next_obs_resume_exactly(tmp_path, tiny, monkeypatch):
+    """A run of both options cut after a checkpoint taken at a time-limit boundary (where the reset came before the
+    checkpoint) and resumed writes the metrics and buffer of the run never cut; its networks read 12 + 1 entries."""
+    cfg = tiny(algo="mtsac", steps=100, warmup_steps=30, eval_every=25, checkpoint_every=20,
+               observation="v1", time_limit_next_obs="reset")
+    train(cfg, tmp_path / "whole", progress=False)
+    original = ckpt_lib.MetricsLog.append
+
+    def append_then_die(self, row):
+        original(self, row)
+        if row["env_steps"] == 75:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(ckpt_lib.MetricsLog, "append", append_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, tmp_path / "cut", progress=False)
+    monkeypatch.setattr(ckpt_lib.MetricsLog, "append", original)
+    assert ckpt_lib.load_checkpoint(tmp_path / "cut" / "checkpoint.pt")["step"] == 60
+    train(None, tmp_path / "cut", resume=True, progress=False)
+
+    def timeless(run):
+        return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS}
+                for r in ckpt_lib.MetricsLog(tmp_path / run / "metrics.csv").rows()]
+
+    assert timeless("cut") == timeless("whole")
+    whole, cut = (ckpt_lib.load_checkpoint(tmp_path / run / "checkpoint.pt") for run in ("whole", "cut"))
+    assert whole["dims"]["obs_dim"] == 13
+    for name in ("obs", "next_obs", "reward"):
+        np.testing.assert_array_equal(whole["buffer"][name], cut["buffer"][name])
+    np.testing.assert_array_equal(whole["buffer"]["next_obs"][:, 59], whole["buffer"]["obs"][:, 60])

@@ -59,15 +59,15 @@ def rollout_frames(agent, benchmark: str, seed: int, **kwargs) -> np.ndarray:
 def film_policy(agent, cfg, task_names: list[str], out: str | Path, *, camera: str = "corner", size: int = 240,
                 steps: int | None = None, fps: int = 30) -> tuple[Path, np.ndarray]:
     """Film ``agent`` on every task of ``cfg.benchmark`` as its run was evaluated (episode length, reward version,
-    success test and goals of ``cfg``: under fixed goals the run's own), each tile labelled with its task and whether
-    that episode succeeded; return the mp4's path and the per-task success."""
+    success test, observation and goals of ``cfg``: under fixed goals the run's own), each tile labelled with its task
+    and whether that episode succeeded; return the mp4's path and the per-task success."""
     from tsac_lite.run.training import EVAL_SEED_OFFSET
 
     # Fixed goals are drawn from the training env's seed; random ones from the evaluation env's, as in training.
     seed = cfg.seed if cfg.goals == "fixed" else cfg.seed + EVAL_SEED_OFFSET
     frames, solved = rollout(agent, cfg.benchmark, seed, steps=steps, camera=camera, size=size,
                              max_episode_steps=cfg.max_episode_steps, reward_version=cfg.reward_version,
-                             goals=cfg.goals, success=cfg.success)
+                             goals=cfg.goals, success=cfg.success, observation=cfg.observation)
     labels = [f"{name} {'solved' if ok else 'not solved'}" for name, ok in zip(task_names, solved)]
     return write_video(out, tile(frames, labels), fps=fps), solved
 

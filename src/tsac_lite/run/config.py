@@ -29,7 +29,7 @@ from tsac_lite.algos.settings import (
     _one_of,
     _positive_int,
 )
-from tsac_lite.run.replay import SAMPLING_MODES
+from tsac_lite.run.replay import SAMPLING_MODES, TIME_LIMIT_NEXT_OBS
 
 __all__ = ["CAREConfig", "ConfigError", "PCGradConfig", "SACConfig", "SoftModConfig", "TSACConfig", "TrainConfig"]
 
@@ -86,6 +86,14 @@ class TrainConfig:
     reward_normalization: str = "none"
     """'none', or 'running_std': dense rewards divided by a running standard deviation per task (mtrl's, rate 0.001)
     before they enter the replay buffer. Sparse rewards, returns in metrics.csv and evaluation are never normalised."""
+    observation: str = "v3"
+    """What every agent observes of each task before the one-hot id: 'v3' (Meta-World v3's 39 entries) or 'v1' (the
+    12 of Meta-World's V1 environments that mtrl ran: hand, object and goal positions, read from the v3 state; v3's
+    models, dynamics, rewards and success test unchanged). ``tsac_lite.run.envs.V1_LAYOUT`` gives the layout."""
+    time_limit_next_obs: str = "final"
+    """The next observation stored for a transition that the time limit ended: 'final' (the episode's true last
+    observation) or 'reset' (the first observation of the next episode, as mtrl stored it). Either is bootstrapped;
+    transitions ended any other way are stored as they are."""
     vector_strategy: str = "sync"
     """'sync' steps every task in this process; 'async' gives each task a worker process."""
     eval_every: int = 5_000
@@ -145,7 +153,8 @@ class TrainConfig:
                               f"is larger than the buffer (buffer_capacity = {self.buffer_capacity})")
         _one_of("sampling", self.sampling, list(SAMPLING_MODES))
         envs.check_options(self.max_episode_steps, self.reward_version, self.success, self.goals,
-                           self.vector_strategy, self.reward_normalization)
+                           self.vector_strategy, self.reward_normalization, self.observation)
+        _one_of("time_limit_next_obs", self.time_limit_next_obs, list(TIME_LIMIT_NEXT_OBS))
         if self.checkpoint_every % self.max_episode_steps:
             raise ConfigError(f"checkpoint_every: {self.checkpoint_every} is not a multiple of max_episode_steps "
                               f"({self.max_episode_steps}); checkpoints are taken at episode boundaries")

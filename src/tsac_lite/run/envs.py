@@ -41,6 +41,16 @@ GOALS = ("random", "fixed")
 """'random': Meta-World v3's default, a new goal (one of the task's 50) at every reset; 'fixed': one goal per task for
 the whole run, as mtrl's Meta-World set-up (one train task per env, set once at construction)."""
 BENCHMARKS = ("MT10", "MT50")
+OBSERVATIONS = ("v3", "v1")
+"""What each task's observation holds before the one-hot id. 'v3': Meta-World v3's 39 entries (hand position, gripper
+opening, up to two object positions with their quaternions, the same 18 of the frame before, the goal). 'v1': the 12
+entries of Meta-World's V1 environments as mtrl ran them (:data:`V1_LAYOUT`), read from the v3 observation, so v3's
+models, dynamics, rewards and success test are unchanged."""
+V1_STATE_DIM = 12
+V1_LAYOUT = ((0, 3), (4, 7), (11, 14), (36, 39))
+"""Where the V1 observation's parts lie in v3's 39 entries, in V1's order: the hand position (body 'hand'), the first
+object's position, the second object's position (zeros in v3 where a task has one object, as V1 padded its objects to
+6 entries), the goal position. Gripper opening, quaternions and the previous frame are left out."""
 
 
 def all_task_names() -> list[str]:
@@ -101,8 +111,14 @@ class Step:
         return self.terminated | self.truncated
 
 
+def v1_observation(obs: np.ndarray) -> np.ndarray:
+    """The V1 observation (:data:`V1_LAYOUT`) of rows of v3 observations, shape (N, 39 + k) -> (N, 12 + k): whatever
+    follows the 39 entries (the one-hot task id) stays after the 12."""
+    return np.concatenate([obs[:, a:b] for a, b in V1_LAYOUT] + [obs[:, STATE_DIM:]], axis=1)
+
+
 def check_options(max_episode_steps: int, reward_version: str, success: str, goals: str, vector_strategy: str,
-                  reward_normalization: str = "none") -> None:
+                  reward_normalization: str = "none", observation: str = "v3") -> None:
     """A :class:`~tsac_lite.algos.settings.ConfigError` naming the first option outside its valid values: what both
     :class:`MultiTaskEnv` and ``TrainConfig.validate`` check the benchmark's options with."""
     if max_episode_steps > MAX_EPISODE_STEPS:
@@ -112,7 +128,8 @@ def check_options(max_episode_steps: int, reward_version: str, success: str, goa
     for name, value, valid in (("reward_version", reward_version, REWARD_VERSIONS),
                                ("success", success, SUCCESS_CRITERIA), ("goals", goals, GOALS),
                                ("vector_strategy", vector_strategy, VECTOR_STRATEGIES),
-                               ("reward_normalization", reward_normalization, REWARD_NORMALIZATIONS)):
+                               ("reward_normalization", reward_normalization, REWARD_NORMALIZATIONS),
+                               ("observation", observation, OBSERVATIONS)):
         if value not in valid:
             raise ConfigError(f"{name}: {value!r} is not one of {list(valid)}")
     if success == "standard" and reward_version != "v2" and vector_strategy != "sync":
@@ -126,6 +143,9 @@ class MultiTaskEnv:
     ``render`` options create each env with ``render_mode='rgb_array'`` and the fast software-rendering settings
     (no shadows, no multisampling); ``frames()`` renders every task through its own offscreen renderer (its own GL
     context, :mod:`tsac_lite.run.rendering`) and gives frames back the right way up.
+
+    ``observation='v1'`` gives back V1's 12 entries per task (:func:`v1_observation`) in place of v3's 39, the one-hot
+    id after them; the envs themselves, their rewards and success are v3's.
     """
 
     def __init__(
@@ -140,13 +160,14 @@ class MultiTaskEnv:
         goals: str = "random",
         goal_seed: int | None = None,
         success: str = "standard",
+        observation: str = "v3",
         render: bool = False,
         camera: str = "corner",
         width: int = 480,
         height: int = 480,
     ):
         self.task_names = task_names(benchmark)
-        check_options(max_episode_steps, reward_version, success, goals, vector_strategy)
+        check_options(max_episode_steps, reward_version, success, goals, vector_strategy, observation=observation)
         standard_success = success == "standard" and reward_version != "v2"
         if render and camera not in CAMERAS:
             raise ValueError(f"camera={camera!r} is not one of {list(CAMERAS)}")
@@ -195,7 +216,10 @@ class MultiTaskEnv:
         if not (np.all(space.low == -1.0) and np.all(space.high == 1.0)):
             raise ValueError(f"expected actions in [-1, 1], got {space}")
         self.num_tasks = len(self.task_names)
+        self.observation = observation
         self.obs_dim = int(self.vec.single_observation_space.shape[0])
+        if observation == "v1":
+            self.obs_dim -= STATE_DIM - V1_STATE_DIM
         self.act_dim = int(space.shape[0])
 
     def _fix_goals(self, goal_seed: int) -> None:
@@ -223,13 +247,18 @@ class MultiTaskEnv:
         """Reset every task's env (or those where ``mask`` is True); return all current observations."""
         options = None if mask is None else {"reset_mask": np.asarray(mask, dtype=bool)}
         obs, _ = self.vec.reset(options=options)
-        return obs.astype(np.float32, copy=False)
+        return self._observe(obs)
+
+    def _observe(self, obs: np.ndarray) -> np.ndarray:
+        """The agent's observations of the vector env's, float32: v3's as they are, or V1's layout of them."""
+        obs = obs.astype(np.float32, copy=False)
+        return v1_observation(obs) if self.observation == "v1" else obs
 
     def step(self, actions: np.ndarray) -> Step:
         """Step every task's env once with ``actions`` of shape (N, act_dim)."""
         obs, reward, terminated, truncated, info = self.vec.step(np.asarray(actions, dtype=np.float32))
         return Step(
-            obs=obs.astype(np.float32, copy=False),
+            obs=self._observe(obs),
             reward=np.asarray(reward, dtype=np.float32),
             sparse_reward=np.asarray(info["success"], dtype=np.float32),
             terminated=np.asarray(terminated, dtype=bool),

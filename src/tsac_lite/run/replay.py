@@ -15,6 +15,9 @@ from tsac_lite.algos.contract import Batch
 
 SAMPLING_MODES = ("equal", "uniform")
 """How :meth:`ReplayBuffer.sample` draws a mini-batch (``TrainConfig.sampling``)."""
+TIME_LIMIT_NEXT_OBS = ("final", "reset")
+"""What a run stores as the next observation of a transition that the time limit ended
+(``TrainConfig.time_limit_next_obs``): the episode's true last observation, or the one the reset after it gave."""
 _FIELDS = ("obs", "action", "reward", "sparse_reward", "next_obs", "terminal")
 
 

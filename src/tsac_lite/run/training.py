@@ -122,7 +122,7 @@ def evaluate_run(cfg: TrainConfig, agent, env: MultiTaskEnv) -> dict[str, np.nda
 
 def _env_options(cfg: TrainConfig) -> dict:
     return dict(max_episode_steps=cfg.max_episode_steps, reward_version=cfg.reward_version,
-                vector_strategy=cfg.vector_strategy, goals=cfg.goals, success=cfg.success)
+                vector_strategy=cfg.vector_strategy, goals=cfg.goals, success=cfg.success, observation=cfg.observation)
 
 
 def training_env(cfg: TrainConfig) -> MultiTaskEnv:
@@ -247,7 +247,8 @@ def _loop(run: Run, stop: StopRequest, progress: bool) -> None:
     while run.step < cfg.steps:
         action = run.act(obs)
         result = env.step(action)
-        run.store(obs, action, result)
+        reset_obs = run.reset_early(result)
+        run.store(obs, action, result, None if reset_obs is None else run.stored_next_obs(result, reset_obs))
         obs = result.obs
         run.learn()
         if run.step % cfg.eval_every == 0 or run.step == cfg.steps:
@@ -264,7 +265,8 @@ def _loop(run: Run, stop: StopRequest, progress: bool) -> None:
                 if stopping:
                     bar.close()
                     raise TrainingStopped(run.out, run.step, stop.requested())
-            obs = env.reset(result.done)
+            obs = env.reset(result.done) if reset_obs is None else reset_obs
+            run.env_rng_before_reset = None
         bar.update(1)
         if run.step % 50 == 0 or run.step == cfg.steps:
             bar.set_postfix(sps=f"{run.steps_per_second():.0f}", success=f"{run.last_success:.2f}", refresh=False)
@@ -310,6 +312,9 @@ class Run:
         self.ep_return, self.ep_success = np.zeros(n), np.zeros(n, dtype=bool)
         self._clock, self._clock_step = time.perf_counter(), 0
         self.health = DivergenceCheck(self.out, 0)
+        self.env_rng_before_reset: list | None = None
+        """The training env's RNG state just before a reset that came before the end of its step's loop iteration
+        (:meth:`reset_early`): what a checkpoint at that boundary saves, so a resume replays that reset."""
 
     # --- state ----------------------------------------------------------------------------------------------------
 
@@ -324,7 +329,7 @@ class Run:
             "numpy_rng": (lambda: rng.state, lambda v: setattr(rng, "state", v)),
             "torch_rng": (torch.get_rng_state, torch.set_rng_state),
             "device_rng": (self._device_rng_state, self._set_device_rng_state),
-            "env_rng": (self.env.rng_state, self.env.set_rng_state),
+            "env_rng": (self._env_rng_state, self.env.set_rng_state),
             "eval_env_rng": (self.eval_env.rng_state, self.eval_env.set_rng_state),
             "train_stats": (lambda: self.train_stats.state_dict(), lambda v: self.train_stats.load_state_dict(v)),
             "episode_stats": (lambda: self.episode_stats.state_dict(),
@@ -339,6 +344,10 @@ class Run:
         env = self.env
         return {"dims": {"obs_dim": env.obs_dim, "act_dim": env.act_dim, "num_tasks": env.num_tasks},
                 "task_names": env.task_names, **{k: save() for k, (save, _) in self._parts().items()}}
+
+    def _env_rng_state(self) -> list:
+        """The training env's RNG state as of the episode boundary: before a reset already made at it, if any."""
+        return self.env.rng_state() if self.env_rng_before_reset is None else self.env_rng_before_reset
 
     _ADDED_PARTS = ("device_rng",)
     """Parts a checkpoint of an earlier tsac_lite may lack; restored as None (nothing to restore) when missing."""
@@ -393,12 +402,30 @@ class Run:
             return self.rng.uniform(-1.0, 1.0, size=(self.env.num_tasks, self.env.act_dim)).astype(np.float32)
         return self.agent.act(obs)
 
-    def store(self, obs: np.ndarray, action: np.ndarray, result) -> None:
-        """Record one step of every env: the replay buffer (rewards normalised if set), episode sums, the step."""
+    def reset_early(self, result) -> np.ndarray | None:
+        """Under ``time_limit_next_obs='reset'``, where the time limit ended an episode: reset the finished envs now,
+        before the transition is stored, and return every task's current observation (None otherwise, when the reset
+        comes at the end of the loop iteration). The RNG state before this reset is kept for a checkpoint at this
+        boundary (:attr:`env_rng_before_reset`)."""
+        if self.cfg.time_limit_next_obs != "reset" or not (result.truncated & ~result.terminated).any():
+            return None
+        self.env_rng_before_reset = self.env.rng_state()
+        return self.env.reset(result.done)
+
+    @staticmethod
+    def stored_next_obs(result, reset_obs: np.ndarray) -> np.ndarray:
+        """The next observations to store: the reset's where the time limit ended an episode, the step's elsewhere."""
+        by_time_limit = result.truncated & ~result.terminated
+        return np.where(by_time_limit[:, None], reset_obs, result.obs)
+
+    def store(self, obs: np.ndarray, action: np.ndarray, result, next_obs: np.ndarray | None = None) -> None:
+        """Record one step of every env: the replay buffer (rewards normalised if set; ``next_obs`` in place of the
+        step's observations if given), episode sums, the step."""
         if self.step >= self.cfg.warmup_steps:
             self.agent.observe(result.sparse_reward)
         reward = result.reward if self.normalizer is None else self.normalizer(result.reward)
-        self.buffer.add(obs, action, reward, result.sparse_reward, result.obs, result.terminated)
+        self.buffer.add(obs, action, reward, result.sparse_reward, result.obs if next_obs is None else next_obs,
+                        result.terminated)
         self.ep_return += result.reward
         self.ep_success |= result.sparse_reward > 0
         self.step += 1
