@@ -574,3 +574,93 @@ def test_a_studys_name_is_a_plain_folder_name(tmp_path, monkeypatch, capsys, nam
     assert cli.main(["study", "study.json", "--no-progress"]) == 2
     assert "must be a plain folder name" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["study.json"]
+
+
+# --- values inside a checkpoint that loads ---------------------------------------------------------------------------
+
+
+def _transposed(state: dict) -> None:
+    modules = state["agent"]["modules"]
+    name = next(n for n in sorted(modules) if n.startswith("sp.") and modules[n].ndim == 2)
+    modules[name] = modules[name].t().contiguous()
+
+
+_CRAFTED = {
+    "a negative step": (lambda s: s.update(step=-50), r"its step is -50, not a count of steps >= 0"),
+    "a string step": (lambda s: s.update(step="40"), r"its step is '40'"),
+    "an extra dims key": (lambda s: s["dims"].update(extra=1), r"its dims are \{"),
+    "other task names": (lambda s: s.update(task_names=["pick-place-v3"]), r"its task names are \['pick-place-v3'\]"),
+    "another buffer size": (lambda s: s["buffer"].update(capacity_per_task=7), r"its replay buffer holds 7 slots"),
+    "a misshapen buffer": (lambda s: s["buffer"].update(obs=s["buffer"]["obs"][:, :, :5]),
+                           r"replay buffer's obs is float32 of shape \(1, 40, 5\)"),
+    "a transposed weight": (_transposed, r"tensor 'sp\.net\.0\.weight' is torch.float32 of shape \[(\d+), (\d+)\], "
+                                         r"the config's network holds torch.float32 of shape \[\2, \1\]"),
+}
+
+
+@pytest.mark.parametrize("craft", list(_CRAFTED))
+def test_a_checkpoint_whose_values_do_not_fit_the_run_is_passed_over_for_the_previous_one(tmp_path, craft, capsys):
+    change, named = _CRAFTED[craft]
+    run = tmp_path / "run"
+    shutil.copytree(FORMAT2_RUN, run)
+    state = ckpt_lib.load_checkpoint(run / "checkpoint.pt")
+    change(state)
+    ckpt_lib.save_checkpoint(run / "checkpoint.pt", state)  # the whole one becomes checkpoint.prev.pt
+    from tsac_lite.run.rundir import RunDir
+
+    loaded, path, notes = RunDir(run).last_checkpoint()
+    assert path.name == "checkpoint.prev.pt" and loaded["step"] == 40
+    assert len(notes) == 1 and re.search(r"checkpoint.pt does not fit the run's config.json: .*" + named, notes[0])
+    (run / "checkpoint.prev.pt").unlink()
+    metrics = (run / "metrics.csv").read_bytes()
+    assert cli.main(["train", "--resume", str(run), "--steps", "80", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: no checkpoint of the run can be loaded") and "Traceback" not in err
+    assert (run / "metrics.csv").read_bytes() == metrics
+
+
+def test_no_checkpoint_resumes_far_behind_the_metrics_and_deletes_their_rows(tmp_path, capsys):
+    """A checkpoint that fits the run but lies more than two checkpoint intervals behind metrics.csv (which a kill
+    never leaves) is not resumed from: its resume would delete the rows after it."""
+    run = _metrics_run(tmp_path, later=100)
+    metrics = (run / "metrics.csv").read_bytes()
+    assert cli.main(["train", "--resume", str(run), "--steps", "120", "--no-progress"]) == 2
+    assert "records evaluations up to step 100, more than two checkpoint intervals later" in capsys.readouterr().err
+    assert (run / "metrics.csv").read_bytes() == metrics
+
+
+# --- metrics ---------------------------------------------------------------------------------------------------------
+
+
+def _metrics_run(tmp_path: Path, later: int = 60) -> Path:
+    """The format-2 run (checkpointed at step 40) with a copy of its row at step ``later`` added to metrics.csv."""
+    run = tmp_path / "run"
+    shutil.copytree(FORMAT2_RUN, run)
+    lines = (run / "metrics.csv").read_text().splitlines(keepends=True)
+    later = lines[1].replace("40,40,", f"{later},{later},", 1)
+    (run / "metrics.csv").write_text("".join([*lines, later]))
+    return run
+
+
+@pytest.mark.parametrize(("column", "line"), [(0, 2), (4, 3)])
+def test_a_text_cell_in_metrics_is_an_error_naming_the_file_line_and_column(tmp_path, column, line):
+    run = _metrics_run(tmp_path)
+    lines = (run / "metrics.csv").read_text().splitlines(keepends=True)
+    cells = lines[line - 1].split(",")
+    cells[column] = "oops"
+    lines[line - 1] = ",".join(cells)
+    (run / "metrics.csv").write_text("".join(lines))
+    name = ["env_steps", "", "", "", "eval_success"][column]
+    with pytest.raises(ckpt_lib.MetricsError, match=rf"metrics.csv, line {line}: {name} is 'oops', not a"):
+        ckpt_lib.load_metrics(run)
+
+
+def test_a_whole_last_metrics_row_without_its_line_break_is_kept(tmp_path, recwarn):
+    run = _metrics_run(tmp_path)
+    (run / "metrics.csv").write_text((run / "metrics.csv").read_text().rstrip("\r\n"))
+    assert list(ckpt_lib.load_metrics(run)["env_steps"]) == [40.0, 60.0]
+    assert not recwarn.list
+    text = (run / "metrics.csv").read_text()
+    (run / "metrics.csv").write_text(text[: text.rindex(",")])  # a row cut short: one field missing
+    with pytest.warns(ckpt_lib.TornRowWarning):
+        assert list(ckpt_lib.load_metrics(run)["env_steps"]) == [40.0]

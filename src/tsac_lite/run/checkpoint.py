@@ -519,18 +519,22 @@ def _check_env_tasks(state: dict, path: Path) -> None:
                                           "would unpickle it on its next reset") from None
 
 
-def find_checkpoint(run_dir: str | Path) -> tuple[dict | None, Path | None, list[str]]:
+def find_checkpoint(run_dir: str | Path, check=None) -> tuple[dict | None, Path | None, list[str]]:
     """The newest whole checkpoint of a run: ``(state, path, notes)``, with a note for each newer file passed over.
 
-    ``(None, None, [])`` if the run has none yet. If checkpoints exist but none loads, :class:`CheckpointError`
-    names each and why.
+    ``check(state, path)``, if given, raises a :class:`CheckpointError` for a state that loads but does not fit the
+    run; such a file is passed over as a damaged one is. ``(None, None, [])`` if the run has none yet. If checkpoints
+    exist but none loads, :class:`CheckpointError` names each and why.
     """
     run_dir = Path(run_dir)
     candidates = [p for p in (run_dir / CHECKPOINT_FILE, run_dir / PREVIOUS_CHECKPOINT_FILE) if p.exists()]
     notes = []
     for path in candidates:
         try:
-            return load_checkpoint(path), path, notes
+            state = load_checkpoint(path)
+            if check is not None:
+                check(state, path)
+            return state, path, notes
         except CheckpointError as err:
             notes.append(str(err))
     if notes:
@@ -567,6 +571,8 @@ class MetricsLog:
         if not records:
             return [], False
         torn = not text.endswith("\n")  # every row the writer finishes ends with a line break
+        if torn and len(records) > 1 and len(records[-1]) == len(records[0]) and _bad_cell(records[-1]) is None:
+            torn = False  # a whole row that lacks only its line break (one cut inside its last number looks the same)
         if torn:
             records.pop()  # the header itself, if the cut came that early
         if not records:
@@ -577,6 +583,10 @@ class MetricsLog:
                 raise MetricsError(f"{self.path}, line {line}: {len(record)} fields where the header has "
                                    f"{len(header)}; the file was edited or damaged: restore it from a copy, or "
                                    "delete that line")
+            bad = _bad_cell(record, header)
+            if bad is not None:
+                raise MetricsError(f"{self.path}, line {line}: {bad}; the file was edited or damaged: restore it "
+                                   "from a copy, or delete that line")
         return [dict(zip(header, record)) for record in body], torn
 
     def append(self, row: dict[str, Any]) -> None:
@@ -616,6 +626,23 @@ class MetricsLog:
         if not rows:
             self.path.unlink()
         return torn
+
+
+def _bad_cell(record: list[str], header: list[str] | None = None) -> str | None:
+    """What is wrong with a metrics row's cells, or None: every cell is a number or empty (NaN), and ``env_steps``
+    (the first column) a whole number of steps."""
+    for i, cell in enumerate(record):
+        column = header[i] if header is not None else f"column {i + 1}"
+        if i == 0 and (header is None or column == "env_steps"):
+            if not (cell.isascii() and cell.isdigit()):
+                return f"{column} is {_short(cell)}, not a whole number of steps"
+            continue
+        if cell != "":
+            try:
+                float(cell)
+            except ValueError:
+                return f"{column} is {_short(cell)}, not a number"
+    return None
 
 
 class TornRowWarning(UserWarning):

@@ -29,7 +29,9 @@ from tsac_lite.run.checkpoint import (
     CHECKPOINT_FILE,
     CONFIG_FILE,
     METRICS_FILE,
+    CheckpointError,
     MetricsLog,
+    _short,
     find_checkpoint,
     load_json,
     save_checkpoint,
@@ -151,10 +153,23 @@ class RunDir:
         if ckpt is not None and saved.steps < ckpt["step"]:
             raise ConfigError(f"steps: {saved.steps} is below the {ckpt['step']} steps {self.path} has already "
                               "trained")
+        self._check_rows_after(0 if ckpt is None else ckpt["step"], ckpt_path, saved)
         self.write_config(saved)  # a longer horizon is recorded before training on
         return saved, ckpt
 
     # -- metrics and checkpoints -------------------------------------------------------------------------------------
+
+    def _check_rows_after(self, step: int, ckpt_path: Path | None, cfg: TrainConfig) -> None:
+        """A CheckpointError, with nothing changed, if a resume from ``step`` would drop metrics rows more than two
+        checkpoint intervals later: a kill, or a damaged last checkpoint passed over, leaves fewer rows after the
+        checkpoint resumed from, and those the resume writes again."""
+        rows, _ = self.metrics()._read()  # a last row cut short is left out here without a warning: the resume says so
+        last = int(rows[-1]["env_steps"]) if rows else 0
+        if last - step > 2 * cfg.checkpoint_every:
+            source = f"{ckpt_path} is at step {step:,}" if ckpt_path is not None else "the run has no checkpoint"
+            raise CheckpointError(f"{source}, but {self / METRICS_FILE} records evaluations up to step {last:,}, "
+                                  "more than two checkpoint intervals later: a resume would drop those rows, so none "
+                                  "is made and nothing was changed. Restore the checkpoints from a copy")
 
     def metrics(self) -> MetricsLog:
         return MetricsLog(self.path / METRICS_FILE)
@@ -165,8 +180,11 @@ class RunDir:
         return int(rows[-1]["env_steps"]) if rows else 0
 
     def last_checkpoint(self) -> tuple[dict | None, Path | None, list[str]]:
-        """The newest whole checkpoint: ``(state, path, notes)`` (:func:`~tsac_lite.run.checkpoint.find_checkpoint`)."""
-        return find_checkpoint(self.path)
+        """The newest whole checkpoint that fits the run's config (:func:`check_checkpoint`): ``(state, path, notes)``
+        (:func:`~tsac_lite.run.checkpoint.find_checkpoint`)."""
+        cfg = self.config() if self.holds_run() else None
+        return find_checkpoint(self.path, None if cfg is None else lambda state, path: check_checkpoint(state, cfg,
+                                                                                                         path))
 
     def save_checkpoint(self, state: dict) -> None:
         save_checkpoint(self.path / CHECKPOINT_FILE, state)
@@ -180,6 +198,126 @@ class RunDir:
 
     def record_session(self, sessions: list[dict]) -> None:
         save_json(self.path / PROVENANCE_FILE, {"sessions": sessions})
+
+
+_BUFFER_ARRAYS = {"obs": ("obs_dim",), "action": ("act_dim",), "reward": (), "sparse_reward": (),
+                  "next_obs": ("obs_dim",), "terminal": ()}
+"""The replay buffer's arrays in a checkpoint: each (tasks, transitions stored, *these dims), float32."""
+
+
+def check_checkpoint(state: dict, cfg: TrainConfig, path: Path) -> None:
+    """A CheckpointError naming ``path`` unless the values of a checkpoint that loaded fit the run's config ``cfg``:
+    the step, the dims, the task names, every tensor of the agent (by name, shape and dtype, against the networks
+    the config describes, laid out on torch's meta device) and its optimisers' moments, the replay buffer's sizes and
+    arrays, and the reward normaliser's. Checked before any of it is used, so a misshapen checkpoint is passed over as
+    a damaged one is."""
+    import dataclasses
+
+    import numpy as np
+    import torch
+
+    from tsac_lite.run import envs
+    from tsac_lite.run.agents import make_agent
+
+    def refuse(problem: str) -> CheckpointError:
+        return CheckpointError(f"{path} does not fit the run's {CONFIG_FILE}: {problem}")
+
+    def plain_int(value: Any) -> bool:
+        return type(value) is int
+
+    step = state.get("step")
+    if not (plain_int(step) and step >= 0):
+        raise refuse(f"its step is {_short(step)}, not a count of steps >= 0")
+    names = envs.task_names(cfg.benchmark)
+    if state.get("task_names") != names:
+        raise refuse(f"its task names are {_short(state.get('task_names'))}, {cfg.benchmark}'s are {_short(names)}")
+    dims = state.get("dims")
+    if not (isinstance(dims, dict) and set(dims) == {"obs_dim", "act_dim", "num_tasks"}
+            and all(plain_int(v) and 0 < v <= 100_000 for v in dims.values()) and dims["num_tasks"] == len(names)):
+        raise refuse(f"its dims are {_short(dims, 200)}, not positive obs_dim, act_dim and num_tasks = {len(names)}")
+    wall_time = state.get("wall_time")
+    if not (type(wall_time) in (int, float) and np.isfinite(wall_time) and wall_time >= 0):
+        raise refuse(f"its wall_time is {_short(wall_time)}, not a number of seconds")
+    agent_state = state.get("agent")
+    if not (isinstance(agent_state, dict) and isinstance(agent_state.get("modules"), dict)
+            and isinstance(agent_state.get("optimizers"), dict)):
+        raise refuse("its agent is not a dict of modules and optimizers")
+    with torch.random.fork_rng(devices=[]), torch.device("meta"):  # shapes only: no memory, no random draws
+        agent = make_agent(dataclasses.replace(cfg, device="meta"), **dims)
+    expected, modules = agent.state_dict(), agent_state["modules"]
+    problems = [f"tensor {name!r} is missing" for name in sorted(set(expected) - set(modules))]
+    problems += [f"tensor {_short(name)} belongs to no network of the config"
+                 for name in sorted(set(modules) - set(expected))]
+    for name in sorted(set(expected) & set(modules)):
+        want, got = expected[name], modules[name]
+        if not isinstance(got, torch.Tensor):
+            problems.append(f"{name!r} is a {type(got).__name__}, not a tensor")
+        elif got.shape != want.shape or got.dtype != want.dtype:
+            problems.append(f"tensor {name!r} is {got.dtype} of shape {list(got.shape)}, the config's network holds "
+                            f"{want.dtype} of shape {list(want.shape)}")
+    optimizers = agent_state["optimizers"]
+    if set(optimizers) != set(agent.optimizers):
+        problems.append(f"its optimizers are {_short(sorted(map(str, optimizers)))}, the agent's are "
+                        f"{sorted(agent.optimizers)}")
+    else:
+        for key, optimizer in agent.optimizers.items():
+            problems += _optimizer_problems(key, optimizers[key], optimizer)
+    if problems:
+        raise refuse("; ".join(problems[:5]) + (f"; and {len(problems) - 5} more" if len(problems) > 5 else ""))
+    buffer = state.get("buffer")
+    capacity = cfg.buffer_capacity // len(names)
+    if not (isinstance(buffer, dict) and set(buffer) == {*_BUFFER_ARRAYS, "pos", "size", "capacity_per_task"}):
+        raise refuse("its replay buffer does not hold the buffer's arrays, pos, size and capacity_per_task")
+    size, pos = buffer["size"], buffer["pos"]
+    if buffer["capacity_per_task"] != capacity:
+        raise refuse(f"its replay buffer holds {_short(buffer['capacity_per_task'])} slots per task, the config's "
+                     f"{capacity} (buffer_capacity {cfg.buffer_capacity} over {len(names)} tasks)")
+    if not (plain_int(size) and plain_int(pos) and 0 <= size <= capacity and 0 <= pos < capacity
+            and (size == capacity or pos == size)):
+        raise refuse(f"its replay buffer's size {_short(size)} and position {_short(pos)} do not fit its "
+                     f"{capacity} slots per task")
+    for name, trailing in _BUFFER_ARRAYS.items():
+        array, shape = buffer[name], (len(names), size, *(dims[d] for d in trailing))
+        if not (isinstance(array, np.ndarray) and array.dtype == np.float32 and array.shape == shape):
+            what = f"{array.dtype} of shape {array.shape}" if isinstance(array, np.ndarray) else type(array).__name__
+            raise refuse(f"its replay buffer's {name} is {what}, not float32 of shape {shape}")
+    normalizer = state.get("reward_normalizer")
+    if cfg.reward_normalization == "none":
+        if normalizer is not None:
+            raise refuse("it holds a reward normaliser, which the config does not use")
+    elif not (isinstance(normalizer, dict) and set(normalizer) == {"rate", "mean", "var"}
+              and all(isinstance(normalizer[k], np.ndarray) and normalizer[k].dtype == np.float64
+                      and normalizer[k].shape == (len(names),) for k in ("mean", "var"))):
+        raise refuse(f"its reward normaliser is not a rate and float64 mean and var of {len(names)} tasks")
+    for key in ("env_rng", "eval_env_rng"):
+        if key in state and len(state[key]) != len(names):
+            raise refuse(f"its {key} holds {len(state[key])} env states for {len(names)} tasks")
+
+
+def _optimizer_problems(key: str, saved: Any, optimizer) -> list[str]:
+    """What in a checkpoint's state of optimiser ``key`` does not fit ``optimizer`` (of the config's agent): its
+    parameter groups and, for each parameter, the shape of every moment it keeps."""
+    import torch
+
+    groups = [list(group["params"]) for group in optimizer.param_groups]
+    if not (isinstance(saved, dict) and isinstance(saved.get("param_groups"), list) and isinstance(saved.get("state"),
+                                                                                                   dict)):
+        return [f"optimizer {key!r} is not an optimiser's state"]
+    saved_groups = saved["param_groups"]
+    if [len(g.get("params", ())) if isinstance(g, dict) else None for g in saved_groups] != [len(g) for g in groups]:
+        return [f"optimizer {key!r} holds other parameter groups than the config's agent"]
+    params = {index: param for group, saved_group in zip(groups, saved_groups)
+              for param, index in zip(group, saved_group["params"])}
+    problems = []
+    for index, moments in saved["state"].items():
+        if index not in params or not isinstance(moments, dict):
+            problems.append(f"optimizer {key!r} keeps a state for {_short(index)}, a parameter it does not have")
+            continue
+        for name, value in moments.items():
+            if isinstance(value, torch.Tensor) and value.dim() > 0 and value.shape != params[index].shape:
+                problems.append(f"optimizer {key!r}'s {_short(name, raw=True)} of parameter {index} has shape "
+                                f"{list(value.shape)}, the parameter {list(params[index].shape)}")
+    return problems
 
 
 def provenance() -> dict[str, Any]:
