@@ -64,6 +64,10 @@ class _BuildsAnEnv:
         return SawyerReachEnvV3, ()
 
 
+class _TensorSubclass(torch.Tensor):
+    """A tensor of a type of its own, which torch's safe loader does not build."""
+
+
 def _with_header(payload: bytes, version: int) -> bytes:
     """A checkpoint file as ``save_checkpoint`` lays it out: the header line with a true checksum, then the payload."""
     digest = hashlib.sha256(payload).hexdigest()
@@ -128,6 +132,7 @@ def test_a_checkpoint_round_trips_exactly_and_holds_nothing_but_what_the_safe_lo
     ({"a": {"b": object()}}, r"state\['a'\]\['b'\] is a builtins.object"),
     ({"a": [1, np.array(["x"])]}, r"state\['a'\]\[1\] is a numpy value of dtype <U1"),
     ({"a": {np.int64(1): 2}}, r"state\['a'\] has the key [^,]*1\)?, a int64"),
+    ({"a": [_TensorSubclass(torch.zeros(2))]}, r"state\['a'\]\[0\] is a test_safe_loading._TensorSubclass"),
 ])
 def test_saving_what_the_safe_loader_would_refuse_is_an_error_naming_where_it_is(tmp_path, value, named):
     with pytest.raises(TypeError, match=named):
@@ -664,3 +669,45 @@ def test_a_whole_last_metrics_row_without_its_line_break_is_kept(tmp_path, recwa
     (run / "metrics.csv").write_text(text[: text.rindex(",")])  # a row cut short: one field missing
     with pytest.warns(ckpt_lib.TornRowWarning):
         assert list(ckpt_lib.load_metrics(run)["env_steps"]) == [40.0]
+
+
+# --- config values ---------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("changes", "named"), [
+    ({"sac": {"hidden_sizes": [True, 32]}}, r"sac.hidden_sizes: \(True, 32\) must be a list of ints"),
+    ({"batch_size_per_task": True}, r"batch_size_per_task: True must be an int"),
+    ({"sac": {"gamma": "0.5"}}, r"sac.gamma: '0.5' must be a finite number"),
+    ({"sac": {"actor_lr": float("nan")}}, r"sac.actor_lr: nan must be a finite number"),
+    ({"sac": [1, 2]}, r"sac: \[1, 2\] is not a section of settings"),
+    ({"seed": -1}, r"seed: -1 must lie in \[0, 4294957295\]"),
+    ({"seed": 2**32}, r"seed: 4294967296 must lie in \[0, 4294957295\]"),
+])
+def test_a_config_value_of_the_wrong_type_or_range_is_an_error_naming_the_field(changes, named):
+    data = config_lib.to_dict(tiny_config())
+    for key, value in changes.items():
+        data[key] = {**data[key], **value} if isinstance(value, dict) else value
+    with pytest.raises(config_lib.ConfigError, match=named):
+        config_lib.from_dict(TrainConfig, data).validate()
+
+
+@pytest.mark.parametrize("seed", ["-1", "4294967296"])
+def test_an_out_of_range_seed_on_the_command_line_writes_nothing(tmp_path, capsys, seed):
+    assert cli.main(["train", "--benchmark", "reach-v3", "--seed", seed, "--out", str(tmp_path / "run")]) == 2
+    assert "seed: " in capsys.readouterr().err and not (tmp_path / "run").exists()
+
+
+def test_evaluate_validates_the_runs_config_as_train_does(tmp_path, capsys):
+    run = tmp_path / "run"
+    shutil.copytree(FORMAT2_RUN, run)
+    config = json.loads((run / "config.json").read_text())
+    (run / "config.json").write_text(json.dumps({**config, "eval_episodes": 0}))
+    assert cli.main(["evaluate", str(run)]) == 2
+    assert "eval_episodes: 0 must be positive" in capsys.readouterr().err
+
+
+def test_a_header_of_a_format_below_2_is_refused(tmp_path):
+    path = tmp_path / "checkpoint.pt"
+    path.write_bytes(_with_header(_torch_bytes({"step": 1}), 0))
+    with pytest.raises(ckpt_lib.CheckpointError, match="damaged header: it says format 0"):
+        ckpt_lib.load_checkpoint(path)

@@ -245,7 +245,8 @@ def _evaluate(args: Evaluate) -> int:
     if args.episodes is not None:
         cfg = dataclasses.replace(cfg, eval_episodes=args.episodes)
     if args.success is not None:
-        cfg = dataclasses.replace(cfg, success=args.success).validate()  # the error names the valid tests
+        cfg = dataclasses.replace(cfg, success=args.success)
+    cfg.validate()  # as train validates a config: the error names the field (and the valid success tests)
     result = evaluate_policy(cfg, trained.agent)
     rows = [{"task": name, "success": float(s), "return": float(r)}
             for name, s, r in zip(trained.task_names, result["success"], result["return"])]

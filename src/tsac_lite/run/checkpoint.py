@@ -236,7 +236,7 @@ def _storable(value, where: str):
     Dicts, lists and tuples are rebuilt only where something inside them changed, so a module's state dict keeps its
     type and metadata. Anything the safe loader would refuse is a TypeError that names where it is in the state.
     """
-    if isinstance(value, torch.Tensor) or type(value) in _LEAF_TYPES:
+    if type(value) in (torch.Tensor, torch.nn.Parameter) or type(value) in _LEAF_TYPES:
         return value
     if isinstance(value, (np.ndarray, np.generic)):
         return _tagged_tensor(value, where)

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
+import typing
 from dataclasses import dataclass, field
 from functools import cache
 from typing import Any
@@ -29,6 +31,7 @@ from tsac_lite.algos.settings import (
     _one_of,
     _positive_int,
 )
+from tsac_lite.run.checkpoint import _short
 from tsac_lite.run.replay import SAMPLING_MODES, TIME_LIMIT_NEXT_OBS
 
 __all__ = ["CAREConfig", "ConfigError", "PCGradConfig", "SACConfig", "SoftModConfig", "TSACConfig", "TrainConfig"]
@@ -116,7 +119,9 @@ class TrainConfig:
     def validate(self) -> TrainConfig:
         """Raise :class:`ConfigError` on the first invalid field; return self when all are valid."""
         from tsac_lite.run import envs  # here, not at the top: reading a config must not load Meta-World
+        from tsac_lite.run.training import EVAL_SEED_OFFSET
 
+        check_types(self)
         _one_of("algo", self.algo, sorted(ALGORITHMS))
         try:
             envs.task_names(self.benchmark)
@@ -126,6 +131,10 @@ class TrainConfig:
                      "eval_episodes", "checkpoint_every"):
             _positive_int(name, getattr(self, name))
         _int("seed", self.seed)
+        if not 0 <= self.seed <= SEED_MAX - EVAL_SEED_OFFSET:
+            raise ConfigError(f"seed: {self.seed} must lie in [0, {SEED_MAX - EVAL_SEED_OFFSET}]: numpy's legacy "
+                              f"seeding, which Meta-World uses, takes seeds below 2**32, and the evaluation envs use "
+                              f"seed + {EVAL_SEED_OFFSET}")
         _int("torch_threads", self.torch_threads)
         if self.torch_threads < 0:
             raise ConfigError(f"torch_threads: {self.torch_threads} is negative; use 0 for torch's default or a count")
@@ -166,6 +175,57 @@ class TrainConfig:
         self.softmod.validate()
         self.pcgrad.validate()
         return self
+
+
+SEED_MAX = 2**32 - 1
+"""The largest seed numpy's legacy ``np.random.seed`` takes."""
+
+
+def check_types(cfg: Any, prefix: str = "") -> None:
+    """A ConfigError naming the first field of ``cfg`` (and of its sections) whose value is not of the field's type:
+    an int is not a bool, a number is an int or a finite float (not a bool, not a string), a tuple is a list or tuple
+    of its items, a section is a section. Read from the fields' annotations, so a field added later is checked too."""
+    hints = _resolved_types(type(cfg))
+    for f in dataclasses.fields(cfg):
+        value, hint, name = getattr(cfg, f.name), hints[f.name], prefix + f.name
+        if dataclasses.is_dataclass(hint):
+            if not isinstance(value, hint):
+                raise ConfigError(f"{name}: {_short(value)} is not a section of settings (a mapping of its fields)")
+            check_types(value, name + ".")
+        elif not _fits(value, hint):
+            raise ConfigError(f"{name}: {_short(value)} must be {_kind(hint)}")
+
+
+def _fits(value: Any, hint: Any) -> bool:
+    """Whether ``value`` is of the annotated type ``hint`` (the types config fields have; any other passes)."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (types.UnionType, typing.Union):
+        return any(_fits(value, arg) for arg in args)
+    if origin is tuple:
+        item = args[0] if args else Any
+        return isinstance(value, (tuple, list)) and all(_fits(v, item) for v in value)
+    if hint is type(None):
+        return value is None
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is int:
+        return type(value) is int
+    if hint is float:
+        return type(value) in (int, float) and math.isfinite(value)
+    if hint is str:
+        return isinstance(value, str)
+    return True
+
+
+def _kind(hint: Any) -> str:
+    """How an error names the annotated type ``hint``."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (types.UnionType, typing.Union):
+        return " or ".join(_kind(arg) for arg in args)
+    if origin is tuple:
+        return f"a list of {_kind(args[0]).removeprefix('a ').removeprefix('an ')}s" if args else "a list"
+    return {type(None): "null", bool: "true or false", int: "an int", float: "a finite number",
+            str: "a string"}.get(hint, str(hint))
 
 
 def check_device(device: str) -> torch.device:
@@ -210,8 +270,10 @@ def from_dict(cls: type, data: dict[str, Any]) -> Any:
     A field the dict leaves out takes its default, or its :data:`ABSENT_FIELDS` value where it has one (a config saved
     before the field existed), also inside a section left out whole.
     """
+    if not isinstance(data, dict):
+        raise ConfigError(f"{cls.__name__}: {_short(data)} is not a mapping of its fields")
     known = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(known))
+    unknown = sorted(map(str, set(data) - set(known)))
     if unknown:
         raise ConfigError(f"{cls.__name__}: unknown field(s) {unknown}; valid fields are {sorted(known)}")
     kwargs = {}
@@ -226,6 +288,8 @@ def from_dict(cls: type, data: dict[str, Any]) -> Any:
             continue
         value = data[name]
         if dataclasses.is_dataclass(sub):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{name}: {_short(value)} is not a section of settings (a mapping of its fields)")
             kwargs[name] = from_dict(sub, value)
         elif isinstance(value, list):
             kwargs[name] = tuple(value)

@@ -139,6 +139,7 @@ class RunDir:
             raise FileNotFoundError(f"cannot resume: {self.path / CONFIG_FILE} does not exist")
         saved = self.config()
         if cfg is not None:
+            cfg.validate()  # an invalid value is named as such, before it is compared with the saved one
             recovery = self.check_resume(cfg)
             if recovery:
                 failure = load_json(self.path / FAILURE_FILE)
