@@ -711,3 +711,24 @@ def test_a_header_of_a_format_below_2_is_refused(tmp_path):
     path.write_bytes(_with_header(_torch_bytes({"step": 1}), 0))
     with pytest.raises(ckpt_lib.CheckpointError, match="damaged header: it says format 0"):
         ckpt_lib.load_checkpoint(path)
+
+
+@pytest.mark.parametrize("kind", ["a link to /dev/zero", "a pipe"])
+def test_a_checkpoint_that_is_not_a_regular_file_is_refused_unread(tmp_path, kind):
+    import os
+
+    path = tmp_path / "checkpoint.pt"
+    if kind == "a pipe":
+        os.mkfifo(path)
+    else:
+        path.symlink_to("/dev/zero")
+    with pytest.raises(ckpt_lib.CheckpointError, match="checkpoint.pt cannot be read: .* is not a regular file"):
+        ckpt_lib.load_checkpoint(path)
+
+
+def test_a_resume_names_an_invalid_value_before_comparing_it_with_the_saved_config(tmp_path, capsys):
+    run = tmp_path / "run"
+    shutil.copytree(FORMAT2_RUN, run)
+    assert cli.main(["train", "--resume", str(run), "--sac.actor-lr", "nan", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "sac.actor_lr: nan must be a finite number" in err and "different config" not in err
