@@ -1,0 +1,138 @@
+#!/usr/bin/env bash
+# The background queue of the long CPU studies (docs/studies.md, "The background queue"). Each study is trained by
+# code pinned at one commit for its whole life: a clone of this repository at that commit, with its own virtual
+# environment, outside the work tree, so that edits in progress here never reach a running study.
+#
+#   bash benchmarks/study_queue.sh start     # in the background; every study resumes from its checkpoints
+#   bash benchmarks/study_queue.sh status    # where each study's runs stand, and what the queue is doing
+#   bash benchmarks/study_queue.sh stop      # polite: each run checkpoints at its next episode boundary
+#   bash benchmarks/study_queue.sh export    # snapshots into data/results/<study> (final policies included)
+#
+# A study's commit is recorded in $TSAC_STUDIES/pins/<study> the first time the queue starts with it: this
+# checkout's HEAD (what is committed; changes not committed never reach a study). Later starts use the recorded
+# commit whatever this checkout holds. A study folder that is missing is first filled from its committed snapshot in
+# data/results/, if there is one (complete runs are skipped; partial ones train again from step 0).
+set -euo pipefail
+
+ROOT=${TSAC_STUDIES:-$HOME/tsac-studies}
+REPO=$(cd "$(dirname "$0")/.." && pwd)
+
+# The queue, in order. Phases run one after another. A phase's lanes (separated by ' | ') run side by side, and a
+# lane's steps (separated by ' ; ') one after another. A step is a study name and its `study` flags.
+PHASES=(
+  "mtsac-gap-mt10 --workers 2"
+  "table1-mt10-cpu --workers 1 --methods softmod pcgrad ; table1-mt10-cpu --workers 1 | fig6-mt10-cpu --workers 1"
+)
+STUDIES=(mtsac-gap-mt10 table1-mt10-cpu fig6-mt10-cpu)
+
+log() { echo "$(date -u +%FT%TZ) $*"; }
+
+pin() {  # the commit that trains study $1, recorded on first use
+  local file="$ROOT/pins/$1"
+  if [ ! -s "$file" ]; then
+    mkdir -p "$ROOT/pins"
+    git -C "$REPO" rev-parse HEAD > "$file"
+    log "pinned $1 to $(cat "$file")" >&2
+  fi
+  cat "$file"
+}
+
+checkout() {  # a clean clone at commit $1 with its own .venv (the Makefile's set-up); prints its folder
+  local dir="$ROOT/code/$1"
+  if [ ! -f "$dir/.venv/.installed-stamp" ]; then
+    log "preparing $dir" >&2
+    [ -d "$dir/.git" ] || git clone -q --no-checkout "$REPO" "$dir"
+    git -C "$dir" checkout -q --detach "$1"
+    make -C "$dir" setup >> "$ROOT/code/$1.setup.log" 2>&1
+  fi
+  if [ -n "$(git -C "$dir" status --porcelain --untracked-files=no)" ]; then
+    echo "error: $dir has changes to tracked files; a study runs only from a clean checkout" >&2
+    return 1
+  fi
+  echo "$dir"
+}
+
+step() {  # one step of a lane: a study and its flags, from its pinned checkout, with $1 threads per process
+  local threads=$1 study=$2
+  shift 2
+  local dir
+  dir=$(checkout "$(pin "$study")") || return 1
+  if [ ! -d "$ROOT/$study" ] && [ -d "$REPO/data/results/$study" ]; then
+    log "filling $ROOT/$study from data/results/$study"
+    cp -r "$REPO/data/results/$study" "$ROOT/$study"
+  fi
+  log "start $study $* (code $(git -C "$dir" rev-parse --short HEAD))"
+  local rc=0
+  (cd "$dir" && env ${threads:+OMP_NUM_THREADS=$threads OMP_WAIT_POLICY=PASSIVE} MUJOCO_GL=egl \
+    .venv/bin/python -m tsac_lite study "$study" --out "$ROOT/$study" --no-progress "$@" \
+    >> "$ROOT/$study.log" 2>&1) || rc=$?
+  log "end $study $* (exit $rc)"
+}
+
+lane() {  # the steps of one lane, one after another, until the queue is stopped
+  local threads=$1 steps=$2 item
+  IFS=';' read -ra items <<< "$steps"
+  for item in "${items[@]}"; do
+    [ -e "$ROOT/queue.stopping" ] && return 0
+    # shellcheck disable=SC2086
+    step "$threads" $item
+  done
+}
+
+run_queue() {
+  local phase lanes part pids threads
+  for phase in "${PHASES[@]}"; do
+    [ -e "$ROOT/queue.stopping" ] && break
+    IFS='|' read -ra lanes <<< "$phase"
+    threads=""
+    [ "${#lanes[@]}" -gt 1 ] && threads=1  # lanes side by side: one thread each, sleeping while they wait
+    pids=()
+    for part in "${lanes[@]}"; do
+      lane "$threads" "$part" &
+      pids+=($!)
+    done
+    wait "${pids[@]}" || true
+  done
+  log "queue ended"
+}
+
+running() { [ -s "$ROOT/queue.pid" ] && kill -0 "$(cat "$ROOT/queue.pid")" 2>/dev/null; }
+
+case "${1:-}" in
+  start)
+    mkdir -p "$ROOT"
+    if running; then echo "the queue runs already (pid $(cat "$ROOT/queue.pid"))"; exit 0; fi
+    rm -f "$ROOT/queue.stopping"
+    for s in "${STUDIES[@]}"; do pin "$s" > /dev/null; done
+    nohup bash "$0" run >> "$ROOT/queue.log" 2>&1 &
+    echo $! > "$ROOT/queue.pid"
+    echo "queue started (pid $!), log $ROOT/queue.log; studies in $ROOT"
+    ;;
+  run)
+    run_queue
+    ;;
+  stop)
+    touch "$ROOT/queue.stopping"
+    pkill -TERM -f "tsac_lite study .* --out $ROOT/" || true
+    echo "asked every study to stop at its next checkpoint; 'status' shows when the queue has ended"
+    ;;
+  status)
+    if running; then echo "queue running (pid $(cat "$ROOT/queue.pid"))"; else echo "queue not running"; fi
+    tail -n 5 "$ROOT/queue.log" 2>/dev/null || true
+    for s in "${STUDIES[@]}"; do
+      [ -d "$ROOT/$s" ] || continue
+      echo
+      "$REPO/.venv/bin/python" -m tsac_lite study "$s" --out "$ROOT/$s" --list | sed -n '3,$p'
+    done
+    ;;
+  export)
+    for s in "${STUDIES[@]}"; do
+      [ -d "$ROOT/$s" ] || continue
+      "$REPO/.venv/bin/python" -m tsac_lite study "$s" --out "$ROOT/$s" --export "$REPO/data/results/$s" --weights
+    done
+    ;;
+  *)
+    echo "usage: bash benchmarks/study_queue.sh start|status|stop|export" >&2
+    exit 2
+    ;;
+esac
