@@ -117,6 +117,17 @@ class Evaluate:
     success: Annotated[str | None, _none_means("STR", "the run's success")] = None
     """Success test to score with: 'standard' (Meta-World v3's own) or 'reward_version' (the one Meta-World computes
     from the run's reward version); the policy is the same, only the scoring changes."""
+    robust: bool = False
+    """Also score it robustly (tsac_lite.run.evaluation): success over --robust-episodes episodes per task, each with
+    its own Gaussian noise of standard deviation --noise on the policy's view of the state."""
+    robust_episodes: int = 10
+    """With --robust: episodes per task of the perturbed score."""
+    noise: float = 1e-4
+    """With --robust: the noise's standard deviation (the observation's units, metres for positions)."""
+    sweep_goals: int = 0
+    """With --robust: also success over this many of each task's train goals, one episode each (0: none)."""
+    save: bool = False
+    """With --robust: write the per-task scores to RUN/robust_score.json."""
 
 
 COMMANDS = {"train": Train, "study": Study, "video": Video, "evaluate": Evaluate}
@@ -256,7 +267,32 @@ def _evaluate(args: Evaluate) -> int:
     print(format_table(rows, {"task": "task", "success": "success", "return": "return"}, digits=2))
     print(f"mean success {result['success'].mean():.3f} over {len(rows)} tasks "
           f"({int((result['success'] > 0).sum())} solved at least once), mean return {result['return'].mean():.1f}")
+    if args.robust:
+        _robust(args, trained, cfg, result["success"])
+    elif (args.save, args.sweep_goals, args.noise, args.robust_episodes) != (False, 0, Evaluate.noise,
+                                                                              Evaluate.robust_episodes):
+        raise ValueError("--robust-episodes, --noise, --sweep-goals and --save apply to the robust score: add --robust")
     return 0
+
+
+def _robust(args: Evaluate, trained, cfg, protocol) -> None:
+    """The robust scores of ``evaluate --robust``: printed per task, and saved with --save."""
+    from tsac_lite.experiments.results import format_table
+    from tsac_lite.run import evaluation
+
+    perturbed = evaluation.perturbed_success(cfg, trained.agent, episodes=args.robust_episodes, noise=args.noise)
+    scores = {"protocol": protocol, "perturbed": perturbed}
+    if args.sweep_goals:
+        scores["goals"] = evaluation.goal_sweep_success(cfg, trained.agent, goals=args.sweep_goals)
+    rows = [{"task": name, **{k: float(v[i]) for k, v in scores.items()}} for i, name in enumerate(trained.task_names)]
+    print(f"\nrobust scores: perturbed = {args.robust_episodes} episodes per task, observation noise "
+          f"{args.noise:g}" + (f"; goals = {args.sweep_goals} train goals per task" if args.sweep_goals else ""))
+    print(format_table(rows, {"task": "task", **{k: k for k in scores}}, digits=2))
+    print("mean " + ", ".join(f"{k} {v.mean():.3f}" for k, v in scores.items()))
+    if args.save:
+        path = evaluation.save_scores(args.run, trained, cfg, scores, episodes=args.robust_episodes,
+                                      noise=args.noise)
+        print(f"written to {path}")
 
 
 def _study(args: Study) -> int:
