@@ -6,6 +6,14 @@ Meta-World 3.1.1 offers (``TrainConfig.success``: 'standard' or 'reward_version'
 run; too slow for the test suite (an MT10 policy takes about 25 s per test on one thread).
 
     python benchmarks/policy_success.py data/results/table1-mt10-cpu
+
+With ``--robust`` it scores each policy instead by ``tsac_lite.run.evaluation.perturbed_success`` (10 episodes per
+task, observation noise 1e-4) beside the protocol's episode, names the tasks whose protocol episode differs from the
+run's record, and with ``--save`` writes the scores beside the policy (``robust_score.json``). Run under
+``ATEN_CPU_CAPABILITY=default`` (another CPU's vector kernels on this one) it shows which protocol episodes flip:
+
+    python benchmarks/policy_success.py data/results/table1-mt10-cpu --robust --save
+    ATEN_CPU_CAPABILITY=default python benchmarks/policy_success.py data/results/table1-mt10-cpu --robust
 """
 
 from __future__ import annotations
@@ -27,11 +35,16 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("study", type=Path, help="an exported study folder (or a study folder)")
     p.add_argument("--torch-threads", type=int, default=1)
+    p.add_argument("--robust", action="store_true", help="the perturbed score instead of the other success test")
+    p.add_argument("--save", action="store_true", help="with --robust: write robust_score.json beside each policy")
     args = p.parse_args()
     torch.set_num_threads(args.torch_threads)
     found = sorted(args.study.glob(f"*/*/seed*/{POLICY_WEIGHTS_FILE}"))
     if not found:
         raise SystemExit(f"no {POLICY_WEIGHTS_FILE} under {args.study}: export the study with --weights")
+    if args.robust:
+        robust(found, args)
+        return
     print("run | step | last evaluation | again, same test | return again | other test | tasks that change")
     for weights in found:
         folder = weights.parent
@@ -50,6 +63,30 @@ def main() -> None:
               f"{again['success'].mean():.2f} ({same_tasks}) | "
               f"{'the same' if same_return else 'differs'} | {other_test}: {other['success'].mean():.2f} | "
               f"{', '.join(changed) or 'none'}", flush=True)
+
+
+def robust(found: list[Path], args: argparse.Namespace) -> None:
+    """One line per policy: its recorded protocol success, the protocol episode again (tasks that differ named), the
+    perturbed score; per-task scores saved with --save."""
+    from tsac_lite.run import evaluation
+
+    print(f"ATen CPU capability {torch.backends.cpu.get_cpu_capability()}")
+    print("run | last evaluation | protocol again | tasks that differ | perturbed (10 episodes, noise 1e-4) | "
+          "per task")
+    for weights in found:
+        folder = weights.parent
+        policy = load_policy(folder)
+        cfg = policy.config
+        recorded = np.array([load_metrics(folder)[f"eval_success/{t}"][-1] for t in policy.task_names])
+        scores = evaluation.robust_scores(cfg, policy.agent)
+        flipped = [f"{t.removesuffix('-v3')} {a:.0f}->{b:.0f}"
+                   for t, a, b in zip(policy.task_names, recorded, scores["protocol"]) if a != b]
+        per_task = " ".join(f"{t.removesuffix('-v3')} {s:.1f}" for t, s in zip(policy.task_names, scores["perturbed"]))
+        print(f"{folder.relative_to(args.study)} | {recorded.mean():.2f} | {scores['protocol'].mean():.2f} | "
+              f"{', '.join(flipped) or 'none'} | {scores['perturbed'].mean():.2f} | {per_task}", flush=True)
+        if args.save:
+            evaluation.save_scores(folder, policy, cfg, scores, episodes=evaluation.PERTURBED_EPISODES,
+                                   noise=evaluation.OBSERVATION_NOISE)
 
 
 if __name__ == "__main__":

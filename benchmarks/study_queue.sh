@@ -10,8 +10,8 @@
 #
 # A study's commit is recorded in $TSAC_STUDIES/pins/<study> the first time the queue starts with it: this
 # checkout's HEAD (what is committed; changes not committed never reach a study). Later starts use the recorded
-# commit whatever this checkout holds. A study folder that is missing is first filled from its committed snapshot in
-# data/results/, if there is one (complete runs are skipped; partial ones train again from step 0).
+# commit whatever this checkout holds. A study folder that is missing is first filled from the finished runs of its
+# committed snapshot in data/results/, if there is one; the others train again from step 0.
 set -euo pipefail
 
 ROOT=${TSAC_STUDIES:-$HOME/tsac-studies}
@@ -58,8 +58,20 @@ step() {  # one step of a lane: a study and its flags, from its pinned checkout,
   local dir
   dir=$(checkout "$(pin "$study")") || return 1
   if [ ! -d "$ROOT/$study" ] && [ -d "$REPO/data/results/$study" ]; then
-    log "filling $ROOT/$study from data/results/$study"
-    cp -r "$REPO/data/results/$study" "$ROOT/$study"
+    log "filling $ROOT/$study from data/results/$study (its complete runs)"
+    cp -r "$REPO/data/results/$study" "$ROOT/$study.filling"
+    # A snapshot holds no checkpoints: a run it has not finished trains again from step 0, in a folder of its own.
+    (cd "$dir" && .venv/bin/python -c '
+import shutil, sys
+from pathlib import Path
+from tsac_lite.run.rundir import RunDir
+for config in sorted(Path(sys.argv[1]).glob("*/*/seed*/config.json")):
+    run = RunDir(config.parent)
+    if not run.finished(run.config().steps):
+        shutil.rmtree(config.parent)
+        print(f"left out {config.parent.name} of {config.parent.parent.name}: not finished in the snapshot")
+' "$ROOT/$study.filling")
+    mv "$ROOT/$study.filling" "$ROOT/$study"
   fi
   log "start $study $* (code $(git -C "$dir" rev-parse --short HEAD))"
   local rc=0
