@@ -10,6 +10,7 @@ import pytest
 from tsac_lite import cli
 from tsac_lite.run import evaluation
 from tsac_lite.run.envs import ScriptedPolicy
+from tsac_lite.run.rundir import ROBUST_SCORE_FILE
 from tsac_lite.run.training import evaluate_policy, train
 
 
@@ -73,9 +74,35 @@ def test_cli_evaluate_robust_prints_and_saves_the_scores(tmp_path, tiny, capsys)
     assert cli.main(["evaluate", str(run), "--robust", "--robust-episodes", "2", "--save"]) == 0
     out = capsys.readouterr().out
     assert "robust scores: perturbed = 2 episodes per task, observation noise 0.0001" in out
-    record = json.loads((run / evaluation.ROBUST_SCORE_FILE).read_text())
+    record = json.loads((run / ROBUST_SCORE_FILE).read_text())
     assert set(record["scores"]) == {"protocol", "perturbed"} and set(record["scores"]["perturbed"]) == {"reach-v3"}
     assert (record["step"], record["episodes"], record["noise"]) == (40, 2, 1e-4)
     assert record["aten_cpu_capability"] and record["machine"]
     assert cli.main(["evaluate", str(run), "--save"]) == 2
     assert "apply to the robust score: add --robust" in capsys.readouterr().err
+
+
+def test_robust_scores_are_read_as_one_evaluation_per_group_at_the_policies_step(tmp_path):
+    """Two methods, two seeds each, with scores worked out by hand: each group's success is its seeds' task means,
+    and the Table I readers take them as they take evaluations."""
+    from tsac_lite.experiments import results
+
+    scores = {("tsac", 1): [1.0, 0.5], ("tsac", 2): [0.5, 0.5], ("care", 1): [0.0, 0.5], ("care", 2): [0.0, 0.0]}
+    for (method, seed), values in scores.items():
+        run = tmp_path / "MT10" / method / f"seed{seed}"
+        run.mkdir(parents=True)
+        (run / "config.json").write_text(json.dumps({"algo": {"tsac": "tsac-care", "care": "care"}[method]}))
+        record = {"step": 150_000, "scores": {"perturbed": dict(zip(["reach-v3", "push-v3"], values)),
+                                               "protocol": dict(zip(["reach-v3", "push-v3"], [1.0, 1.0]))}}
+        (run / ROBUST_SCORE_FILE).write_text(json.dumps(record))
+    curves = results.load_robust_curves(tmp_path)
+    tsac, care = curves["tsac", "MT10"], curves["care", "MT10"]
+    assert (tsac.label, care.label) == ("TSAC", "CARE") and tsac.steps.tolist() == [150_000]
+    assert tsac.success[:, 0].tolist() == [0.75, 0.5] and care.success[:, 0].tolist() == [0.25, 0.0]
+    cells = {r["method"]: r for r in results.table1_cells(curves, last=1)}
+    assert cells["TSAC"]["at_150k_mean"] == 0.625 and cells["CARE"]["at_150k_mean"] == 0.125
+    # P(TSAC > CARE): reach 4 of 4 pairs above; push: 0.5 > 0.5 tie, 0.5 > 0.0 above, twice each -> 3 of 4.
+    assert results.improvement(results.task_success(tsac), results.task_success(care)) == (1.0 + 0.75) / 2
+    assert results.load_robust_curves(tmp_path, "protocol")["care", "MT10"].success[:, 0].tolist() == [1.0, 1.0]
+    with pytest.raises(ValueError, match="have no 'goals' score"):
+        results.load_robust_curves(tmp_path, "goals")

@@ -22,7 +22,7 @@ from tsac_lite.experiments.study import STUDY_FILE, Study, plan
 from tsac_lite.run import config as config_lib
 from tsac_lite.run.checkpoint import CONFIG_FILE, METRICS_FILE, load_json, load_metrics, run_path, study_runs
 from tsac_lite.run.config import TrainConfig
-from tsac_lite.run.rundir import RunDir
+from tsac_lite.run.rundir import ROBUST_SCORE_FILE, RunDir
 
 PAPER_RESULTS = Path(str(resources.files("tsac_lite") / "data" / "paper_results.csv"))
 """The paper's published numbers, shipped with the package."""
@@ -189,6 +189,33 @@ def load_curves(folder: str | Path, reached: int | None = None, furthest: bool =
             runs = [(seed, m) for seed, m in runs if last[seed] == max(last[s] for s, _ in runs)]
         if runs:
             out[key] = _curves(folder, key, runs)
+    return out
+
+
+def load_robust_curves(folder: str | Path, score: str = "perturbed") -> dict[tuple[str, str], Curves]:
+    """The robust scores of a study's final policies (each run's ``robust_score.json``, written by
+    ``evaluate --robust --save``; :mod:`tsac_lite.run.evaluation`), keyed as :func:`load_curves`: each group one
+    evaluation at its policies' step holding ``score`` ('perturbed', 'protocol' or 'goals') per task, so that
+    :func:`table1_cells` and :func:`table1_outcome` read them as they read evaluations (with ``last=1``)."""
+    folder = Path(folder)
+    groups: dict[tuple[str, str], list[tuple[int, dict]]] = {}
+    for run in study_runs(folder, ROBUST_SCORE_FILE):
+        groups.setdefault((run.method, run.benchmark), []).append((run.seed, load_json(run.path / ROBUST_SCORE_FILE)))
+    out = {}
+    for (method, benchmark), runs in groups.items():
+        runs.sort(key=lambda r: r[0])
+        steps = sorted({r["step"] for _, r in runs})
+        if len(steps) > 1:
+            raise ValueError(f"{method} on {benchmark}: robust scores of policies at different steps {steps}")
+        missing = [seed for seed, r in runs if score not in r["scores"]]
+        if missing:
+            raise ValueError(f"{method} on {benchmark}: seeds {missing} have no {score!r} score")
+        tasks = list(runs[0][1]["scores"][score])
+        per_task = np.array([[r["scores"][score][t] for t in tasks] for _, r in runs])[:, None, :]
+        config_path = folder / run_path(benchmark, method, runs[0][0]) / CONFIG_FILE
+        saved = load_json(config_path) if config_path.exists() else {}
+        out[method, benchmark] = Curves(method, benchmark, [s for s, _ in runs], np.array(steps), per_task.mean(-1),
+                                        tasks, per_task, saved.get("algo"), saved.get("one_hot_input", True))
     return out
 
 

@@ -17,9 +17,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import torch
 
+from tsac_lite.run.checkpoint import save_json
 from tsac_lite.run.config import TrainConfig
 from tsac_lite.run.envs import MultiTaskEnv
+from tsac_lite.run.rundir import ROBUST_SCORE_FILE, provenance
 from tsac_lite.run.training import (
     EVAL_SEED_OFFSET,
     _env_options,
@@ -92,19 +95,10 @@ def robust_scores(cfg: TrainConfig, agent, *, goals: int = 0, episodes: int = PE
     return scores
 
 
-ROBUST_SCORE_FILE = "robust_score.json"
-"""Where ``evaluate --robust --save`` writes a run's scores, beside its policy."""
-
-
 def save_scores(run_dir: str | Path, trained, cfg: TrainConfig, scores: dict[str, np.ndarray], *, episodes: int,
                 noise: float) -> Path:
     """Write per-task ``scores`` of ``trained`` (a loaded run or policy) to ``run_dir/robust_score.json``, with the
     settings that made them and the machine, so a reader can tell which arithmetic gave the protocol's episode."""
-    import torch
-
-    from tsac_lite.run.checkpoint import save_json
-    from tsac_lite.run.rundir import provenance
-
     machine = provenance()
     record = {"step": trained.step, "episodes": episodes, "noise": noise, "success_test": cfg.success,
               "scores": {name: dict(zip(trained.task_names, map(float, values))) for name, values in scores.items()},

@@ -41,6 +41,8 @@ from tsac_lite.run.config import ConfigError, TrainConfig
 from tsac_lite.run.faults import FAILURE_FILE, RECOVERY_FIELDS, utc_now
 
 PROVENANCE_FILE = "provenance.json"
+ROBUST_SCORE_FILE = "robust_score.json"
+"""A final policy's robust scores (``evaluate --robust --save``, :mod:`tsac_lite.run.evaluation`), beside it."""
 TENSORBOARD_DIR = "tensorboard"
 
 
