@@ -5,7 +5,9 @@ the same metrics.
 ``tests/data/format3-run`` is a TSAC-on-CARE run (reach-v3 with V1 rewards, fixed goals, reward normalisation, Xavier
 initialisation, a burst of 5 updates, 16 x 16 networks) trained to step 20 by the flat-layout package (one module per
 concept directly under ``tsac_lite/``, checkpoint format 3); ``metrics-at-40.csv`` is what that package wrote for the
-same run trained straight to step 40.
+same run trained straight to step 40. Both were written on the machine that ``tests/data/written-by.json`` records:
+there the resume must repeat ``metrics-at-40.csv`` exactly, elsewhere to ``crossmachine.RTOL``
+(``tests/crossmachine.py``).
 """
 
 import ast
@@ -17,6 +19,7 @@ import numpy as np
 import pytest
 import torch
 from conftest import TIMING_COLUMNS, tiny_config
+from crossmachine import assert_matches, written_by
 
 from tsac_lite.algos import registry
 from tsac_lite.algos.contract import Agent, Batch
@@ -175,5 +178,7 @@ def test_a_run_of_the_flat_layout_resumes_to_the_metrics_that_layout_wrote(tmp_p
     train(cfg, run, resume=True, progress=False)
     got, expected = _rows(run / "metrics.csv"), _rows(FORMAT3_RUN / "metrics-at-40.csv")
     assert [r["env_steps"] for r in got] == ["20", "40"]
-    assert got == expected
+    assert_matches(expected, got, written_by(FORMAT3_RUN.parent).get(FORMAT3_RUN.name), "the resumed flat-layout run",
+                   "The flat-layout package that wrote this folder is gone, so it cannot be regenerated: a difference "
+                   "beyond the tolerance means that resuming its checkpoint now computes something else.")
     assert np.isfinite(float(got[-1]["critic_loss"]))

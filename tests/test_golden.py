@@ -1,10 +1,16 @@
-"""Golden runs: a short fixed-seed training of every algorithm must write exactly the metrics.csv committed in
+"""Golden runs: a short fixed-seed training of every algorithm must write the metrics.csv committed in
 ``tests/golden/`` (timing columns aside), so that a change meant to leave training untouched provably does.
 
 Four more pin the ``table1-mt10-cpu`` study's methods at its own settings (shrunk in length and width only), so a
 change to a code path that only the benchmark setting takes is caught too.
 
-A change that alters what training computes must regenerate these files on purpose and say so:
+``tests/golden/written-by.json`` records what wrote each file (CPU, its flags' digest, ATen's instruction set, torch,
+the package's commit). Where this machine computes as that one did, the run must repeat the file exactly; on any
+other machine each value must agree to a relative ``crossmachine.RTOL``, chosen between the drift that another
+CPU's arithmetic causes and what a real change to an update does (``tests/crossmachine.py`` has the figures). A test
+here shows that one such change fails the comparison.
+
+A change that alters what training computes must regenerate these files, and their record, on purpose and say so:
 
     GOLDEN_UPDATE=1 python -m pytest tests/test_golden.py
 """
@@ -15,6 +21,7 @@ from pathlib import Path
 
 import pytest
 from conftest import TIMING_COLUMNS, tiny_config
+from crossmachine import RTOL, assert_matches, differences, largest_difference, record_writer, written_by
 
 from tsac_lite.run.training import train
 
@@ -63,9 +70,42 @@ def test_golden_run_writes_the_committed_metrics(tmp_path, algo):
     expected = GOLDEN / f"{algo}.csv"
     if os.environ.get("GOLDEN_UPDATE") == "1":
         expected.write_text(got.read_text())
+        record_writer(GOLDEN, expected.name)
     assert expected.exists(), f"{expected} is missing: create it with GOLDEN_UPDATE=1"
-    want, have = _rows(expected), _rows(got)
-    assert len(want) == len(have)
-    for w, h in zip(want, have):
-        diff = {k: (w[k], h.get(k)) for k in w if w[k] != h.get(k)}
-        assert not diff, f"{algo} at step {w['env_steps']}: (golden, now) = {diff}"
+    assert_matches(_rows(expected), _rows(got), written_by(GOLDEN).get(expected.name), f"golden run {algo}",
+                   REGENERATE)
+
+
+REGENERATE = ("If the change is meant to alter what training computes, regenerate the files on purpose: "
+              "GOLDEN_UPDATE=1 python -m pytest tests/test_golden.py, then commit tests/golden/ saying why.")
+
+
+def test_a_learning_rate_changed_in_its_third_digit_fails_the_cross_machine_comparison(tmp_path):
+    """The critic's learning rate 3.00e-4 -> 3.01e-4, and nothing else: the mtsac golden run then differs from its
+    file far beyond the tolerance that lets another CPU's arithmetic pass."""
+    cfg = golden_config("mtsac")
+    assert cfg.sac.critic_lr == 3e-4
+    cfg.sac.critic_lr = 3.01e-4
+    want, have = _rows(GOLDEN / "mtsac.csv"), _rows(train(cfg, tmp_path / "changed", progress=False) / "metrics.csv")
+    assert differences(want, have, exact=False)
+    assert largest_difference(want, have) > 10 * RTOL
+
+
+def test_the_comparison_is_exact_on_the_writers_arithmetic_and_within_the_tolerance_elsewhere():
+    """A value off in its seventh digit passes another machine's comparison and fails the writer's own; one off in
+    its third fails both, and the failure names the writer's machine beside this one and how to regenerate."""
+    from crossmachine import this_machine
+
+    want = [{"env_steps": "50", "q": "27.02825164794922", "alpha": "1.0"}]
+    drifted = [{"env_steps": "50", "q": "27.02825152873993", "alpha": "1.0"}]
+    changed = [{"env_steps": "50", "q": "27.1", "alpha": "1.0"}]
+    here, elsewhere = {**this_machine(), "commit": "abc"}, {**this_machine(), "cpu": "AMD EPYC", "commit": "abc"}
+    assert_matches(want, drifted, elsewhere, "a run", REGENERATE)
+    assert_matches(want, want, here, "a run", REGENERATE)
+    with pytest.raises(AssertionError, match="exactly"):
+        assert_matches(want, drifted, here, "a run", REGENERATE)
+    with pytest.raises(AssertionError) as failure:
+        assert_matches(want, changed, elsewhere, "a run", REGENERATE)
+    text = str(failure.value)
+    assert "step 50 q: committed 27.02825164794922, now 27.1" in text and '"cpu": "AMD EPYC"' in text
+    assert f'this machine: {{"cpu": "{this_machine()["cpu"]}"' in text and "GOLDEN_UPDATE=1" in text
