@@ -179,3 +179,38 @@ def test_a_loss_smoothed_over_reference_is_drawn_past_its_first_nan(tmp_path):
     lines = {line.get_label(): line.get_ydata() for line in ax.get_lines()}
     np.testing.assert_allclose(lines[refs[0].label], [np.nan, np.nan, 2.0, 4.0])
     np.testing.assert_allclose(lines["this run"], [np.nan, np.nan, 3.0])
+
+
+def test_one_name_and_one_colour_per_method_from_one_table():
+    from tsac_lite.algos.registry import ALGORITHMS
+    from tsac_lite.experiments import styles
+
+    names = [s.name for s in styles.METHODS.values()]
+    colours = [s.colour for s in styles.METHODS.values()]
+    assert len(set(names)) == len(names) and len(set(colours)) == len(colours)
+    for algo in ALGORITHMS:  # every algorithm, and MT-SAC both ways, has a style
+        assert styles.method_style(algo).name
+    assert styles.method_style("mtsac", False).name == results.MTSAC_LABELS["mtsac"][False]
+    # results' labels map to the figures' names: the paper's TSAC is TSAC on CARE, one-hot MT-SAC is not mtrl's
+    assert styles.name("TSAC") == "TSAC on CARE" and styles.name("TSAC (MT-SAC trunk)") == "TSAC (MT-SAC trunk)"
+    assert styles.colour("MT-SAC") == styles.colour("MT-SAC with one-hot task id") != styles.colour(
+        "MT-SAC, no task id, as in mtrl")
+
+
+def test_figures_draw_each_method_in_its_colour_and_name_the_papers_cells_and_seeds():
+    from tsac_lite.experiments import styles
+
+    def one(method, seeds, algo, one_hot=True):
+        return results.Curves(method, "MT10", seeds, np.array([3_000, 6_000]), np.full((len(seeds), 2), 0.5),
+                              ["x-v3"], np.zeros((len(seeds), 2, 1)), algo, one_hot_input=one_hot)
+
+    done = {("tsac", "MT10"): one("tsac", [1, 2], "tsac-care")}
+    training = [one("mtsac", [1], "mtsac", False), one("mtsac", [2], "mtsac", False)]
+    fig = plotting.plot_curves(done, window=1, partial=training, references={"TSAC": 0.39})
+    lines = {line.get_label(): line for line in fig.axes[0].get_lines()}
+    assert lines["TSAC on CARE (n=2)"].get_color() == styles.colour("TSAC")
+    assert lines["paper: TSAC 0.390"].get_color() == styles.colour("TSAC")  # the paper's cell has a legend entry
+    seed_1 = lines["MT-SAC, no task id, as in mtrl, seed 1 (training)"]
+    seed_2 = lines["MT-SAC, no task id, as in mtrl, seed 2 (training)"]
+    assert seed_1.get_color() == seed_2.get_color() == styles.colour("MT-SAC, no task id, as in mtrl")
+    assert seed_1.get_marker() != seed_2.get_marker()  # seeds told apart

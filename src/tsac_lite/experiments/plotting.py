@@ -1,4 +1,8 @@
-"""Figures from run directories: one run's training curves, and several runs' success side by side."""
+"""Figures from run directories: one run's training curves, and several runs' success side by side.
+
+Every method is drawn in its colour and under its name from :mod:`tsac_lite.experiments.styles`, the package's one
+table of them; seeds drawn one by one are told apart by their markers, and the paper's cells are dotted lines in
+their method's colour with a legend entry of their own."""
 
 from __future__ import annotations
 
@@ -8,7 +12,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from tsac_lite.experiments import results
+from tsac_lite.experiments import results, styles
 from tsac_lite.run.checkpoint import load_metrics
 
 _PANELS = (
@@ -16,12 +20,12 @@ _PANELS = (
     ("Returns", ["eval_return", "train_return"], "episode return"),
     ("Critic loss", ["critic_loss"], "loss"),
     ("Actor loss", ["actor_loss"], "loss"),
-    ("Policy entropy", ["entropy"], "-log pi"),
+    ("Policy entropy", ["entropy", "sp_entropy", "acp_entropy"], "-log pi"),
     ("Speed", ["steps_per_second"], "steps/s (per task)"),
 )
 
 
-_LABELS = {"eval_success_sp": "eval_success_sp (SP alone, delta = 0)"}
+_LABELS = {"eval_success_sp": "eval_success_sp (SP alone, delta = 0)", "sp_entropy": "SP", "acp_entropy": "ACP"}
 TEMPERATURE_PREFIX = "alpha"
 """Per-task temperature columns are ``alpha/<task>`` (SAC) and ``alpha_sp/<task>``, ``alpha_acp/<task>`` (TSAC)."""
 
@@ -37,14 +41,19 @@ def temperature_sets(columns) -> list[str]:
 
 
 REFERENCE_COLOURS = ("0.55", "#c9a26b", "#8fb3c9", "#b79fcb", "#9cc49c", "#d39a9a")
-"""Muted colours of committed reference curves, so that the short runs drawn over them stand out."""
+"""Muted colours of committed reference curves of no method in :mod:`styles` (a reference of a method is drawn in
+its method's colour, muted), so that the short runs drawn over them stand out."""
+REFERENCE_STYLES = ("-", "--", "-.", (0, (1, 1)))
+"""Line styles of references, one per study in the order given, so that two studies' runs of one method differ."""
 Line = float | tuple[np.ndarray, np.ndarray]
 """An expected value drawn across a panel: a constant, or a curve (steps, values)."""
 
 
-def _expected_lines(ax: plt.Axes, lines: Mapping[str, Line]) -> None:
+def _expected_lines(ax: plt.Axes, lines: Mapping[str, Line], colours: Mapping[str, str] | None = None) -> None:
+    """Expected values in black (or in ``colours[label]``, e.g. one per editing function), each in its own dash."""
     for k, (label, value) in enumerate(lines.items()):
-        style = dict(color="black", lw=1, ls=(":", "--", "-.")[k % 3], label=label, zorder=1)
+        style = dict(color=(colours or {}).get(label, "black"), lw=1, ls=(":", "--", "-.")[k % 3], label=label,
+                     zorder=1)
         if isinstance(value, tuple):
             ax.plot(*value, **style)
         else:
@@ -80,8 +89,16 @@ def plot_run(run_dir: str | Path, save: str | Path | None = None, title: str | N
         i += 1
     per_task = _prefixed(m, "eval_success/")
     ax = axes[i]
-    image = _per_task_heatmap(ax, x, per_task)
-    fig.colorbar(image, ax=ax, label="success rate", shrink=0.9)
+    if len(per_task) <= 20:
+        image = _per_task_heatmap(ax, x, per_task)
+        bar = fig.colorbar(image, ax=ax, shrink=0.9, pad=0.02)
+        bar.set_label("success", fontsize=7, labelpad=1)
+        bar.ax.tick_params(labelsize=6)
+    else:  # fifty rows are unreadable in one panel: the count of tasks solved (plot_task_evaluations: each task)
+        solved = np.array([per_task[t] for t in per_task]) > 0
+        ax.plot(x, solved.sum(0), marker="o", ms=3, color="black")
+        ax.set(title=f"Tasks solved at each evaluation (of {len(per_task)})", ylabel="tasks with success > 0",
+               ylim=(-0.5, len(per_task) + 0.5))
     i += 1
     for name in temperatures:
         ax = axes[i]
@@ -96,10 +113,18 @@ def plot_run(run_dir: str | Path, save: str | Path | None = None, title: str | N
     for ax in axes[:i]:
         ax.set_xlabel("steps per task")
         ax.grid(alpha=0.3)
+        if ax is not axes[len(panels)]:  # the per-task panel labels its own evaluations
+            _steps_in_thousands(ax, x)
     fig.suptitle(title or str(run_dir))
     if save is not None:
         fig.savefig(save, dpi=110)
     return fig
+
+
+def _steps_in_thousands(ax: plt.Axes, x: np.ndarray) -> None:
+    """Step ticks as '25k' where a run is long, so that the labels of a 150k axis do not run into each other."""
+    if len(x) and np.nanmax(x) >= 10_000:
+        ax.xaxis.set_major_formatter(plt.FuncFormatter(lambda v, _: f"{v / 1000:g}k"))
 
 
 def _per_task_heatmap(ax: plt.Axes, x: np.ndarray, per_task: dict[str, np.ndarray], fontsize: float | None = None):
@@ -144,7 +169,7 @@ def plot_success(runs: Mapping[str, str | Path | list[str | Path]], ax: plt.Axes
         curves = [load_metrics(d) for d in dirs]
         length = min(len(c["env_steps"]) for c in curves)
         x = curves[0]["env_steps"][:length]
-        _mean_band(ax, x, np.array([c[column][:length] for c in curves]), label)
+        _mean_band(ax, x, np.array([c[column][:length] for c in curves]), styles.name(label))
     ax.set(xlabel="steps per task", ylabel=column.replace("_", " "), ylim=(-0.03, 1.03))
     ax.grid(alpha=0.3)
     ax.legend()
@@ -153,9 +178,11 @@ def plot_success(runs: Mapping[str, str | Path | list[str | Path]], ax: plt.Axes
 
 def _mean_band(ax: plt.Axes, x: np.ndarray, y: np.ndarray, label: str, **kwargs) -> str:
     """The mean over rows of ``y`` as a line labelled with their number (one row: no band, so no error is drawn
-    that there is none of), the standard error as a band; returns the line's colour."""
+    that there is none of), the standard error as a band, in ``label``'s colour (:mod:`styles`) unless one is
+    given; returns the line's colour."""
     mean, stderr = results.mean_and_stderr(y)
     n = len(y)
+    kwargs.setdefault("color", styles.colour(label))
     (line,) = ax.plot(x, mean, marker="o", ms=3, label=f"{label} (n={n})", **kwargs)
     if n > 1:
         ax.fill_between(x, mean - stderr, mean + stderr, color=line.get_color(), alpha=0.2)
@@ -174,28 +201,32 @@ def plot_curves(curves: Mapping[tuple[str, str], results.Curves], window: int = 
     method it belongs to."""
     partial = list(partial or [])
     benchmarks = list(dict.fromkeys([b for _, b in curves] + [c.benchmark for c in partial]))
-    fig, axes = plt.subplots(1, len(benchmarks), figsize=(6 * len(benchmarks), 4), squeeze=False,
+    fig, axes = plt.subplots(1, len(benchmarks), figsize=(8.5 * len(benchmarks), 4), squeeze=False,
                              constrained_layout=True)
     for ax, benchmark in zip(axes[0], benchmarks):
         colours: dict[str, str] = {}
         for (_, b), c in curves.items():
             if b == benchmark:
-                colours[c.label] = _mean_band(ax, c.steps, results.smooth(c.success, window), c.label)
+                colours[c.label] = _mean_band(ax, c.steps, results.smooth(c.success, window), styles.curves_name(c),
+                                              color=styles.curves_colour(c))
                 colours.setdefault(c.paper_method, colours[c.label])
         for c in partial:
             if c.benchmark == benchmark:
                 (line,) = ax.plot(c.steps, results.smooth(c.success, window)[0], ls="--", lw=1,
-                                  color=colours.get(c.label), label=f"{c.label}, seed {c.seeds[0]} (training)")
+                                  marker=styles.seed_marker(c.seeds[0]), ms=3, markevery=max(1, len(c.steps) // 12),
+                                  color=colours.get(c.label, styles.curves_colour(c)),
+                                  label=f"{styles.curves_name(c)}, seed {c.seeds[0]} (training)")
                 colours.setdefault(c.label, line.get_color())
                 colours.setdefault(c.paper_method, line.get_color())
         for label, value in (references or {}).items():
             if label in colours and np.isfinite(value):
-                ax.axhline(value, color=colours[label], ls=":", lw=1.2)
+                ax.axhline(value, color=colours[label], ls=":", lw=1.2,
+                           label=f"{styles.PAPER}: {label} {value:.3f}")
         _expected_lines(ax, lines or {})
         ax.set(title=benchmark, xlabel="steps per task", ylabel=f"success (smoothed over {window} evaluations)",
                ylim=(-0.03, 1.03))
         ax.grid(alpha=0.3)
-        ax.legend()
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
     if title:
         fig.suptitle(title)
     return fig
@@ -218,11 +249,12 @@ def plot_variants(rows: list[dict], references: tuple[str, ...] = ("mtsac", "tsa
             at = yi + 0.18 * (k - (len(seeds) - 1) / 2)
             ax.scatter(value, at, color="black", s=14, zorder=3)
             ax.annotate(str(seed), (value, at), xytext=(4, 0), textcoords="offset points", va="center", fontsize=6)
-    colours = iter(["#dd8452", "#55a868", "#c44e52", "#8172b3"])
+    fallback = iter(["#dd8452", "#55a868", "#c44e52", "#8172b3"])
     for name in references:
         for r in rows:
             if r["method"] == name and not np.isnan(r["late_mean"]):
-                ax.axvline(r["late_mean"], ls="--", lw=1, color=next(colours, "grey"),
+                colour = styles.colour(r.get("label", "")) or styles.colour(name) or next(fallback, "grey")
+                ax.axvline(r["late_mean"], ls="--", lw=1, color=colour,
                            label=f"{labels.get(name, name)}: {r['late_mean']:.2f}")
     ax.set_yticks(y, [f"{labels.get(r['method'], r['method'])} (n={r['seeds']})" for r in rows])
     ax.set(xlim=(-0.03, 1.03), xlabel="success, mean over the last third of the horizon (dots: seeds)")
@@ -244,7 +276,7 @@ def plot_task_success(curves: Mapping[tuple[str, str], results.Curves], benchmar
         raise ValueError(f"no runs on {benchmark!r}; benchmarks are {sorted({b for _, b in curves})}")
     tasks = group[0].tasks
     grid = np.array([results.task_success(c, step).mean(0) for c in group])
-    methods = [f"{c.label} (n={len(c.seeds)})" for c in group]
+    methods = [f"{styles.curves_name(c)} (n={len(c.seeds)})" for c in group]
     names = [t.removesuffix("-v3") for t in tasks]
     tall = len(tasks) > 20
     if tall:
@@ -293,6 +325,7 @@ def plot_aggregates(rows: list[dict], title: str = "") -> plt.Figure:
     """Aggregate metrics (:func:`results.aggregate_metrics`) as points with their 95% bootstrap intervals."""
     metrics = list(dict.fromkeys(r["metric"] for r in rows))
     groups = list(dict.fromkeys(f"{r['method']} ({r['benchmark']})" for r in rows))
+    shown = [f"{styles.name(g.rsplit(' (', 1)[0])} ({g.rsplit(' (', 1)[1]}" for g in groups]
     fig, axes = plt.subplots(1, len(metrics), figsize=(3.2 * len(metrics), 0.45 * len(groups) + 1.5),
                              squeeze=False, sharey=True, constrained_layout=True)
     for ax, metric in zip(axes[0], metrics):
@@ -301,15 +334,17 @@ def plot_aggregates(rows: list[dict], title: str = "") -> plt.Figure:
                 if r["metric"] == metric and f"{r['method']} ({r['benchmark']})" == group:
                     interval = np.isfinite(r["low"]) and np.isfinite(r["high"])  # none for one run
                     ax.errorbar(r["value"], i, xerr=[[r["value"] - r["low"]], [r["high"] - r["value"]]]
-                                if interval else None, fmt="o", capsize=4, color=f"C{i}")
+                                if interval else None, fmt="o", capsize=4,
+                                color=styles.colour(r["method"]) or f"C{i}")
         ax.set(title=metric, xlabel="success rate", xlim=(-0.02, 1.02))
-        ax.set_yticks(range(len(groups)), groups)
+        ax.set_yticks(range(len(groups)), shown)
         ax.grid(axis="x", alpha=0.3)
     fig.suptitle(title or "Aggregate success with 95% stratified-bootstrap intervals (rliable)")
     return fig
 
 
-def _reference_band(ax: plt.Axes, steps: np.ndarray, values: np.ndarray, label: str, colour: str) -> None:
+def _reference_band(ax: plt.Axes, steps: np.ndarray, values: np.ndarray, label: str, colour: str,
+                    ls="-") -> None:
     """A reference's seed mean as a thin line, its standard error as a light band (NaNs, e.g. before the warm-up
     ends, are gaps)."""
     finite = np.isfinite(values).all(0)
@@ -317,34 +352,59 @@ def _reference_band(ax: plt.Axes, steps: np.ndarray, values: np.ndarray, label: 
         return
     mean, stderr = results.mean_and_stderr(np.where(np.isfinite(values), values, 0.0))
     mean, stderr = np.where(finite, mean, np.nan), np.where(finite, stderr, np.nan)
-    ax.plot(steps, mean, color=colour, lw=1.3, label=label, zorder=2)
+    ax.plot(steps, mean, color=colour, lw=1.3, ls=ls, label=label, zorder=2)
     if len(values) > 1:
         ax.fill_between(steps, mean - stderr, mean + stderr, color=colour, alpha=0.25, lw=0, zorder=2)
+
+
+def reference_label(ref: results.Reference) -> str:
+    """A reference's legend entry: '<study>: <method name>, <n> seed(s), <steps> steps', the method named as in
+    :mod:`styles` (``Reference.label`` with the figure's name of the method)."""
+    return ref.label.replace(f"{ref.study}: {ref.curves.label},", f"{ref.study}: {styles.curves_name(ref.curves)},",
+                             1)
+
+
+def _reference_looks(references) -> list[tuple[str, object]]:
+    """(colour, line style) of each reference: its method's colour muted (a grey or pastel where it has none), and
+    a line style per study, in the order the studies first appear."""
+    studies = list(dict.fromkeys(ref.study for ref in references))
+    fallback = iter(REFERENCE_COLOURS * 4)
+    looks = []
+    for ref in references:
+        colour = styles.muted(styles.curves_colour(ref.curves)) or next(fallback)
+        looks.append((colour, REFERENCE_STYLES[studies.index(ref.study) % len(REFERENCE_STYLES)]))
+    return looks
 
 
 def plot_over_reference(runs: Mapping[str, str | Path], references: list[results.Reference] = (),
                         column: str = "eval_success", ax: plt.Axes | None = None, window: int = 1,
                         lines: Mapping[str, Line] | None = None, title: str | None = None,
-                        ylabel: str | None = None) -> plt.Axes:
+                        ylabel: str | None = None, colours: Mapping[str, str] | None = None,
+                        line_colours: Mapping[str, str] | None = None, mark_end: bool = True,
+                        legend: bool = True) -> plt.Axes:
     """Short runs drawn over committed longer ones: each reference (:func:`results.committed_references`) as its mean
-    over seeds with a standard-error band in a muted colour, each run as a bold line with markers, a dotted vertical
-    line where the runs end, and ``lines`` ({label: value or (steps, values)}) as expected values in black. Values are
-    smoothed by a trailing mean over ``window`` evaluations (1: none); success columns get the axis 0..1."""
+    over seeds with a standard-error band in its method's colour, muted (a line style per study), each run as a bold
+    line with markers in its label's colour (:mod:`styles`, or ``colours[label]``), a dotted vertical line where the
+    runs end (``mark_end``), and ``lines`` ({label: value or (steps, values)}) as expected values in black (or in
+    ``line_colours[label]``). Values are smoothed by a trailing mean over ``window`` evaluations (1: none); success
+    columns get the axis 0..1. The legend sits beside the axis, off the curves."""
     if ax is None:
-        _, ax = plt.subplots(figsize=(7.5, 4), constrained_layout=True)
-    for ref, colour in zip(references, REFERENCE_COLOURS * 4):
+        _, ax = plt.subplots(figsize=(9.5, 4), constrained_layout=True)
+    for ref, (colour, ls) in zip(references, _reference_looks(references)):
         steps, values = ref.column(column)
-        _reference_band(ax, steps, results.smooth(values, window) if window > 1 else values, ref.label, colour)
-    _expected_lines(ax, lines or {})
+        _reference_band(ax, steps, results.smooth(values, window) if window > 1 else values, reference_label(ref),
+                        colour, ls)
+    _expected_lines(ax, lines or {}, line_colours)
     end = 0
     for label, run_dir in runs.items():
         m = load_metrics(run_dir)
         if column not in m:
             continue
         values = results.smooth(m[column], window) if window > 1 else m[column]
-        ax.plot(m["env_steps"], values, marker="o", ms=4, lw=2.2, label=label, zorder=4)
+        colour = (colours or {}).get(label) or styles.colour(label)
+        ax.plot(m["env_steps"], values, marker="o", ms=4, lw=2.2, label=label, zorder=4, color=colour)
         end = max(end, int(m["env_steps"][-1]))
-    if end and references:
+    if end and references and mark_end:
         ax.axvline(end, color="black", ls=":", lw=0.8, zorder=1)
         ax.annotate("short runs end", (end, 1.0), xycoords=("data", "axes fraction"), xytext=(3, -10),
                     textcoords="offset points", fontsize=7)
@@ -353,31 +413,82 @@ def plot_over_reference(runs: Mapping[str, str | Path], references: list[results
     smoothed = f" (trailing mean over {window} evaluations)" if window > 1 else ""
     ax.set(xlabel="steps per task", ylabel=(ylabel or column.replace("_", " ")) + smoothed, title=title or column)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    if legend:
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
     return ax
+
+
+def run_end(runs: Mapping[str, str | Path]) -> int:
+    """The last evaluated step of the longest of ``runs``."""
+    return max(int(load_metrics(d)["env_steps"][-1]) for d in runs.values())
+
+
+def plot_short_over_long(runs: Mapping[str, str | Path], references: list[results.Reference] = (),
+                         column: str = "eval_success", title: str | None = None, ylabel: str | None = None,
+                         window: int = 1, colours: Mapping[str, str] | None = None,
+                         lines: Mapping[str, Line] | None = None) -> plt.Figure:
+    """Short runs on an axis of their own, beside committed longer references: the left panel spans the runs'
+    steps (the references drawn over the same steps, so that both are read at equal steps), the right one the
+    references' whole horizon with the runs' span shaded. Without references, the runs alone in one panel."""
+    if not references:
+        fig, ax = plt.subplots(figsize=(8, 4), constrained_layout=True)
+        plot_over_reference(runs, (), column, ax=ax, window=window, title=title, ylabel=ylabel, colours=colours,
+                            lines=lines)
+        return fig
+    end = run_end(runs)
+    fig, (short, long) = plt.subplots(1, 2, figsize=(15, 4.2), constrained_layout=True,
+                                      gridspec_kw={"width_ratios": (1, 1.25)})
+    plot_over_reference(runs, references, column, ax=short, window=window, ylabel=ylabel, colours=colours,
+                        lines=lines, title=f"{title or column}: the runs' {end:,} steps", mark_end=False,
+                        legend=False)
+    short.set_xlim(0, end * 1.04)
+    plot_over_reference({}, references, column, ax=long, window=window, ylabel=ylabel, lines=lines,
+                        title="the committed references over their whole horizon", mark_end=False, legend=False)
+    long.axvspan(0, end, color="0.85", zorder=0, label=f"the runs' span (0 to {end:,})")
+    handles, labels = short.get_legend_handles_labels()
+    more, more_labels = long.get_legend_handles_labels()
+    for handle, label in zip(more, more_labels):
+        if label not in labels:
+            handles.append(handle)
+            labels.append(label)
+    long.legend(handles, labels, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+    return fig
 
 
 def plot_columns(run_dir: str | Path, columns: Mapping[str, str], ncols: int = 3,
                  references: list[results.Reference] = (),
-                 lines: Mapping[str, Mapping[str, Line]] | None = None) -> plt.Figure:
+                 lines: Mapping[str, Mapping[str, Line]] | None = None, colour: str | None = None) -> plt.Figure:
     """One panel per metrics.csv column of a run, titled by ``columns`` ({column: title}), drawn over the same
     column of committed ``references`` (where they log it) and with the expected values of ``lines`` ({column:
-    {label: value or (steps, values)}})."""
+    {label: value or (steps, values)}}). The run and the references are named once, in a legend above the panels;
+    each panel's expected values in a small legend of its own."""
     m = load_metrics(run_dir)
     lines = lines or {}
     rows = int(np.ceil(len(columns) / ncols))
-    fig, axes = plt.subplots(rows, ncols, figsize=(4.2 * ncols, 3.0 * rows), squeeze=False, constrained_layout=True)
+    fig, axes = plt.subplots(rows, ncols, figsize=(4.2 * ncols, 3.0 * rows + 0.6), squeeze=False,
+                             constrained_layout=True)
+    looks = _reference_looks(references)
+    shared: dict[str, object] = {}
     for ax, (column, title) in zip(axes.ravel(), columns.items()):
-        for ref, colour in zip(references, REFERENCE_COLOURS * 4):
-            _reference_band(ax, *ref.column(column), ref.label, colour)
+        for ref, (ref_colour, ls) in zip(references, looks):
+            _reference_band(ax, *ref.column(column), reference_label(ref), ref_colour, ls)
         _expected_lines(ax, lines.get(column, {}))
-        ax.plot(m["env_steps"], m[column], marker="o", ms=3, color="C0", label="this run", zorder=4)
+        ax.plot(m["env_steps"], m[column], marker="o", ms=3, color=colour or "C0", label="this run", zorder=4)
         ax.set(title=title, xlabel="steps per task")
         ax.grid(alpha=0.3)
-        if references or column in lines:
-            ax.legend(fontsize=6)
+        _steps_in_thousands(ax, np.r_[m["env_steps"], *[ref.curves.steps for ref in references]])
+        handles, labels = ax.get_legend_handles_labels()
+        expected = [(h, lab) for h, lab in zip(handles, labels) if lab in lines.get(column, {})]
+        for h, lab in zip(handles, labels):
+            if lab not in lines.get(column, {}):
+                shared.setdefault(lab, h)
+        if expected:
+            ax.legend(*zip(*expected), fontsize=6, framealpha=0.6)
     for ax in axes.ravel()[len(columns):]:
         ax.axis("off")
+    if references:
+        fig.legend(list(shared.values()), list(shared), loc="outside upper center", ncols=min(3, len(shared)),
+                   fontsize=7)
     return fig
 
 
