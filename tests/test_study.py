@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import TIMING_COLUMNS
+from crossmachine import this_machine
 
 from tsac_lite import cli
 from tsac_lite.algos.editing import EDITING_FUNCTIONS
@@ -505,14 +506,15 @@ def test_committed_final_policies_give_their_runs_last_evaluation_again():
     """The first seed's final policy of each method a committed study exported, evaluated as its run evaluates it
     (fixed goals, deterministic policy: the same episodes), solves the tasks and earns the return that the run's last
     evaluation records: the committed weights are the ones that made the committed numbers. Exactly so on the kind of
-    machine that trained the run; on another CPU, floating-point differences may tip one borderline task and move the
+    machine that trained the run (and with no setting that changes the instructions its kernels use, such as
+    ``ATEN_CPU_CAPABILITY``); on another CPU, floating-point differences may tip one borderline task and move the
     return a little, and no more."""
     from tsac_lite.run.checkpoint import load_metrics
     from tsac_lite.run.policy import POLICY_WEIGHTS_FILE, load_policy
     from tsac_lite.run.rundir import RunDir, provenance
     from tsac_lite.run.training import evaluate_policy
 
-    here = provenance()["machine"]
+    here = provenance()["machine"] if not this_machine()["isa_settings"] else None
 
     exported = sorted((Path(__file__).parents[1] / "data/results").glob(f"*/*/*/seed*/{POLICY_WEIGHTS_FILE}"))
     assert any("table1-mt10-cpu" in str(p) for p in exported)  # the Table I study's finished runs
