@@ -532,3 +532,36 @@ def test_table1_outcome_needs_two_seeds_at_150k_even_when_one_is_planned(tmp_pat
     _table1_runs(tmp_path, [147_000, 150_000], (1, 1), (0, 0), (0, 0), seeds=(1,))
     outcome = results.table1_outcome(results.load_curves(tmp_path), planned=1, reps=50)
     assert outcome["outcome"] == "not yet" and "TSAC 1 of 2" in outcome["text"]
+
+
+def test_same_seeds_pairs_two_groups_by_the_seeds_both_have():
+    def group(seeds):
+        return results.Curves("m", "MT10", list(seeds), np.array([10]), np.array(seeds, float)[:, None],
+                              ["x-v3"], np.array(seeds, float)[:, None, None], "mtsac")
+
+    x, y = results.same_seeds(group([1, 2, 3]), group([3, 1]))
+    assert x.seeds == y.seeds == [1, 3] and x.success[:, 0].tolist() == [1.0, 3.0] and y.per_task.shape == (2, 1, 1)
+    with pytest.raises(ValueError, match="share no seed"):
+        results.same_seeds(group([1]), group([2]))
+
+
+def test_the_gap_reading_scores_each_seed_on_its_window_and_names_the_variants_that_explain(tmp_path):
+    """Worked by hand, window 20-30: baseline seeds (1 + 1)/2 = 1.0 and (0.5 + 1)/2 = 0.75: mean 0.875, s.e. 0.125.
+    'low': seeds 0.0 and 0.25, mean 0.125, s.e. 0.125; 0.875 - 0.125 = 0.75 > 0.25, it explains. 'same': seeds 1.0
+    and 0.5, mean 0.75, s.e. 0.25; 0.125 < 0.375, it does not. 'one': one seed, nothing yet; 'short' stops at 20."""
+    base, gap = tmp_path / "table1", tmp_path / "gap"
+    _write_run(base, "MT10", "mtsac", 1, [10, 20, 30, 40], [(0, 0), (1, 1), (1, 1), (0, 0)])
+    _write_run(base, "MT10", "mtsac", 2, [10, 20, 30, 40], [(0, 0), (0, 1), (1, 1), (1, 1)])
+    _write_run(gap, "MT10", "low", 1, [10, 20, 30], [(1, 1), (0, 0), (0, 0)])
+    _write_run(gap, "MT10", "low", 2, [10, 20, 30], [(1, 1), (0, 0), (0, 1)])
+    _write_run(gap, "MT10", "same", 1, [10, 20, 30], [(0, 0), (1, 1), (1, 1)])
+    _write_run(gap, "MT10", "same", 2, [10, 20, 30], [(0, 0), (1, 0), (0, 1)])
+    _write_run(gap, "MT10", "one", 1, [10, 20, 30], [(0, 0), (0, 0), (0, 0)])
+    _write_run(gap, "MT10", "short", 1, [10, 20], [(0, 0), (0, 0)])
+    rows = {r["method"]: r for r in results.gap_reading(gap, base, window=(20, 30))}
+    b = rows["baseline (mtsac)"]
+    assert (b["seeds"], b["mean"], b["stderr"], b["by_seed"]) == (2, 0.875, 0.125, {1: 1.0, 2: 0.75})
+    assert (rows["low"]["mean"], rows["low"]["stderr"], rows["low"]["explains"]) == (0.125, 0.125, True)
+    assert (rows["same"]["mean"], rows["same"]["stderr"], rows["same"]["explains"]) == (0.75, 0.25, False)
+    assert rows["one"]["seeds"] == 1 and rows["one"]["explains"] is None
+    assert rows["short"]["seeds"] == 0 and rows["short"]["explains"] is None and np.isnan(rows["short"]["mean"])

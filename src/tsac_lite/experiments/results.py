@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import csv
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 
@@ -409,6 +409,49 @@ def variant_table(folder: str | Path, steps: int, diagnostics: tuple[str, ...] =
     return rows
 
 
+GAP_WINDOW = (45_000, 60_000)
+"""The evaluations the MT-SAC gap study is read on: from 45k to 60k steps per task, its horizon's last quarter."""
+
+
+def gap_reading(folder: str | Path, baseline: str | Path, baseline_method: str = "mtsac",
+                window: tuple[int, int] = GAP_WINDOW, benchmark: str = "MT10") -> list[dict]:
+    """The MT-SAC gap study read against its baseline: one row per variant of ``folder`` (and one for the baseline,
+    ``baseline_method`` of the study in ``baseline``, read on its own first evaluations), each seed scored by its mean
+    success over the evaluations in ``window`` (both ends included), with the mean and standard error over the seeds
+    that reached the window's end. A variant ``explains`` the gap when it lowers MT-SAC there by more than the two
+    standard errors combined (``baseline - variant > se_baseline + se_variant``); a variant with fewer than two seeds
+    there, or none, explains nothing yet (None)."""
+    low, high = window
+
+    def scores(study: Path, method: str) -> dict[int, float]:
+        out = {}
+        for run in study_runs(study, METRICS_FILE):
+            if run.method == method and run.benchmark == benchmark:
+                m = load_metrics(run.path)
+                if len(m["env_steps"]) and m["env_steps"][-1] >= high:
+                    inside = (m["env_steps"] >= low) & (m["env_steps"] <= high)
+                    out[run.seed] = float(m["eval_success"][inside].mean())
+        return dict(sorted(out.items()))
+
+    def row(method: str, by_seed: dict[int, float]) -> dict:
+        values = np.array(list(by_seed.values()))
+        mean = float(values.mean()) if len(values) else np.nan
+        stderr = float(values.std(ddof=1) / np.sqrt(len(values))) if len(values) > 1 else np.nan
+        return {"method": method, "seeds": len(values), "by_seed": by_seed, "mean": mean, "stderr": stderr}
+
+    base = row(f"baseline ({baseline_method})", scores(Path(baseline), baseline_method))
+    rows = [{**base, "difference": 0.0, "explains": None}]
+    variants = sorted({r.method for r in study_runs(folder, METRICS_FILE) if r.benchmark == benchmark})
+    for method in variants:
+        r = row(method, scores(Path(folder), method))
+        difference = base["mean"] - r["mean"]
+        ready = r["seeds"] >= 2 and base["seeds"] >= 2
+        r.update(difference=difference,
+                 explains=bool(difference > base["stderr"] + r["stderr"]) if ready else None)
+        rows.append(r)
+    return rows
+
+
 def format_table(rows: list[dict], columns: dict[str, str], *, markdown: bool = False, digits: int = 3) -> str:
     """A plain-text table of ``rows`` with ``columns`` ({key: header}); ``x_mean`` with ``x_stderr`` prints as
     'mean ± se' under the header given for ``x_mean`` (the mean alone where the stderr is NaN: one seed), and NaN
@@ -522,6 +565,20 @@ def probability_of_improvement(x: Curves, y: Curves, step: int | None = None, re
                             sy[rng.integers(0, len(sy), (reps, len(sy)))])
         low, high = (float(q) for q in np.percentile(draws, [2.5, 97.5]))
     return {"x": x.label, "y": y.label, "step": step, "value": value, "low": low, "high": high}
+
+
+def same_seeds(x: Curves, y: Curves) -> tuple[Curves, Curves]:
+    """``x`` and ``y`` cut to the seeds both have, for a comparison paired by seed (under fixed goals a seed draws
+    the same goals for every method); a ValueError if they share none."""
+    shared = [s for s in x.seeds if s in y.seeds]
+    if not shared:
+        raise ValueError(f"{x.label} (seeds {x.seeds}) and {y.label} (seeds {y.seeds}) share no seed")
+
+    def cut(c: Curves) -> Curves:
+        rows = [c.seeds.index(s) for s in shared]
+        return replace(c, seeds=shared, success=c.success[rows], per_task=c.per_task[rows])
+
+    return cut(x), cut(y)
 
 
 # ----------------------------------------------------------------------------------------------------------------
