@@ -174,7 +174,8 @@ def _table1_study(folder):
     specs = {(s.method, s.seed): s for s in study_lib.plan(STUDIES["table1-mt10-cpu"])}
     tasks = ("reach-v3", "push-v3")
     for (method, _), spec in specs.items():
-        per_task = {"tsac": (1.0, 1.0), "care": (1.0, 0.0), "mtsac": (0.0, 0.0), "mtsac-one-hot": (0.0, 1.0)}[method]
+        per_task = {"tsac": (1.0, 1.0), "care": (1.0, 0.0), "mtsac": (0.0, 0.0), "mtsac-one-hot": (0.0, 1.0),
+                    "softmod": (0.0, 1.0), "pcgrad": (1.0, 0.0)}[method]
         run = folder / spec.path
         log = MetricsLog(run / "metrics.csv")
         log.path.parent.mkdir(parents=True)
@@ -188,6 +189,23 @@ def _table1_study(folder):
                 task_names=task_names("MT10"), step=150_000)
 
 
+def _robust_scores(folder):
+    """robust_score.json beside every final policy of a :func:`_table1_study` folder, as ``evaluate --robust --save``
+    writes it: the protocol's episode as the metrics have it, the perturbed score a little lower for TSAC."""
+    import json
+
+    perturbed = {"tsac": (0.9, 0.8), "care": (0.8, 0.0), "mtsac": (0.0, 0.0), "mtsac-one-hot": (0.0, 0.9),
+                 "softmod": (0.0, 0.7), "pcgrad": (0.6, 0.0)}
+    protocol = {"tsac": (1.0, 1.0), "care": (1.0, 0.0), "mtsac": (0.0, 0.0), "mtsac-one-hot": (0.0, 1.0),
+                "softmod": (0.0, 1.0), "pcgrad": (1.0, 0.0)}
+    for method in perturbed:
+        for seed in (1, 2, 3):
+            scores = {name: dict(zip(("reach-v3", "push-v3"), values[method]))
+                      for name, values in (("protocol", protocol), ("perturbed", perturbed))}
+            (folder / "MT10" / method / f"seed{seed}" / "robust_score.json").write_text(
+                json.dumps({"step": 150_000, "episodes": 10, "noise": 1e-4, "scores": scores}))
+
+
 def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
     """06 leads with a Table I study (a synthetic one at 150k), then reads the committed reduced-horizon study and a
     study folder at the paper's horizon (a synthetic one)."""
@@ -198,6 +216,7 @@ def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
         for step in (75_000, 150_000):
             log.append({"env_steps": step, "eval_success": success, "eval_success/reach-v3": success})
     _table1_study(tmp_path / "table1")
+    _robust_scores(tmp_path / "table1")
     name = "06_results.ipynb"
     params = dict(TINY[name], runs_dir=str(paper_horizon), table1_dir=str(tmp_path / "table1"), window=1,
                   out_dir=str(tmp_path / "out"), committed_dir=COMMITTED)  # results_dir: the committed one
@@ -217,8 +236,22 @@ def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
             "(paper 0.198)") in text
     assert "P(TSAC > CARE) at step 150,000" in text and "P(TSAC > MT-SAC with one-hot task id) at step 150,000" in text
     assert "step 150,000: solved" in text and (tmp_path / "out" / "table1_tsac.mp4").exists()
-    # 6.2 onwards.
+    assert "P(TSAC > CARE) at step 150,000, last 5, seeds [1, 2, 3]" in text  # paired by seed
+    # Soft Modularization and PCGrad: rows of their own beside their paper cells, and a probability each.
+    assert re.search(r"^Soft-Mod +0\.180 ± 0\.108 +0\.500 ± 0\.000 +0\.500 ± 0\.000 +3 of 3", text, re.M)
+    assert "P(TSAC > PCGrad) at step 150,000" in text and "P(TSAC > Soft-Mod) at step 150,000" in text
+    # The cells both ways: the protocol's episode and the robust score, with its interval and an outcome under each.
+    assert re.search(r"^TSAC +0\.390 ± 0\.115 +1\.000 ± 0\.000 +0\.850 ± 0\.000 +0\.\d{3} to 0\.\d{3} +3 of 3",
+                     text, re.M)
+    assert "outcome under the paper's protocol (one episode per task): confirms" in text
+    assert "outcome under the robust score (10 perturbed episodes per task): confirms" in text
+    # The reading of the committed runs is printed from them.
+    assert re.search(r"MT-SAC, no task id, as in mtrl +0\.000 against 0\.198: 0\.0 x the paper's", text)
+    # 6.2 onwards: one reference table of the paper's cells, ours beside them where they exist.
     assert "0.390 ± 0.115  0.400 ± 0.100" in text  # Table I, TSAC on MT10: the paper's cell, then ours
+    assert "mtsac-gap-mt10" in text  # 6.3 reads the MT-SAC gap study, or says it is not there yet
+    assert "tsac.acp_init_temperature: 0.05 -> None" not in text.split("other differences from the paper")[1].split(
+        "TSAC settings the paper gives no value for")[0]  # the package's choice is not listed as the paper's
     assert "P(TSAC (MT-SAC trunk) > MT-SAC with one-hot task id) at step 20,000" in text
     assert "max_episode_steps: 150 -> 500" not in text and "reward_version: 'v1' -> 'v2'" in text
     assert "has no study.json: check by hand" in text

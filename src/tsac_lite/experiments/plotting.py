@@ -253,7 +253,7 @@ def plot_variants(rows: list[dict], references: tuple[str, ...] = ("mtsac", "tsa
     for name in references:
         for r in rows:
             if r["method"] == name and not np.isnan(r["late_mean"]):
-                colour = styles.colour(r.get("label", "")) or styles.colour(name) or next(fallback, "grey")
+                colour = styles.colour(labels.get(name, name)) or next(fallback, "grey")
                 ax.axvline(r["late_mean"], ls="--", lw=1, color=colour,
                            label=f"{labels.get(name, name)}: {r['late_mean']:.2f}")
     ax.set_yticks(y, [f"{labels.get(r['method'], r['method'])} (n={r['seeds']})" for r in rows])
