@@ -12,7 +12,7 @@ export MUJOCO_GL ?= egl
 TORCH_INDEX ?= auto
 TORCH_CPU_INDEX := https://download.pytorch.org/whl/cpu
 
-.PHONY: setup system-deps test demo lab lint clean
+.PHONY: setup system-deps test demo lab figures lint clean
 
 # Debian packages for offscreen rendering with EGL (Mesa); installed only where they are missing and apt-get exists,
 # as root or with password-less sudo; otherwise a warning names them (rendering alone needs them).
@@ -68,6 +68,10 @@ demo: setup
 	  -p out_dir runs/demo/$(DEMO_NOTEBOOK) --cwd . $(DEMO_ARGS)
 	@echo "executed notebook: runs/demo/$(DEMO_NOTEBOOK).ipynb"
 	@echo "curves and video:  runs/demo/$(DEMO_NOTEBOOK)/curves.png, runs/demo/$(DEMO_NOTEBOOK)/rollout.mp4"
+
+# The README's figures (docs/figures/) from the committed studies in data/results/.
+figures: setup
+	MUJOCO_GL=$${MUJOCO_GL:-egl} $(BIN)/python -m tsac_lite.experiments.figures
 
 lint: setup
 	$(BIN)/ruff check src tests benchmarks

@@ -56,11 +56,11 @@ def rollout_frames(agent, benchmark: str, seed: int, **kwargs) -> np.ndarray:
     return rollout(agent, benchmark, seed, **kwargs)[0]
 
 
-def film_policy(agent, cfg, task_names: list[str], out: str | Path, *, camera: str = "corner", size: int = 240,
-                steps: int | None = None, fps: int = 30) -> tuple[Path, np.ndarray]:
-    """Film ``agent`` on every task of ``cfg.benchmark`` as its run was evaluated (episode length, reward version,
-    success test, observation and goals of ``cfg``: under fixed goals the run's own), each tile labelled with its task
-    and whether that episode succeeded; return the mp4's path and the per-task success."""
+def policy_frames(agent, cfg, task_names: list[str], *, camera: str = "corner", size: int = 240,
+                  steps: int | None = None, columns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """One episode of ``agent`` on every task of ``cfg.benchmark`` as its run was evaluated (episode length, reward
+    version, success test, observation and goals of ``cfg``: under fixed goals the run's own), as tiled frames
+    (T, H, W, 3), each tile labelled with its task and whether that episode succeeded; and the per-task success."""
     from tsac_lite.run.training import EVAL_SEED_OFFSET
 
     # Fixed goals are drawn from the training env's seed; random ones from the evaluation env's, as in training.
@@ -69,7 +69,14 @@ def film_policy(agent, cfg, task_names: list[str], out: str | Path, *, camera: s
                              max_episode_steps=cfg.max_episode_steps, reward_version=cfg.reward_version,
                              goals=cfg.goals, success=cfg.success, observation=cfg.observation)
     labels = [f"{name} {'solved' if ok else 'not solved'}" for name, ok in zip(task_names, solved)]
-    return write_video(out, tile(frames, labels), fps=fps), solved
+    return tile(frames, labels, columns), solved
+
+
+def film_policy(agent, cfg, task_names: list[str], out: str | Path, *, camera: str = "corner", size: int = 240,
+                steps: int | None = None, fps: int = 30) -> tuple[Path, np.ndarray]:
+    """Film :func:`policy_frames` into an mp4; return its path and the per-task success."""
+    frames, solved = policy_frames(agent, cfg, task_names, camera=camera, size=size, steps=steps)
+    return write_video(out, frames, fps=fps), solved
 
 
 def tile(frames: np.ndarray, labels: list[str] | None = None, columns: int | None = None) -> np.ndarray:
