@@ -11,12 +11,13 @@ set ATen dispatches to, torch's version, and the package's commit), kept in a ``
 
 How the tolerance was chosen (``docs/reliability.md`` has the commands): on the machine that wrote the goldens, an
 Intel Xeon (lscpu: "Intel(R) Xeon(R) Processor", family 6 model 207, AVX-512 and AMX), the ten golden runs were
-repeated under ``ATEN_CPU_CAPABILITY=default`` and ``=avx2``, which make ATen compute as a CPU without AVX-512
-(or without AVX) would, and compared with the committed files; then with four real changes to an update, applied
-in a scratch script: the critic's learning rate changed in its third digit (3.00e-4 to 3.01e-4), the TD target
-computed with the online critic, TSAC's SP action fed to the ACP's loss without ``detach`` (TSAC runs only), and the
-first task's temperature held fixed. :data:`MEASURED` holds the figures: the largest relative difference of any
-value of any golden run (the difference over the larger magnitude, floored at :data:`ATOL`).
+repeated under ``ATEN_CPU_CAPABILITY=default`` (four also under ``=avx2``), which make ATen's own kernels compute as
+on a CPU without AVX2 (or without AVX-512: ``=avx2`` changed no value), and compared with the committed files;
+then with four real changes to an update, applied by monkeypatching in ``benchmarks/golden_margins.py``: the
+critic's learning rate changed in its third digit (3.00e-4 to 3.01e-4), the TD target computed with the online
+critic, TSAC's SP action fed to the ACP's loss without ``detach`` (TSAC runs only), and the first task's
+temperature held fixed. :data:`MEASURED` holds the figures, relative differences as :func:`relative_difference`
+takes them (the difference over the larger magnitude, floored at :data:`ATOL`).
 """
 
 from __future__ import annotations
@@ -36,11 +37,17 @@ ATOL = 1e-6
 """Absolute slack for values near zero (a relative difference is measured against at least this magnitude)."""
 
 MEASURED = {
-    "cross-machine drift (largest, over the ten golden runs)": {"ATEN_CPU_CAPABILITY=default": None,
-                                                                 "ATEN_CPU_CAPABILITY=avx2": None},
-    "real changes (smallest over the runs each reaches, largest difference within a run)": {},
+    "drift: ATEN_CPU_CAPABILITY=default, largest over all ten golden runs": 8.87e-6,
+    "drift: ATEN_CPU_CAPABILITY=avx2, largest over mtsac, care, tsac, table1-mt10-cpu-tsac": 0.0,
+    "change: critic_lr 3.00e-4 -> 3.01e-4, smallest over nine runs (all but tsac-care)": 3.31e-3,
+    "change: TD target from the online critic, smallest over nine runs": 1.99e-2,
+    "change: TSAC's SP action not detached in the ACP loss, smallest over tsac, table1-mt10-cpu-tsac": 8.12e-2,
+    "change: first task's temperature update skipped, smallest over nine runs": 6.12e-3,
 }
-"""The figures :data:`RTOL` sits between (see the module docstring)."""
+"""The figures :data:`RTOL` sits between: the largest relative difference of any value of a run from its golden file
+(per set, the largest over the runs for drift, the smallest for a change). ``benchmarks/golden_margins.py`` measures
+them; ``benchmarks/results/golden_margins.txt`` holds its printouts. RTOL is 11 times the largest drift and 1/33 of
+the smallest change."""
 
 WRITTEN_BY = "written-by.json"
 """The file beside committed metrics that records, per file name, what wrote it."""

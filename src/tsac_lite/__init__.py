@@ -5,8 +5,11 @@ and importing this package before torch loads sets ``GOMP_SPINCOUNT`` to :data:`
 threads keep spinning through the gaps that the environment steps leave between two updates (on MT10 ten steps, about
 7 ms, longer than libgomp's default spin of about 3 ms, after which they sleep and must be woken), and sleep only
 after about 0.3 s idle. It is left alone where the environment sets ``OMP_WAIT_POLICY`` or ``GOMP_SPINCOUNT``, or
-where torch was imported first. While another training of this package runs, a run with ``torch_threads = 0`` takes one
-thread (``tsac_lite.run.threads``, looked at every episode boundary), so that no thread of its own is left to spin;
+where torch was imported first. The times are the development machine's (an Intel Xeon): the spin is a count of
+checks, so how long it lasts follows the processor's speed, on AMD as on Intel; and only GNU OpenMP (libgomp, which
+torch's Linux wheels load) reads the variable, so where torch brings another OpenMP it changes nothing. While
+another training of this package runs, a run with ``torch_threads = 0`` takes one thread (``tsac_lite.run.threads``,
+looked at every episode boundary), so that no thread of its own is left to spin;
 a study's parallel workers take one thread each and let theirs sleep while they wait (``OMP_WAIT_POLICY=PASSIVE``,
 and no spin count of this package's). ``benchmarks/throughput.py --only-threads`` measures each case.
 

@@ -1,7 +1,7 @@
 """Numeric precision of the gradient updates: fp32, or bf16 matmuls with fp32 master weights.
 
-Under ``"bf16"`` an update's forward passes run inside ``torch.autocast`` (CPU with AMX, or CUDA): the hidden layers'
-matrix products take bfloat16 inputs and accumulate in fp32, their activations are stored in bf16, while
+Under ``"bf16"`` an update's forward passes run inside ``torch.autocast`` (a CPU with AMX or AVX512-bf16, or CUDA): the
+hidden layers' matrix products take bfloat16 inputs and accumulate in fp32, their activations are stored in bf16, while
 
 * parameters, gradients and optimiser state stay fp32 (autocast casts a copy of each weight per forward pass);
 * every network's output layer runs in fp32 on an fp32 copy of its input (:class:`OutputLinear`), so Q-values, the
@@ -46,7 +46,9 @@ def supports_bf16(device: torch.device) -> bool:
 
 
 def _cpu_flags_have_bf16() -> bool:
-    """Linux's /proc/cpuinfo lists amx_bf16 or avx512_bf16 (False where the file is missing)."""
+    """Linux's /proc/cpuinfo lists amx_bf16 or avx512_bf16 (False where the file is missing). These are the flags'
+    names on Intel and AMD alike: AMD's Zen 4 and later list avx512_bf16 (and no AMX); other processors and
+    operating systems count as without native bf16."""
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:

@@ -9,8 +9,9 @@ and looks again at every episode boundary where all tasks' episodes end: while a
 one thread, when it is alone again it goes back to the threads it started with, and a thread left idle sleeps once its
 spin is over. A run whose thread count is set (``torch_threads``, or a study's worker, its share of the cores) keeps
 it. The number of threads changes the order of some floating-point reductions (TSAC on CARE's parameters differ in
-the seventh digit after updates on 1 and on 2 threads), so a run whose count follows the machine's load is
-reproducible to that precision only; set ``torch_threads`` to pin it.
+the seventh digit after updates on 1 and on 2 threads, on the development machine, an Intel Xeon), so a run whose
+count follows the machine's load is reproducible to that precision only; set ``torch_threads`` to pin it. Nothing
+here depends on the processor's make: the registry and the thread counts hold on AMD as on Intel.
 """
 
 from __future__ import annotations
