@@ -197,7 +197,8 @@ def test_a_start_restricted_to_methods_and_seeds_trains_those_runs_and_records_t
     assert [(r["run"], r["status"]) for r in done] == [("reach-v3/tsac/seed2", "trained")]
     assert not (out / "reach-v3/mtsac/seed1").exists() and not (out / "reach-v3/tsac/seed1").exists()
     assert json.loads((out / study_lib.STUDY_FILE).read_text())["seeds"] == [1, 2]
-    with pytest.raises(ValueError, match=r"method\(s\) \['sac'\] not in this study; its methods are \['mtsac', 'tsac'\]"):
+    with pytest.raises(ValueError, match=r"method\(s\) \['sac'\] not in this study; its methods are "
+                                         r"\['mtsac', 'tsac'\]"):
         study_lib.select(study_lib.plan(study), methods=["sac"])
     with pytest.raises(ValueError, match=r"seed\(s\) \[3\] not in this study; its seeds are \[1, 2\]"):
         study_lib.select(study_lib.plan(study), seeds=[3])
