@@ -1,6 +1,7 @@
 """Every notebook runs top to bottom under papermill at a tiny horizon (one test per notebook), and prints what it
 teaches: its tables, labels and expected values."""
 
+import json
 import re
 from pathlib import Path
 
@@ -258,3 +259,30 @@ def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
     assert "tsac-diagnosis: 30,000 steps per task, seeds [1, 2, 3]" in text  # the appendix reads the diagnosis
     assert "tsac-diagnosis-mt10: 30,000 steps per task, seeds [1, 2, 3]" in text  # and its MT10 part
     assert "acp-alpha-0.05" in text
+
+
+def test_chapter_one_tables_each_chapters_settings_as_its_parameters_have_them():
+    """The table of 1.6 says, for every chapter, the defaults its parameters cell sets."""
+    table = next(s for s in _markdown("01_sac_single_task.ipynb") if "Each chapter's settings" in s)
+    rows = {int(line.split("|")[1]): [c.strip() for c in line.split("|")[1:-1]]
+            for line in table.splitlines() if re.match(r"^\| \d ", line)}
+    assert sorted(rows) == [1, 2, 3, 4, 5, 6]
+    for name in CHAPTERS:
+        chapter = int(name[:2])
+        nb = nbformat.read(NOTEBOOKS / name, as_version=4)
+        params: dict = {}
+        exec(next(c.source for c in nb.cells if "parameters" in c.metadata.get("tags", [])), params)
+        _, benchmark, goals, rewards, episode, networks, steps, _ = rows[chapter]
+        expected_benchmark = params.get("benchmark", params.get("task", "MT50" if chapter == 5 else None))
+        assert benchmark.startswith(expected_benchmark), (name, benchmark)
+        assert goals.startswith(params.get("goals", "random")), (name, goals)
+        assert rewards.startswith("v2") and episode.startswith(str(params["max_episode_steps"])), name
+        hidden = params["hidden_sizes"]
+        assert networks.startswith(f"{hidden[0]} x {len(hidden)}, {params['batch_size_per_task']}"), (name, networks)
+        assert steps == f"{params['steps']:,}", (name, steps)
+    study = json.loads((Path(COMMITTED) / "table1-mt10-cpu" / "study.json").read_text())
+    _, _, goals, rewards, episode, networks, steps, _ = rows[6]
+    o = study["overrides"]
+    assert goals.startswith(o["goals"]) and rewards.startswith(o["reward_version"]) and steps == f"{study['steps']:,}"
+    assert networks.startswith(f"{o['sac.hidden_sizes'][0]} x 3, {o['batch_size_per_task']}")
+    assert episode.startswith(str(o["max_episode_steps"]))
