@@ -57,8 +57,11 @@ EXPECTED = {
         r"row sums: 1\.0000 to 1\.0000 \(expected 1\); weights 0\.2\d\d to 0\.2\d\d \(uniform: 0\.25\)",  # CARE
         r"row sums: 1\.0000 to 1\.0000 \(expected 1\)\n",  # Soft Modularization's routing
         r"plain mean: \[0\.0, 0\.5\]   PCGrad: \[0\.25, 0\.75\]",
-        r"(?m)^MT-SAC +0\.00", r"(?m)^CARE +0\.00", r"(?m)^Soft-Mod +0\.00", r"(?m)^PCGrad +0\.00",
-        r"tsac-diagnosis: MT-SAC with one-hot task id, 3 seeds, 30,000 steps\n +differs from MT-SAC here in",
+        r"(?m)^MT-SAC with one-hot task id +0\.00", r"(?m)^CARE +0\.00", r"(?m)^Soft-Mod +0\.00",
+        r"(?m)^PCGrad +0\.00",  # each method by its one name (tsac_lite.experiments.styles)
+        r"tsac-diagnosis: MT-SAC with one-hot task id, 3 seeds, 30,000 steps\n +differs from MT-SAC with one-hot "
+        r"task id here in",
+
         r"(?m)^PCGrad +40 steps per task in",
     ],
     "03_tsac_mt10.ipynb": [
