@@ -61,7 +61,6 @@ EXPECTED = {
         r"(?m)^PCGrad +0\.00",  # each method by its one name (tsac_lite.experiments.styles)
         r"tsac-diagnosis: MT-SAC with one-hot task id, 3 seeds, 30,000 steps\n +differs from MT-SAC with one-hot "
         r"task id here in",
-
         r"(?m)^PCGrad +40 steps per task in",
     ],
     "03_tsac_mt10.ipynb": [
@@ -95,7 +94,7 @@ EXPECTED = {
         r"MT50/tsac/seed1 +new +0 / 40 steps",
         r"committed MT50 runs to compare with: none yet",
         r"TSAC \(MT-SAC trunk\) +final",
-        r"tsac seed 1 +40 steps per task in",
+        r"TSAC \(MT-SAC trunk\), seed 1 +40 steps per task in",
     ],
 }
 """What each chapter must print at the TINY parameters (regular expressions, searched in its text outputs)."""
