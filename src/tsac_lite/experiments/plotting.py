@@ -482,8 +482,9 @@ def plot_columns(run_dir: str | Path, columns: Mapping[str, str], ncols: int = 3
         for h, lab in zip(handles, labels):
             if lab not in lines.get(column, {}):
                 shared.setdefault(lab, h)
-        if expected:
-            ax.legend(*zip(*expected), fontsize=6, framealpha=0.6)
+        if expected:  # under the panel, off its curves
+            ax.legend(*zip(*expected), fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.22), ncols=2,
+                      frameon=False)
     for ax in axes.ravel()[len(columns):]:
         ax.axis("off")
     if references:
