@@ -1,7 +1,7 @@
 """Soft Actor-Critic with one temperature per task (MT-SAC, the paper's baseline and TSAC's base learner).
 
 The losses are plain functions of tensors so that tests can check them against hand computations; ``MTSAC.update``
-is one call over a :class:`~tsac_lite.run.replay.Batch`. Equation numbers are the paper's (Feng et al. 2024,
+is one call over a :class:`~tsac_lite.algos.contract.Batch`. Equation numbers are the paper's (Feng et al. 2024,
 arXiv:2404.05950): Eq. (1) is the maximum-entropy objective, Eq. (7) the TD backup of the critic.
 """
 

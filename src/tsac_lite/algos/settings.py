@@ -116,9 +116,8 @@ class TSACConfig:
     acp_target_entropy: float | None = None
     """Entropy target of the ACP temperatures; None means -|A|."""
     acp_init_temperature: float | None = 0.05
-    """Initial temperature alpha_acp of every task's ACP (our choice: the paper tunes both temperatures towards their
-    entropy targets, Section III-E, and gives no initial value; started at the SP's 1.0 the ACP stays near maximum
-    entropy for about its first 10k steps, as the tsac-diagnosis study measured). None means sac.init_temperature."""
+    """Initial temperature alpha_acp of every task's ACP (our choice, ``docs/decisions.md``: the paper tunes both
+    temperatures towards their entropy targets and gives no initial value). None means sac.init_temperature."""
     acp_temperature_fixed: bool = False
     """Keep alpha_acp at acp_init_temperature instead of tuning it towards acp_target_entropy."""
     hinge_reference: str = "a_hat"
