@@ -129,7 +129,7 @@ class Agent(nn.Module):
         """Actions for a (N, obs_dim) array of observations: sampled, or the deterministic evaluation action.
 
         On the CPU this runs on one thread: a few rows per call gain nothing from more, and on a loaded machine
-        torch's waiting worker threads slow such small calls on a loaded machine (``benchmarks/throughput.py``).
+        torch's waiting worker threads slow such small calls down (``benchmarks/throughput.py``).
         """
         x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
         threads = torch.get_num_threads()
