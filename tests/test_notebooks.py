@@ -68,8 +68,14 @@ EXPECTED = {
         r" 1\.00   \[\+1\.00, \+1\.00\] +none +1\.00",  # only |a_hat| = 1 ignores delta
         r"fresh SP log-std -\d+\.\d \(expected -9",
         r"expected y = r - gamma x \d+\.\d = -\d+\.\d on average; computed mean y = -\d+\.\d",
-        r"sp_loss +-?\d+\.\d+ +yes +no +no",  # each loss reaches its own policy, neither the critic
-        r"acp_loss +-?\d+\.\d+ +no +yes +no",
+        r"sp_value = \(alpha_sp \* log_prob_sp - q_edit\)\.mean\(\)  # Eq\. 9a",  # the library's lines, printed
+        r"acp_value = \(alpha_acp \* log_prob_acp \+ distance - lam \* q_sparse_edit\)\.mean\(\)  # Eq\. 9b",
+        r"sp_loss +-?\d+\.\d+ +yes +yes +yes +phi \(SP\) alone",  # the graph reaches all; the update steps one
+        r"acp_loss +-?\d+\.\d+ +yes +yes +yes +psi \(ACP\) alone",
+        r"reference +lambda 0\.2 vs 5 \(Eq\. 9b only\) +equal +moved differently +equal",  # the gradient paths
+        r"reference +log alpha_sp -1 vs 1 \(Eq\. 9a only\) +moved differently +equal +equal",
+        r"fused +lambda 0\.2 vs 5 \(Eq\. 9b only\) +equal +moved differently +equal",
+        r"fused +log alpha_sp -1 vs 1 \(Eq\. 9a only\) +moved differently +equal +equal",
         r"first batch \(no success\): Lambda = mean R_s \+ c = -0\.50, lambda 1\.00 -> 1\.25",
         r"algo: 'tsac-care' -> 'tsac'",
         r"'tsac\.budget': -0\.5, 'tsac\.lambda_init': 1\.0",  # the package's choices, named

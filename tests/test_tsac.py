@@ -172,15 +172,57 @@ def _reach(loss, params):
 
 
 def test_gradient_paths_of_the_policy_losses():
+    """policy_gradients takes Eq. 9a's gradient in phi and Eq. 9b's in psi and nothing else; in the graph both losses
+    also reach the other policy and the critic, which is why the update never asks for those gradients."""
     agent, b = tsac_agent(), batch()
     losses = agent.policy_losses(b)
-    # SP loss: phi only; ACP loss: psi only.
-    assert _reach(losses["sp_loss"], agent.sp.parameters())
-    assert not _reach(losses["sp_loss"], agent.acp.parameters())
-    assert _reach(losses["acp_loss"], agent.acp.parameters())
-    assert not _reach(losses["acp_loss"], agent.sp.parameters())
-    # Neither reaches the temperatures or lambda.
+    assert _reach(losses["sp_loss"], agent.acp.parameters())  # psi's value shapes delta, so 9a depends on it
+    assert _reach(losses["acp_loss"], agent.critic.parameters())
+    # Neither reaches the temperatures or lambda: both are constants of the losses.
     assert not _reach(losses["sp_loss"] + losses["acp_loss"], [agent.log_alpha_sp, agent.log_alpha_acp])
+    sp_grads, acp_grads = agent.policy_gradients(losses)
+    assert [g.shape for g in sp_grads] == [p.shape for p in agent.sp.parameters()]
+    assert [g.shape for g in acp_grads] == [p.shape for p in agent.acp.parameters()]
+    assert all(g.abs().sum() > 0 for g in sp_grads[-2:]) and all(g.abs().sum() > 0 for g in acp_grads[-2:])
+
+
+def _updated(agent, b, seed=7):
+    torch.manual_seed(seed)
+    agent.update(b)
+    return {name: p.detach().clone() for name, p in agent.named_parameters()}
+
+
+def _assert_moved_only(runs, prefixes):
+    """Every parameter outside ``prefixes`` ends bit for bit equal in both runs; those inside differ somewhere (Adam's
+    first step is lr sign(g) where |g| >> eps, so one parameter can end equal under two different gradients)."""
+    for name in runs[0]:
+        if not name.startswith(prefixes):
+            assert torch.equal(runs[0][name], runs[1][name]), name
+    assert any(not torch.equal(runs[0][n], runs[1][n]) for n in runs[0] if n.startswith(prefixes)), prefixes
+
+
+@pytest.mark.parametrize("fused", [False, True])
+def test_each_policy_is_stepped_by_its_own_loss_alone(fused):
+    """lambda enters Eq. 9b only: two updates from one state that differ in lambda alone step the SP identically and
+    the ACP differently. alpha_sp enters Eq. 9a only (with no SP entropy term in the critic's target): two updates
+    that differ in it alone step the ACP identically and the SP differently. The critics are stepped before the
+    policies, by their own loss, and end equal both times. On the reference and on the fused path."""
+    b = batch()
+    for entropy in ("acp", "none"):
+        runs = []
+        for lam in (0.2, 5.0):
+            agent = tsac_agent(entropy_in_targets=entropy, lambda_init=lam, lambda_lr=0.0)
+            agent.fused = fused
+            runs.append(_updated(agent, b))
+        _assert_moved_only(runs, ("acp.",))
+        runs = []
+        for log_alpha in (-1.0, 1.0):
+            agent = tsac_agent(entropy_in_targets=entropy)
+            agent.fused = fused
+            with torch.no_grad():
+                agent.log_alpha_sp.fill_(log_alpha)
+            runs.append(_updated(agent, b))
+        _assert_moved_only(runs, ("sp.", "log_alpha_sp"))
 
 
 def test_sp_gradient_also_flows_through_the_acp_input():
@@ -311,36 +353,100 @@ EDITED_BY_HAND = {
 
 
 @pytest.mark.parametrize("editing", sorted(EDITED_BY_HAND))
-@pytest.mark.parametrize("distance", ["hinge", "l2"])
-def test_one_critic_pass_gives_the_gradients_of_the_plain_losses(distance, editing):
-    """policy_losses evaluates the critic once at the composed action and routes dQ/da to each loss; its
-    gradients equal plain autograd through the critic on the same draw (SP w.r.t. phi, ACP w.r.t. psi), for every
-    editing function (the clipping ones cut dQ/da where the sum leaves the box, softclip never does)."""
+@pytest.mark.parametrize("distance, reference", [("hinge", "a_hat"), ("hinge", "uncorrected"), ("l2", "a_hat")])
+def test_policy_gradients_are_those_of_the_losses_written_out(distance, reference, editing):
+    """policy_losses and policy_gradients against Eq. 9a and 9b written out here on the same draw, for every
+    editing function, both distances and both hinge references: the values, d(9a)/dphi with psi's parameters
+    detached (9a reaches phi through a_hat and through the ACP's input), and d(9b)/dpsi with a_hat detached everywhere
+    and the hinge's reference Q a plain number."""
     assert set(EDITED_BY_HAND) == set(EDITING_FUNCTIONS)  # every editing function is covered
-    agent, b = tsac_agent(editing=editing, distance=distance, lambda_init=0.7), batch()
+    agent, b = tsac_agent(editing=editing, distance=distance, hinge_reference=reference, lambda_init=0.7), batch()
     sp_params, acp_params = list(agent.sp.parameters()), list(agent.acp.parameters())
     torch.manual_seed(4)
     losses = agent.policy_losses(b)
-    g_sp = torch.autograd.grad(losses["sp_loss"], sp_params)
-    g_acp = torch.autograd.grad(losses["acp_loss"], acp_params)
+    g_sp, g_acp = agent.policy_gradients(losses)
 
+    h = EDITED_BY_HAND[editing]
+    alpha_sp, alpha_acp = agent.log_alpha_sp.exp()[b.task].detach(), agent.log_alpha_acp.exp()[b.task].detach()
     torch.manual_seed(4)
     a_hat, lp_sp = agent.sp.sample(b.obs)
-    # One graph through everything; each gradient below asks for its own policy's parameters only.
-    delta, lp_acp = squashed_sample(*agent.acp(torch.cat([b.obs, a_hat], -1)))
-    a = EDITED_BY_HAND[editing](a_hat, delta)
+    eps = torch.randn(len(b), 4)  # delta's noise, drawn after a_hat's as the library draws it
+    frozen_psi = {name: p.detach() for name, p in agent.acp.named_parameters()}
+    mean, log_std = torch.func.functional_call(agent.acp, frozen_psi, (torch.cat([b.obs, a_hat], -1),))
+    delta_sp, _ = squashed_sample(mean, log_std, eps)
+    sp = (alpha_sp * lp_sp - agent.critic(b.obs, h(a_hat, delta_sp))[DENSE].min(0).values).mean()
+
+    fixed_hat = a_hat.detach()
+    delta, lp_acp = squashed_sample(*agent.acp(torch.cat([b.obs, fixed_hat], -1)), eps)
+    a = h(fixed_hat, delta)
     q = agent.critic(b.obs, a)
     q_edit, q_s = q[DENSE].min(0).values, q[SPARSE].min(0).values
-    alpha_sp, alpha_acp = agent.log_alpha_sp.exp()[b.task].detach(), agent.log_alpha_acp.exp()[b.task].detach()
     if distance == "hinge":
-        d = torch.relu(agent.critic(b.obs, a_hat.detach())[DENSE].min(0).values.detach() - q_edit)
+        ref = fixed_hat if reference == "a_hat" else h(fixed_hat, torch.zeros_like(fixed_hat))
+        d = torch.relu(torch.as_tensor(agent.critic(b.obs, ref)[DENSE].min(0).values.detach().numpy()) - q_edit)
     else:
-        d = (a - a_hat.detach()).pow(2).sum(-1)
-    sp = (alpha_sp * lp_sp - q_edit).mean()
+        d = (a - fixed_hat).pow(2).sum(-1)
     acp = (alpha_acp * lp_acp + d - 0.7 * q_s).mean()
     assert losses["sp_loss"].item() == pytest.approx(sp.item(), rel=1e-6)
     assert losses["acp_loss"].item() == pytest.approx(acp.item(), rel=1e-6)
-    for got, want in zip(g_sp, torch.autograd.grad(sp, sp_params, retain_graph=True)):
+    for got, want in zip(g_sp, torch.autograd.grad(sp, sp_params)):
         torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-7)
     for got, want in zip(g_acp, torch.autograd.grad(acp, acp_params)):
         torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-7)
+
+
+def test_the_fused_losses_each_reach_only_their_own_policy():
+    """The fused path's losses are built so that autograd over everything gives each policy its own loss's gradient:
+    the SP loss reaches phi and not psi, the ACP loss psi and not phi, neither the critic nor the temperatures."""
+    agent, b = tsac_agent(), batch()
+    losses = agent.fused_policy_losses(b)
+    assert _reach(losses["sp_loss"], agent.sp.parameters())
+    assert not _reach(losses["sp_loss"], agent.acp.parameters())
+    assert _reach(losses["acp_loss"], agent.acp.parameters())
+    assert not _reach(losses["acp_loss"], agent.sp.parameters())
+    assert not _reach(losses["sp_loss"] + losses["acp_loss"],
+                      list(agent.critic.parameters()) + [agent.log_alpha_sp, agent.log_alpha_acp])
+
+
+@pytest.mark.parametrize("editing", sorted(EDITED_BY_HAND))
+@pytest.mark.parametrize("distance, reference", [("hinge", "a_hat"), ("hinge", "uncorrected"), ("l2", "a_hat")])
+@pytest.mark.parametrize("lambda_init", [0.0, 0.7])
+def test_the_fused_path_gives_the_reference_gradients(distance, reference, editing, lambda_init):
+    """What training runs (TSAC.fused) against the reference, on the same draw in fp32: every parameter's gradient of
+    SP and ACP agrees to 1e-6 relative (the largest difference over the tensor's largest magnitude), the two loss
+    values and the metrics the update logs agree too; for every editing function, both distances, both hinge
+    references, with lambda zero and not."""
+    agent = tsac_agent(editing=editing, distance=distance, hinge_reference=reference, lambda_init=lambda_init)
+    b = batch(n=40, seed=3)
+    with torch.no_grad():  # temperatures that differ by task, so that the per-task indexing counts
+        agent.log_alpha_sp.copy_(torch.tensor([0.3, -1.0]))
+        agent.log_alpha_acp.copy_(torch.tensor([-2.0, 0.5]))
+    params = list(agent.sp.parameters()) + list(agent.acp.parameters())
+    torch.manual_seed(11)
+    reference_losses = agent.policy_losses(b)
+    want = [g for grads in agent.policy_gradients(reference_losses) for g in grads]
+    torch.manual_seed(11)
+    fused_losses = agent.fused_policy_losses(b)
+    got = torch.autograd.grad(fused_losses["sp_loss"] + fused_losses["acp_loss"], params)
+    assert len(got) == len(want) == len(params)
+    for (name, _), g, w in zip(list(agent.sp.named_parameters()) + list(agent.acp.named_parameters()), got, want):
+        assert g.dtype == w.dtype == torch.float32
+        scale = w.abs().max().item()
+        assert scale > 0, name
+        assert (g - w).abs().max().item() <= 1e-6 * scale, (name, (g - w).abs().max().item() / scale)
+    for key in ("sp_loss", "acp_loss", "distance", "hinge_active", "q_edit", "q_sparse_edit", "delta", "delta_det",
+                "log_prob_sp", "log_prob_acp", "clip_saturation"):
+        torch.testing.assert_close(fused_losses[key].detach(), reference_losses[key].detach(), rtol=1e-6, atol=1e-6)
+
+
+def test_training_runs_the_fused_path_and_the_reference_steps_alike():
+    """TSAC.fused selects the path update takes; one update by each from one state ends with parameters equal to
+    float rounding."""
+    assert TSAC.fused
+    ends = []
+    for fused in (True, False):
+        agent = tsac_agent(lambda_data="batch")
+        agent.fused = fused
+        ends.append(_updated(agent, batch()))
+    for name in ends[0]:
+        torch.testing.assert_close(ends[0][name], ends[1][name], rtol=1e-5, atol=1e-7)

@@ -13,6 +13,12 @@ Equation numbers are the paper's (Feng et al. 2024, arXiv:2404.05950):
   d is the hinge of Eq. 11, whose Q(s, a_hat) carries no gradient.
 * lambda (Eq. 8b, 12): projected gradient descent on mean(R_s) + c (``tsac_lite.algos.lagrangian``).
 * Two temperature sets, SP and ACP, one temperature per task each, with their own entropy targets.
+
+The policy update exists twice. The reference (:meth:`TSAC.policy_losses`, :meth:`TSAC.policy_gradients`) is plain
+autograd: both losses on one graph, each differentiated with respect to its own policy alone, the critic
+backpropagated once per loss. The fused path (:meth:`TSAC.fused_policy_losses`), what training runs
+(:attr:`TSAC.fused`), evaluates the critic once with dQ/da and gives both policies their gradients from one backward
+pass; a test holds it to the reference's gradients on every parameter.
 """
 
 from __future__ import annotations
@@ -108,6 +114,11 @@ class TSAC(Agent):
         """Fraction of executed action components at the clip (|a| >= 1)."""
 
     acting_modules = ("encoder", "sp", "acp")
+    fused: bool = True
+    """Whether :meth:`update` trains through :meth:`fused_policy_losses` (one critic pass serves both losses) or
+    through the reference, :meth:`policy_losses` and :meth:`policy_gradients`. Both give the same gradients to float
+    rounding (tests/test_tsac.py); the fused path is the default because it measured faster on the whole training
+    loop at the paper's widths (docs/benchmarks.md, ``benchmarks/tsac_paths.py``)."""
     watched = ("critic_loss", "sparse_critic_loss", "sp_loss", "acp_loss", "sp_temperature_loss",
                "acp_temperature_loss", "q", "q_sparse")
 
@@ -203,7 +214,67 @@ class TSAC(Agent):
         return torch.stack([y, y, y_s, y_s])
 
     def policy_losses(self, b: Batch, f: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
-        """SP and ACP losses (Eq. 9a, 9b) on one draw of the composed policy, each reaching only its own policy.
+        """The SP and ACP losses (Eq. 9a, 9b with their entropy terms) on one draw of the composed policy, one graph.
+
+        The reference update, written as the paper writes it. ``f`` are the encoder's features of s, used detached
+        (computed if absent). One action per state, as Algorithm 1 draws it: a_hat ~ pi_phi(. | s),
+        delta ~ pi_psi(. | s, a_hat), a = h(a_hat, delta); the dense and the sparse members of the critic ensemble at
+        a give Q(s, a) and Q_s(s, a). Both losses are functions of phi and psi alike; which policy each one trains is
+        decided by :meth:`policy_gradients`, which differentiates each with respect to its own policy's parameters.
+        """
+        alpha_sp = self.log_alpha_sp.detach().exp()[b.task]
+        alpha_acp = self.log_alpha_acp.detach().exp()[b.task]
+        lam = self.lagrange.value
+        obs = (self.encoder(b.obs) if f is None else f).detach()
+
+        a_hat, log_prob_sp = self.sp.sample(obs)  # a_hat ~ pi_phi(. | s)
+        mean, log_std = self.acp(torch.cat([obs, a_hat], -1))
+        delta, log_prob_acp = squashed_sample(mean, log_std)  # delta ~ pi_psi(. | s, a_hat)
+        a = self.edit(a_hat, delta)  # Eq. 10 (or the ablation's h)
+        q_edit = self.critic(obs, a, DENSE).min(0).values  # Q(s, a; theta), the min of the dense twin
+        q_sparse_edit = self.critic(obs, a, SPARSE).min(0).values  # Q_s(s, a; theta_s), the sparse twin's
+        distance, active = self.distance(obs, a_hat, a, q_edit)  # d(a, a_hat), a_hat a constant in it
+
+        sp_value = (alpha_sp * log_prob_sp - q_edit).mean()  # Eq. 9a: max_phi E[Q(s, a)] + SP entropy
+        acp_value = (alpha_acp * log_prob_acp + distance - lam * q_sparse_edit).mean()  # Eq. 9b + ACP entropy
+        return {
+            "sp_loss": sp_value, "acp_loss": acp_value,
+            "log_prob_sp": log_prob_sp, "log_prob_acp": log_prob_acp, "delta": delta, "distance": distance,
+            "hinge_active": active.mean(), "q_edit": q_edit, "q_sparse_edit": q_sparse_edit,
+            "delta_det": torch.tanh(mean.detach()), "clip_saturation": (a.detach().abs() >= 1.0).float().mean(),
+        }
+
+    def policy_gradients(self, losses: dict[str, torch.Tensor]) -> tuple[tuple[torch.Tensor, ...], ...]:
+        """Eq. 9a's gradient in phi alone and Eq. 9b's in psi alone, from :meth:`policy_losses`' graph.
+
+        * d(9a)/dphi reaches phi through a_hat directly (a = h(a_hat, delta)) and through the ACP's input
+          (a_hat -> delta -> a); psi is held where it is, as no gradient of 9a in psi is taken.
+        * d(9b)/dpsi: a_hat does not depend on psi, so it is a constant here, and so is the hinge's Q(s, a_hat).
+
+        Neither reaches the critic, the temperatures or lambda: only the policies' parameters are asked for.
+        """
+        sp_params, acp_params = list(self.sp.parameters()), list(self.acp.parameters())
+        sp_grads = torch.autograd.grad(losses["sp_loss"], sp_params, retain_graph=True)  # Eq. 9a into phi
+        acp_grads = torch.autograd.grad(losses["acp_loss"], acp_params)  # Eq. 9b into psi
+        return sp_grads, acp_grads
+
+    def distance(self, obs: torch.Tensor, a_hat: torch.Tensor, a: torch.Tensor,
+                 q_edit: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """d(a, a_hat) of Eq. 9b and where it is non-zero: Eq. 11's hinge max(0, Q(s, reference) - Q(s, a)), the
+        reference a_hat or h(a_hat, 0) (``hinge_reference``) and its Q a constant, or ||a - a_hat||^2 with a_hat a
+        constant (``distance = 'l2'``)."""
+        if self.tsac.distance == "l2":
+            distance = l2_distance(a, a_hat)
+            return distance, (distance > 0).float()
+        reference = a_hat.detach() if self.tsac.hinge_reference == "a_hat" else self.uncorrected(a_hat.detach())
+        with torch.no_grad():
+            q_reference = self.critic(obs, reference, DENSE).min(0).values
+        return hinge_distance(q_reference, q_edit), (q_reference > q_edit.detach()).float()
+
+    # -- the fused path: the reference's gradients from one pass of the critic ensemble -----------------------
+
+    def fused_policy_losses(self, b: Batch, f: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """The fused path: the reference's losses and gradients (Eq. 9a, 9b), each loss reaching only its own policy.
 
         ``f`` are the encoder's features of s, used detached (computed if absent).
 
@@ -294,24 +365,31 @@ class TSAC(Agent):
         with self.autocast():
             f, f_next, f_next_target = self.encode(b)
             q = self.critic(f, b.action)
-            target = self.critic_targets(b, f_next, f_next_target)
-            loss_q = critic_loss(q[DENSE], target[DENSE])
-            loss_q_sparse = critic_loss(q[SPARSE], target[SPARSE])
+            target = self.critic_targets(b, f_next, f_next_target)  # Eq. 7: y for Q, y_s for Q_s
+            loss_q = critic_loss(q[DENSE], target[DENSE])  # Eq. 7's TD error of Q(s, a; theta)
+            loss_q_sparse = critic_loss(q[SPARSE], target[SPARSE])  # Eq. 7's on R^s, of Q_s(s, a; theta_s)
         apply_gradients(opt["critic"], loss_q + loss_q_sparse, self.critic_parameters(), self.grad_clip_of("critic"))
 
         if self.tsac.lambda_data == "batch":
-            lagrange_grad = self.lagrange.step(b.sparse_reward)
+            lagrange_grad = self.lagrange.step(b.sparse_reward)  # Eq. 12 on the mini-batch, then lambda's step
         else:
-            lagrange_grad = self._rollout_lagrange_gradient
+            lagrange_grad = self._rollout_lagrange_gradient  # Eq. 12 was taken on the rollout (observe)
 
-        with self.autocast():
-            losses = self.policy_losses(b, f)
         sp_params, acp_params = list(self.sp.parameters()), list(self.acp.parameters())
-        # Each loss reaches only its own policy (see policy_losses), so one backward pass serves both.
-        grads = torch.autograd.grad(losses["sp_loss"] + losses["acp_loss"], sp_params + acp_params)
-        step_optimizer(opt["sp"], sp_params, grads[:len(sp_params)], self.grad_clip_of("sp"))
-        step_optimizer(opt["acp"], acp_params, grads[len(sp_params):], self.grad_clip_of("acp"))
+        if self.fused:
+            with self.autocast():
+                losses = self.fused_policy_losses(b, f)
+            # Each fused loss reaches only its own policy, so one backward pass serves both.
+            grads = torch.autograd.grad(losses["sp_loss"] + losses["acp_loss"], sp_params + acp_params)
+            sp_grads, acp_grads = grads[:len(sp_params)], grads[len(sp_params):]
+        else:
+            with self.autocast():
+                losses = self.policy_losses(b, f)  # Eq. 9a and 9b on one draw of the composed policy
+            sp_grads, acp_grads = self.policy_gradients(losses)  # Eq. 9a into phi alone, Eq. 9b into psi alone
+        step_optimizer(opt["sp"], sp_params, sp_grads, self.grad_clip_of("sp"))
+        step_optimizer(opt["acp"], acp_params, acp_grads, self.grad_clip_of("acp"))
 
+        # SAC's temperature loss for each policy's entropy term of Eq. 9: mean(alpha (-log pi - H_target)), per task
         loss_alpha_sp = temperature_loss(self.log_alpha_sp[b.task], losses["log_prob_sp"], self.sp_target_entropy)
         loss_alpha_acp = temperature_loss(self.log_alpha_acp[b.task], losses["log_prob_acp"],
                                           self.acp_target_entropy)
