@@ -6,6 +6,7 @@ import re
 from pathlib import Path
 
 import nbformat
+import numpy as np
 import papermill
 import pytest
 
@@ -78,9 +79,9 @@ EXPECTED = {
         r"fused +log alpha_sp -1 vs 1 \(Eq\. 9a only\) +moved differently +equal +equal",
         r"first batch \(no success\): Lambda = mean R_s \+ c = -0\.50, lambda 1\.00 -> 1\.25",
         r"algo: 'tsac-care' -> 'tsac'",
-        r"'tsac\.budget': -0\.5, 'tsac\.lambda_init': 1\.0",  # the package's choices, named
+        r"tsac\.budget: -0\.5\n +tsac\.lambda_init: 1\.0",  # the package's choices, named
         r"(?m)^TSAC \(MT-SAC trunk\) +0\.00",  # the success table names the trunk
-        r"(?m)^MT-SAC +0\.00",
+        r"(?m)^MT-SAC with one-hot task id +0\.00",
         r"cpu-mt10: TSAC \(MT-SAC trunk\), 3 seeds, 20,000 steps \(reached 40 steps after",
         r"differs from TSAC \(MT-SAC trunk\) here in: .*tsac\.acp_init_temperature: 0\.05 -> None",
         r"this run at 40 steps: solved \d+ of 10 \(",
@@ -267,6 +268,55 @@ def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
     assert "tsac-diagnosis: 30,000 steps per task, seeds [1, 2, 3]" in text  # the appendix reads the diagnosis
     assert "tsac-diagnosis-mt10: 30,000 steps per task, seeds [1, 2, 3]" in text  # and its MT10 part
     assert "acp-alpha-0.05" in text
+
+
+STALE_WHEN_COMPLETE = ("growing", "as far as it has come", "shown once that seed", "until it finishes")
+"""Words a notebook may use of a committed study only while it is still training."""
+
+
+def test_notebook_claims_about_committed_data_hold():
+    """What the notebooks' text says of the committed studies is true of them: no word of a study still growing once
+    its Table I runs are complete, and the readings the text states (MT-SAC without the task id the cell furthest
+    from its paper cell, above it and level with or above TSAC) hold on the committed runs."""
+    from tsac_lite.experiments import results
+
+    folder = Path(COMMITTED) / "table1-mt10-cpu"
+    states = {row["run"]: row["state"] for row in results.progress_table(folder)}
+    table1 = [run for run in states if run.split("/")[1] in ("tsac", "care", "mtsac")]
+    if all(states[run] == "complete" for run in table1):
+        for name in sorted(TINY):
+            for source in _markdown(name):
+                stale = [word for word in STALE_WHEN_COMPLETE if word in source.lower()]
+                assert not stale, f"{name} says {stale} of a complete study: {source[:120]!r}"
+    cells = {r["paper_method"]: r for r in results.table1_cells(results.load_curves(folder, reached=150_000))
+             if r["paper_method"] in results.TABLE1_METHODS}
+    if all(cells[m]["seeds"] for m in results.TABLE1_METHODS):
+        ratio = {m: cells[m]["last_mean"] / cells[m]["paper_mean"] for m in results.TABLE1_METHODS}
+        assert max(ratio, key=lambda m: abs(np.log(ratio[m]))) == "MT-SAC" and ratio["MT-SAC"] > 1.5
+        assert cells["MT-SAC"]["last_mean"] >= cells["TSAC"]["last_mean"] - cells["TSAC"]["last_stderr"]
+    # 04 reads the committed reach-v3 comparison as softclip ahead of sp_dominated on every seed.
+    reading = next(s for s in _markdown("04_ablation_editing.ipynb") if "What the committed runs say" in s)
+    if "on every seed" in reading:
+        rows = {r["method"]: r for r in results.variant_table(Path(COMMITTED) / "tsac-diagnosis", steps=30_000)}
+        sp, soft = rows["tsac"]["late_by_seed"], rows["softclip"]["late_by_seed"]
+        assert sp.keys() == soft.keys() and all(soft[s] > sp[s] for s in sp)
+    # 02 and 03 read the committed Table I curves as MT-SAC without the task id level with or above TSAC on CARE for
+    # most of the 150k steps.
+    curves = {c.algo: c for c in results.load_curves(folder, reached=150_000).values() if c.algo in ("tsac-care",
+                                                                                                        "mtsac")}
+    if len(curves) == 2 and not curves["mtsac"].one_hot_input:
+        tsac, mtsac = (results.smooth(curves[a].success, 5).mean(0) for a in ("tsac-care", "mtsac"))
+        assert (mtsac >= tsac).mean() > 0.5
+
+
+def test_notebooks_import_tsac_lite_before_torch():
+    """Importing tsac_lite first sets the package's OpenMP spin count (``tsac_lite.SPIN_COUNT``) before torch loads
+    its OpenMP runtime, as the command line does; a notebook that imports torch first trains without it."""
+    for name in sorted(TINY):
+        code = "\n".join(c.source for c in nbformat.read(NOTEBOOKS / name, as_version=4).cells
+                         if c.cell_type == "code")
+        first = re.search(r"(?m)^(import tsac_lite\b|import torch\b|from torch\b|from tsac_lite\b)", code)
+        assert first and first.group(1) == "import tsac_lite", f"{name} imports {first and first.group(1)} first"
 
 
 def test_chapter_one_tables_each_chapters_settings_as_its_parameters_have_them():
