@@ -751,9 +751,9 @@ def reduced_settings(folder: str | Path) -> list[str]:
     horizon (``steps``, which the paper varies itself), the task id of MT-SAC (a method's own), device, and the
     cadence of checkpoints and evaluations (the paper gives none)."""
     spec = plan(read_study(folder))[0]
-    ignore = ("algo:", "benchmark:", "seed:", "steps:", "device:", "torch_threads:", "checkpoint_every:",
-              "eval_every:", "one_hot_input:")
-    return [d for d in config_lib.differences(paper_settings(), spec.config) if not d.startswith(ignore)]
+    return config_lib.compare(paper_settings(), spec.config,
+                              may_differ=("algo", "benchmark", "seed", "steps", "device", "torch_threads",
+                                          "checkpoint_every", "eval_every", "one_hot_input"))
 
 
 def _commit(session: dict) -> str:
@@ -795,7 +795,7 @@ def provenance_table(folder: str | Path) -> list[dict]:
 COMMITTED_STUDIES = ("table1-mt10-cpu", "tsac-diagnosis-mt10", "tsac-diagnosis", "cpu-mt10")
 """The committed study exports (folders of the repository's ``data/results/``) that a short run can be drawn over,
 longest horizon first (a folder that is not there yet is skipped)."""
-IGNORED_IN_COMPARISONS = ("seed:", "steps:", "device:", "torch_threads:", "checkpoint_every:")
+IGNORED_IN_COMPARISONS = ("seed", "steps", "device", "torch_threads", "checkpoint_every")
 """Config fields that never make two runs' curves incomparable: which seed, how far, where, and checkpoint cadence."""
 
 
@@ -844,12 +844,8 @@ class Reference:
         leaving out :data:`IGNORED_IN_COMPARISONS`, config sections neither algorithm reads, and the success test
         under v2 rewards (where both tests are the same)."""
         theirs = self.config()
-        read = set(registry.get(cfg.algo).sections_read) | set(registry.get(theirs.algo).sections_read)
-        skip = IGNORED_IN_COMPARISONS + tuple(f"{s}." for s in ("sac", "tsac", "care", "softmod", "pcgrad")
-                                              if s not in read)
-        if cfg.reward_version == theirs.reward_version == "v2":
-            skip += ("success:",)
-        return [d for d in config_lib.differences(cfg, theirs) if not d.startswith(skip)]
+        return config_lib.compare(cfg, theirs, may_differ=IGNORED_IN_COMPARISONS, read_by=(cfg.algo, theirs.algo),
+                                  success_alike=True)
 
 
 def committed_references(benchmark: str, methods: dict[str, list[str]] | None = None, *,

@@ -226,10 +226,7 @@ def _write_study(study: Study, out: Path) -> None:
         saved = load_json(out / STUDY_FILE)
         detail = ""
         if "overrides" in changed:
-            old, new = saved.get("overrides", {}), study.overrides
-            keys = sorted(k for k in set(old) | set(new) if old.get(k, "(unset)") != new.get(k, "(unset)"))
-            detail = " (overrides: " + ", ".join(f"{k}: {old.get(k, '(unset)')!r} -> {new.get(k, '(unset)')!r}"
-                                                   for k in keys) + ")"
+            detail = f" (overrides: {', '.join(config_lib.compare(saved.get('overrides', {}), study.overrides))})"
         raise ConfigError(f"{out} holds study {saved.get('name')!r}, which differs in {changed}{detail}; give the "
                           "settings it was started with (a device too: --device), or use another --out")
     out.mkdir(parents=True, exist_ok=True)

@@ -58,10 +58,8 @@ def differences_from_paper(cfg: TrainConfig) -> list[str]:
     """Every setting of ``cfg`` unlike the paper's Table I runs (:func:`paper_setting`), as 'field: paper -> ours',
     leaving out what the paper gives no value for (the cadence of evaluations and checkpoints), thread count and
     device, and sections ``cfg.algo`` does not read."""
-    read = config_lib.ALGORITHMS[cfg.algo].sections_read
-    skip = ("checkpoint_every:", "eval_every:", "torch_threads:", "device:",
-            *(f"{s}." for s in ("sac", "tsac", "care", "softmod", "pcgrad") if s not in read))
-    return [d for d in config_lib.differences(paper_setting(cfg), cfg) if not d.startswith(skip)]
+    return config_lib.compare(paper_setting(cfg), cfg, read_by=(cfg.algo,),
+                              may_differ=("checkpoint_every", "eval_every", "torch_threads", "device"))
 
 
 OUR_CHOICES = ("tsac.budget", "tsac.lambda_init", "tsac.lambda_lr", "tsac.lambda_data", "tsac.entropy_in_targets",

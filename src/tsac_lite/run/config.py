@@ -17,6 +17,7 @@ from typing import Any
 
 import torch
 
+from tsac_lite.algos import registry
 from tsac_lite.algos.precision import PRECISIONS
 from tsac_lite.algos.registry import ALGORITHMS
 from tsac_lite.algos.settings import (
@@ -312,26 +313,54 @@ def checkpoint_interval(eval_every: int, max_episode_steps: int) -> int:
 
 
 def resume_differences(saved: Any, cfg: Any) -> list[str]:
-    """What stops ``cfg`` from continuing a run made with ``saved``: every difference but ``steps``, ``success`` under
-    v2 rewards (where both success tests are the same) and, for the same algorithm, those in config sections it does
-    not read (an MT-SAC run ignores ``tsac``)."""
-    unread: tuple[str, ...] = ()
-    if isinstance(cfg, TrainConfig) and saved.algo == cfg.algo and cfg.algo in ALGORITHMS:
-        read = ALGORITHMS[cfg.algo].sections_read
-        unread = tuple(f"{f.name}." for f in dataclasses.fields(cfg)
-                       if dataclasses.is_dataclass(getattr(cfg, f.name)) and f.name not in read)
-    if saved.reward_version == cfg.reward_version == "v2":  # both success tests are v2's own: the same
-        unread += ("success:",)
-    return [d for d in differences(saved, cfg) if not d.startswith(("steps:", *unread))]
+    """What stops ``cfg`` from continuing a run made with ``saved`` (:func:`compare`): every difference but ``steps``,
+    ``success`` under v2 rewards and, for the same algorithm, those in config sections it does not read (an MT-SAC run
+    ignores ``tsac``)."""
+    same_algo = isinstance(cfg, TrainConfig) and saved.algo == cfg.algo and cfg.algo in ALGORITHMS
+    return compare(saved, cfg, may_differ=("steps",), read_by=(cfg.algo,) if same_algo else None,
+                   success_alike=True)
 
 
 def differences(a: Any, b: Any, prefix: str = "") -> list[str]:
-    """Field paths where two configs of the same class differ, as 'name: a -> b'."""
+    """Field paths where two configs of the same class differ, as 'name: a -> b' (:func:`compare` with no field
+    allowed to differ)."""
+    return compare(a, b, prefix=prefix)
+
+
+UNSET = "(unset)"
+"""How :func:`compare` shows a field one of two sets of overrides leaves out."""
+
+
+def compare(a: Any, b: Any, *, may_differ: tuple[str, ...] = (), read_by: tuple[str, ...] | None = None,
+            success_alike: bool = False, prefix: str = "") -> list[str]:
+    """The differences between two configs that count, each named 'field: a -> b' ('sac.tau: 0.005 -> 0.01'): the
+    one rule for comparing configs, which resume, a study's growth, the results and the notebooks follow.
+
+    ``a`` and ``b`` are configs of the same class, walked in field order, or two sets of overrides ({dotted path:
+    value}), walked in sorted order, where a path one of them leaves out shows as :data:`UNSET`. Differences that do
+    not count: the fields or sections named in ``may_differ`` ('steps', 'tsac'); with ``read_by`` (algorithm names),
+    the algorithm sections none of them reads; with ``success_alike``, ``success`` when both configs use v2 rewards,
+    under which both success tests are the same.
+    """
+    if isinstance(a, dict) and isinstance(b, dict):
+        paths = sorted(set(a) | set(b))
+        pairs = [(path, a.get(path, UNSET), b.get(path, UNSET)) for path in paths]
+        return [f"{prefix}{path}: {va!r} -> {vb!r}" for path, va, vb in pairs
+                if va != vb and path not in may_differ]
+    skip = set(may_differ)
+    if read_by is not None:
+        read = {s for name in read_by for s in registry.get(name).sections_read}
+        skip |= {f.name for f in dataclasses.fields(a)
+                 if dataclasses.is_dataclass(getattr(a, f.name)) and f.name not in read}
+    if success_alike and a.reward_version == b.reward_version == "v2":
+        skip.add("success")
     out = []
     for f in dataclasses.fields(a):
         va, vb = getattr(a, f.name), getattr(b, f.name)
+        if f.name in skip:
+            continue
         if dataclasses.is_dataclass(va):
-            out += differences(va, vb, prefix + f.name + ".")
+            out += compare(va, vb, prefix=prefix + f.name + ".")
         elif va != vb:
             out.append(f"{prefix}{f.name}: {va!r} -> {vb!r}")
     return out
