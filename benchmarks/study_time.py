@@ -19,6 +19,7 @@ from pathlib import Path
 import torch
 
 from tsac_lite.experiments import study as study_lib
+from tsac_lite.experiments.catalogue import load_study
 from tsac_lite.run import config as config_lib
 from tsac_lite.run.checkpoint import load_metrics
 from tsac_lite.run.training import train
@@ -56,7 +57,7 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
 
-    study = study_lib.load_study(args.study)
+    study = load_study(args.study)
     specs = study_lib.plan(study)
     cuda = args.device.startswith("cuda")
     device_name = torch.cuda.get_device_name() if cuda else f"cpu, {torch.get_num_threads()} threads"

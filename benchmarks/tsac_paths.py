@@ -29,11 +29,12 @@ def one(path: str, setting: str, warmup: int, updates: int) -> float:
 
     from tsac_lite.algos.tsac import TSAC
     from tsac_lite.experiments import study as study_lib
+    from tsac_lite.experiments.catalogue import load_study
     from tsac_lite.run import config as config_lib
 
     torch.set_num_threads(1)
     TSAC.fused = path == "fused"
-    spec = next(s for s in study_lib.plan(study_lib.load_study("table1-mt10-cpu")) if s.method == "tsac")
+    spec = next(s for s in study_lib.plan(load_study("table1-mt10-cpu")) if s.method == "tsac")
     cfg = config_lib.with_overrides(spec.config, {**SETTINGS[setting], "torch_threads": 1})
     return measure(cfg, warmup, updates)
 

@@ -18,10 +18,11 @@ def _module_name(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def _imports(path: Path, top_level_only: bool) -> set[str]:
-    """tsac_lite modules a module imports (at its top level only, or anywhere, deferred imports included)."""
+def _imports(path: Path, top_level_only: bool, at_run_time: bool = False) -> set[str]:
+    """tsac_lite modules a module imports (at its top level only, or anywhere, deferred imports included); with
+    ``at_run_time``, leaving out those under ``if TYPE_CHECKING:``, which only type checkers run."""
     tree = ast.parse(path.read_text())
-    nodes = tree.body if top_level_only else list(ast.walk(tree))
+    nodes = tree.body if top_level_only else list(_walk(tree, at_run_time))
     found = set()
     for node in nodes:
         if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("tsac_lite"):
@@ -30,6 +31,18 @@ def _imports(path: Path, top_level_only: bool) -> set[str]:
         elif isinstance(node, ast.Import):
             found |= {a.name for a in node.names if a.name.startswith("tsac_lite")}
     return found
+
+
+def _walk(node: ast.AST, at_run_time: bool):
+    """Every node under ``node`` (as ``ast.walk``), without the bodies of ``if TYPE_CHECKING:`` with ``at_run_time``."""
+    yield node
+    for child in ast.iter_child_nodes(node):
+        if at_run_time and isinstance(child, ast.If) and ast.unparse(child.test) in ("TYPE_CHECKING",
+                                                                                      "typing.TYPE_CHECKING"):
+            for other in child.orelse:
+                yield from _walk(other, at_run_time)
+            continue
+        yield from _walk(child, at_run_time)
 
 
 def _modules() -> dict[str, Path]:
@@ -67,9 +80,11 @@ def test_no_module_imports_a_floor_above_its_own():
 
 def test_no_module_imports_another_in_a_circle():
     modules = _modules()
-    graph = {name: {m for m in _imports(path, top_level_only=True) if m in modules and m != name}
+    # Every import counts, a deferred one (inside a function) too: a circle closed by one still couples both modules.
+    graph = {name: {m for m in _imports(path, top_level_only=False, at_run_time=True) if m in modules and m != name}
              for name, path in modules.items()}
     assert "tsac_lite.algos.registry" in graph["tsac_lite.run.config"]  # the parse sees edges
+    assert "tsac_lite.run.training" in graph["tsac_lite.experiments.study"]  # deferred ones too
     state: dict[str, str] = {}
 
     def visit(node, path):

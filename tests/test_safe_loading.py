@@ -25,6 +25,7 @@ from safetensors.torch import load_file, save_file
 
 from tsac_lite import cli
 from tsac_lite.experiments import study as study_lib
+from tsac_lite.experiments.catalogue import load_study
 from tsac_lite.run import checkpoint as ckpt_lib
 from tsac_lite.run import config as config_lib
 from tsac_lite.run import envs
@@ -575,7 +576,7 @@ def test_a_studys_name_is_a_plain_folder_name(tmp_path, monkeypatch, capsys, nam
     (tmp_path / "study.json").write_text(json.dumps({"name": name, "methods": ["mtsac"], "benchmarks": ["reach-v3"],
                                                     "seeds": [1], "steps": 40}))
     with pytest.raises(config_lib.ConfigError, match="study.json: study name .* must be a plain folder name"):
-        study_lib.load_study(tmp_path / "study.json")
+        load_study(tmp_path / "study.json")
     assert cli.main(["study", "study.json", "--no-progress"]) == 2
     assert "must be a plain folder name" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["study.json"]

@@ -17,7 +17,7 @@ from tsac_lite import cli
 from tsac_lite.algos.editing import EDITING_FUNCTIONS
 from tsac_lite.experiments import results
 from tsac_lite.experiments import study as study_lib
-from tsac_lite.experiments.catalogue import STUDIES
+from tsac_lite.experiments.catalogue import STUDIES, load_study
 from tsac_lite.run.config import ConfigError, TrainConfig, from_dict, resume_differences, with_overrides
 from tsac_lite.run.rundir import RunDir
 
@@ -74,9 +74,9 @@ def test_plan_rejects_bad_studies_before_training(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
     with pytest.raises(ConfigError, match="not valid JSON"):
-        study_lib.load_study(bad)
+        load_study(bad)
     with pytest.raises(ConfigError, match="neither a built-in study .*'cpu-mt10'"):
-        study_lib.load_study("no-such-study")
+        load_study("no-such-study")
     for workers in (0, -2):  # 0 is not "one per core": that is None
         with pytest.raises(ValueError, match=f"workers={workers}: a study needs at least 1 worker"):
             study_lib.run_local(tiny_study(), tmp_path / "none", workers=workers, progress=False)

@@ -297,7 +297,7 @@ def _robust(args: Evaluate, trained, cfg, protocol) -> None:
 
 def _study(args: Study) -> int:
     from tsac_lite.experiments import study as study_lib
-    from tsac_lite.experiments.catalogue import STUDIES
+    from tsac_lite.experiments.catalogue import STUDIES, load_study
 
     if args.weights and args.export is None:
         raise ValueError("--weights adds the final policies to an export: give it with --export DEST")
@@ -313,7 +313,7 @@ def _study(args: Study) -> int:
         for name, s in STUDIES.items():
             print(f"{name}: {s.description}")
         return 0
-    study = study_lib.load_study(args.study)
+    study = load_study(args.study)
     if args.steps is not None:
         study = study.with_steps(args.steps)
     if args.device is not None:

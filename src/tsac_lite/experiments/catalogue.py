@@ -1,5 +1,6 @@
 """The built-in studies (``python -m tsac_lite study NAME``) and the named settings and method sets they are made of,
-read from ``catalogue.json`` (shipped in this package).
+read from ``catalogue.json`` (shipped in this package); :func:`load_study` finds a study by name or reads one from a
+JSON file.
 
 ``catalogue.json`` has three sections; every entry says what it is in its ``about`` (a study in its ``description``,
 the :class:`~tsac_lite.experiments.study.Study` field that study.json keeps):
@@ -21,9 +22,12 @@ from __future__ import annotations
 import copy
 import json
 from importlib import resources
+from pathlib import Path
 from typing import Any
 
 from tsac_lite.experiments.study import Study
+from tsac_lite.run.checkpoint import _short, load_json
+from tsac_lite.run.config import ConfigError
 
 CATALOGUE = json.loads((resources.files(__package__) / "catalogue.json").read_text())
 """``catalogue.json`` as read."""
@@ -96,3 +100,22 @@ EDITING_METHODS = _methods("EDITING_METHODS")
 
 STUDIES: dict[str, Study] = {name: _study(name, entry) for name, entry in CATALOGUE["studies"].items()}
 """Built-in studies by name: ``python -m tsac_lite study NAME``."""
+
+
+def load_study(spec: str | Path) -> Study:
+    """A study by name (one of :data:`STUDIES`) or from a JSON file."""
+    if str(spec) in STUDIES:
+        return STUDIES[str(spec)]
+    path = Path(spec)
+    if not path.exists():
+        raise ConfigError(f"study {str(spec)!r} is neither a built-in study {sorted(STUDIES)} nor a JSON file")
+    try:
+        data = load_json(path)
+    except ValueError as err:
+        raise ConfigError(f"{path} is not valid JSON: {_short(str(err), 200, raw=True)}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path} holds a {type(data).__name__}, not a study (a JSON object)")
+    try:
+        return Study.from_dict(data)
+    except ConfigError as err:
+        raise ConfigError(f"{path}: {err}") from None

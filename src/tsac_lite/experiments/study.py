@@ -652,27 +652,6 @@ def _run_ray(ray, study: Study, specs: list[RunSpec], out: Path, address: str | 
     return results
 
 
-def load_study(spec: str | Path) -> Study:
-    """A study by name (one of :data:`tsac_lite.experiments.catalogue.STUDIES`) or from a JSON file."""
-    from tsac_lite.experiments.catalogue import STUDIES  # the catalogue's studies are Studies: it imports this module
-
-    if str(spec) in STUDIES:
-        return STUDIES[str(spec)]
-    path = Path(spec)
-    if not path.exists():
-        raise ConfigError(f"study {str(spec)!r} is neither a built-in study {sorted(STUDIES)} nor a JSON file")
-    try:
-        data = load_json(path)
-    except ValueError as err:
-        raise ConfigError(f"{path} is not valid JSON: {_short(str(err), 200, raw=True)}") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path} holds a {type(data).__name__}, not a study (a JSON object)")
-    try:
-        return Study.from_dict(data)
-    except ConfigError as err:
-        raise ConfigError(f"{path}: {err}") from None
-
-
 def export(out: str | Path, dest: str | Path, *, weights: bool = False) -> Path:
     """Copy a study's small files (study.json, and each run's config, provenance and metrics) to ``dest``.
 

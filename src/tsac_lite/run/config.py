@@ -120,7 +120,6 @@ class TrainConfig:
     def validate(self) -> TrainConfig:
         """Raise :class:`ConfigError` on the first invalid field; return self when all are valid."""
         from tsac_lite.run import envs  # here, not at the top: reading a config must not load Meta-World
-        from tsac_lite.run.training import EVAL_SEED_OFFSET
 
         check_types(self)
         _one_of("algo", self.algo, sorted(ALGORITHMS))
@@ -180,6 +179,12 @@ class TrainConfig:
 
 SEED_MAX = 2**32 - 1
 """The largest seed numpy's legacy ``np.random.seed`` takes."""
+
+EVAL_SEED_OFFSET = 10_000
+"""Evaluation envs are seeded with seed + this, so they never share random streams with training envs. Under random
+goals that also gives them other goals (Meta-World draws each task's 50 from the seed): success on held-out goals of
+the same distribution. Under fixed goals they take the training goals
+(:func:`~tsac_lite.run.training.evaluation_env`)."""
 
 
 def check_types(cfg: Any, prefix: str = "") -> None:

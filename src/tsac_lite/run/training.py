@@ -31,16 +31,11 @@ from tqdm.auto import tqdm
 from tsac_lite.run import threads
 from tsac_lite.run.agents import make_agent
 from tsac_lite.run.checkpoint import CHECKPOINT_FILE
-from tsac_lite.run.config import ConfigError, TrainConfig, check_device
+from tsac_lite.run.config import EVAL_SEED_OFFSET, ConfigError, TrainConfig, check_device
 from tsac_lite.run.envs import MultiTaskEnv, RunningRewardNormalizer
 from tsac_lite.run.faults import DivergenceCheck, StopRequest, TrainingStopped
 from tsac_lite.run.replay import ReplayBuffer
 from tsac_lite.run.rundir import TENSORBOARD_DIR, RunDir
-
-EVAL_SEED_OFFSET = 10_000
-"""Evaluation envs are seeded with seed + this, so they never share random streams with training envs. Under random
-goals that also gives them other goals (Meta-World draws each task's 50 from the seed): success on held-out goals of
-the same distribution. Under fixed goals they take the training goals (:func:`evaluation_env`)."""
 
 
 class RunningMeans:
