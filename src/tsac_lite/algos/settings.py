@@ -75,7 +75,7 @@ class SACConfig:
             _positive_float("sac.grad_clip", self.grad_clip)
         if self.target_entropy is not None and not math.isfinite(self.target_entropy):
             raise ConfigError(f"sac.target_entropy: {self.target_entropy} must be finite or None")
-        _one_of("sac.init", self.init, list(INITIALISATIONS))
+        check_one_of("sac.init", self.init, list(INITIALISATIONS))
         return self
 
 
@@ -128,11 +128,11 @@ class TSACConfig:
 
     def validate(self) -> TSACConfig:
         """Raise :class:`ConfigError` on the first invalid field; return self."""
-        _one_of("tsac.editing", self.editing, list(EDITING_FUNCTIONS))
-        _one_of("tsac.distance", self.distance, list(DISTANCES))
-        _one_of("tsac.lambda_data", self.lambda_data, list(LAMBDA_DATA))
-        _one_of("tsac.entropy_in_targets", self.entropy_in_targets, list(ENTROPY_TERMS))
-        _one_of("tsac.hinge_reference", self.hinge_reference, list(HINGE_REFERENCES))
+        check_one_of("tsac.editing", self.editing, list(EDITING_FUNCTIONS))
+        check_one_of("tsac.distance", self.distance, list(DISTANCES))
+        check_one_of("tsac.lambda_data", self.lambda_data, list(LAMBDA_DATA))
+        check_one_of("tsac.entropy_in_targets", self.entropy_in_targets, list(ENTROPY_TERMS))
+        check_one_of("tsac.hinge_reference", self.hinge_reference, list(HINGE_REFERENCES))
         if self.acp_init_temperature is not None:
             _positive_float("tsac.acp_init_temperature", self.acp_init_temperature)
         for name in ("acp_temperature_fixed", "eval_sp_alone"):
@@ -183,10 +183,10 @@ class CAREConfig:
     def validate(self) -> CAREConfig:
         """Raise :class:`ConfigError` on the first invalid field; return self."""
         for name in ("num_encoders", "representation_dim", "context_dim"):
-            _positive_int(f"care.{name}", getattr(self, name))
+            check_positive_int(f"care.{name}", getattr(self, name))
         for name in ("encoder_hidden", "context_hidden", "attention_hidden"):
             _widths(f"care.{name}", getattr(self, name))
-        _bool("care.metadata_relu", self.metadata_relu)
+        check_bool("care.metadata_relu", self.metadata_relu)
         _positive_float("care.attention_temperature", self.attention_temperature)
         return self
 
@@ -215,12 +215,12 @@ class SoftModConfig:
     def validate(self) -> SoftModConfig:
         """Raise :class:`ConfigError` on the first invalid field; return self."""
         for name in ("modules", "width", "embed"):
-            _positive_int(f"softmod.{name}", getattr(self, name))
-        _int("softmod.layers", self.layers)
+            check_positive_int(f"softmod.{name}", getattr(self, name))
+        check_int("softmod.layers", self.layers)
         if self.layers < 2:
             raise ConfigError(f"softmod.layers: {self.layers} must be at least 2 (routing runs between two layers)")
         for name in ("learned_output_weights", "temperature_reweight"):
-            _bool(f"softmod.{name}", getattr(self, name))
+            check_bool(f"softmod.{name}", getattr(self, name))
         return self
 
 
@@ -231,7 +231,7 @@ def _widths(name: str, value: Any) -> None:
         raise ConfigError(f"{name}: {value!r} must be a sequence of positive ints (hidden widths; may be empty)")
 
 
-def _bool(name: str, value: Any) -> None:
+def check_bool(name: str, value: Any) -> None:
     """A ConfigError unless ``value`` is True or False."""
     if not isinstance(value, bool):
         raise ConfigError(f"{name}: {value!r} must be true or false")
@@ -253,23 +253,26 @@ class PCGradConfig:
 
     def validate(self) -> PCGradConfig:
         """Raise :class:`ConfigError` on the first invalid field; return self."""
-        _one_of("pcgrad.gradient_method", self.gradient_method, list(GRADIENT_METHODS))
+        check_one_of("pcgrad.gradient_method", self.gradient_method, list(GRADIENT_METHODS))
         return self
 
 
 
-def _one_of(name: str, value: Any, valid: list[str]) -> None:
+def check_one_of(name: str, value: Any, valid: list[str]) -> None:
+    """A ConfigError unless ``value`` is one of ``valid``."""
     if value not in valid:
         raise ConfigError(f"{name}: {value!r} is not one of {valid}")
 
 
-def _int(name: str, value: Any) -> None:
+def check_int(name: str, value: Any) -> None:
+    """A ConfigError unless ``value`` is an int (a bool is not one)."""
     if not isinstance(value, int) or isinstance(value, bool):
         raise ConfigError(f"{name}: {value!r} must be an int")
 
 
-def _positive_int(name: str, value: Any) -> None:
-    _int(name, value)
+def check_positive_int(name: str, value: Any) -> None:
+    """A ConfigError unless ``value`` is an int above 0."""
+    check_int(name, value)
     if value <= 0:
         raise ConfigError(f"{name}: {value} must be positive")
 

@@ -27,10 +27,10 @@ from tsac_lite.algos.settings import (
     SACConfig,
     SoftModConfig,
     TSACConfig,
-    _bool,
-    _int,
-    _one_of,
-    _positive_int,
+    check_bool,
+    check_int,
+    check_one_of,
+    check_positive_int,
 )
 from tsac_lite.run.checkpoint import _short
 from tsac_lite.run.replay import SAMPLING_MODES, TIME_LIMIT_NEXT_OBS
@@ -122,27 +122,27 @@ class TrainConfig:
         from tsac_lite.run import envs  # here, not at the top: reading a config must not load Meta-World
 
         check_types(self)
-        _one_of("algo", self.algo, sorted(ALGORITHMS))
+        check_one_of("algo", self.algo, sorted(ALGORITHMS))
         try:
             envs.task_names(self.benchmark)
         except ValueError as err:
             raise ConfigError(f"benchmark: {err}") from None
         for name in ("steps", "batch_size_per_task", "buffer_capacity", "max_episode_steps", "eval_every",
                      "eval_episodes", "checkpoint_every"):
-            _positive_int(name, getattr(self, name))
-        _int("seed", self.seed)
+            check_positive_int(name, getattr(self, name))
+        check_int("seed", self.seed)
         if not 0 <= self.seed <= SEED_MAX - EVAL_SEED_OFFSET:
             raise ConfigError(f"seed: {self.seed} must lie in [0, {SEED_MAX - EVAL_SEED_OFFSET}]: numpy's legacy "
                               f"seeding, which Meta-World uses, takes seeds below 2**32, and the evaluation envs use "
                               f"seed + {EVAL_SEED_OFFSET}")
-        _int("torch_threads", self.torch_threads)
+        check_int("torch_threads", self.torch_threads)
         if self.torch_threads < 0:
             raise ConfigError(f"torch_threads: {self.torch_threads} is negative; use 0 for torch's default or a count")
-        _int("warmup_steps", self.warmup_steps)
-        _int("warmup_updates", self.warmup_updates)
+        check_int("warmup_steps", self.warmup_steps)
+        check_int("warmup_updates", self.warmup_updates)
         if self.warmup_updates < 0:
             raise ConfigError(f"warmup_updates: {self.warmup_updates} is negative; use 0 for no burst of updates")
-        _bool("one_hot_input", self.one_hot_input)
+        check_bool("one_hot_input", self.one_hot_input)
         if not self.one_hot_input and not ALGORITHMS[self.algo].task_id_optional:
             optional = [name for name, a in ALGORITHMS.items() if a.task_id_optional]
             raise ConfigError(f"one_hot_input: False is only for {optional}; algo {self.algo!r} needs "
@@ -160,15 +160,15 @@ class TrainConfig:
         if batch > self.buffer_capacity:
             raise ConfigError(f"batch_size_per_task: a batch of {self.batch_size_per_task} x {n_tasks} tasks = {batch} "
                               f"is larger than the buffer (buffer_capacity = {self.buffer_capacity})")
-        _one_of("sampling", self.sampling, list(SAMPLING_MODES))
+        check_one_of("sampling", self.sampling, list(SAMPLING_MODES))
         envs.check_options(self.max_episode_steps, self.reward_version, self.success, self.goals,
                            self.vector_strategy, self.reward_normalization, self.observation)
-        _one_of("time_limit_next_obs", self.time_limit_next_obs, list(TIME_LIMIT_NEXT_OBS))
+        check_one_of("time_limit_next_obs", self.time_limit_next_obs, list(TIME_LIMIT_NEXT_OBS))
         if self.checkpoint_every % self.max_episode_steps:
             raise ConfigError(f"checkpoint_every: {self.checkpoint_every} is not a multiple of max_episode_steps "
                               f"({self.max_episode_steps}); checkpoints are taken at episode boundaries")
         check_device(self.device)
-        _one_of("precision", self.precision, list(PRECISIONS))
+        check_one_of("precision", self.precision, list(PRECISIONS))
         self.sac.validate()
         self.tsac.validate()
         self.care.validate()
