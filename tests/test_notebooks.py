@@ -289,9 +289,9 @@ def test_notebook_claims_about_committed_data_hold():
                 stale = [word for word in STALE_WHEN_COMPLETE if word in source.lower()]
                 assert not stale, f"{name} says {stale} of a complete study: {source[:120]!r}"
     cells = {r["paper_method"]: r for r in results.table1_cells(results.load_curves(folder, reached=150_000))
-             if r["paper_method"] in results.TABLE1_METHODS}
-    if all(cells[m]["seeds"] for m in results.TABLE1_METHODS):
-        ratio = {m: cells[m]["last_mean"] / cells[m]["paper_mean"] for m in results.TABLE1_METHODS}
+             if r["paper_method"] in results.TABLE1_PAPER_METHODS}
+    if all(cells[m]["seeds"] for m in results.TABLE1_PAPER_METHODS):
+        ratio = {m: cells[m]["last_mean"] / cells[m]["paper_mean"] for m in results.TABLE1_PAPER_METHODS}
         assert max(ratio, key=lambda m: abs(np.log(ratio[m]))) == "MT-SAC" and ratio["MT-SAC"] > 1.5
         assert cells["MT-SAC"]["last_mean"] >= cells["TSAC"]["last_mean"] - cells["TSAC"]["last_stderr"]
     # 04 reads the committed reach-v3 comparison as softclip ahead of sp_dominated on every seed.

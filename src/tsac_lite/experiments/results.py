@@ -584,7 +584,7 @@ def same_seeds(x: Curves, y: Curves) -> tuple[Curves, Curves]:
 # ----------------------------------------------------------------------------------------------------------------
 # Table I's MT10 cells from a study at CPU scale, as far as it has come, and what they say about the paper's claim.
 
-TABLE1_METHODS = ("TSAC", "CARE", "MT-SAC")
+TABLE1_PAPER_METHODS = ("TSAC", "CARE", "MT-SAC")
 """The paper methods of Table I that the CPU study trains, by their paper names."""
 
 
@@ -627,14 +627,14 @@ def table1_cells(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10",
                      "at_150k_mean": at.mean, "at_150k_stderr": at.stderr,
                      "last_mean": float(tail_mean[0]), "last_stderr": float(tail_stderr[0])})
     present = {r["paper_method"] for r in rows}
-    for method in TABLE1_METHODS:
+    for method in TABLE1_PAPER_METHODS:
         if method not in present and (method, benchmark) in published:
             paper = published[method, benchmark]
             rows.append({"method": method, "paper_method": method, "seeds": 0, "seeds_of": f"0{of}", "step": 0,
                          "reached": False, "paper_mean": float(paper["mean"]), "paper_stderr": float(paper["stderr"]),
                          "at_150k_mean": np.nan, "at_150k_stderr": np.nan, "last_mean": np.nan,
                          "last_stderr": np.nan})
-    order = {m: i for i, m in enumerate(TABLE1_METHODS)}
+    order = {m: i for i, m in enumerate(TABLE1_PAPER_METHODS)}
     return sorted(rows, key=lambda r: (order.get(r["paper_method"], len(order)), r["method"]))
 
 
@@ -659,15 +659,16 @@ def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10
     needed = max(2, planned or 0)
     groups = {c.paper_method: c for c in curves.values() if c.benchmark == benchmark and c.paper_method}
     for m, c in groups.items():
-        if m in TABLE1_METHODS and c.steps[-1] >= horizon and horizon not in c.steps:
+        if m in TABLE1_PAPER_METHODS and c.steps[-1] >= horizon and horizon not in c.steps:
             raise ValueError(f"{c.label} on {benchmark} is evaluated to {int(c.steps[-1]):,} steps but not at "
                              f"{horizon:,}: Table I's cell needs the evaluation at 150k")
-    at_horizon = {m: groups[m].seeds if m in groups and horizon in groups[m].steps else [] for m in TABLE1_METHODS}
+    at_horizon = {m: groups[m].seeds if m in groups and horizon in groups[m].steps else []
+                  for m in TABLE1_PAPER_METHODS}
     if any(len(seeds) < needed for seeds in at_horizon.values()):
         counts = "; ".join(f"{m} {len(seeds)} of {needed}" for m, seeds in at_horizon.items())
         # Curves hold the steps all their seeds have: in a group of several seeds read short of 150k, a seed at 150k
         # is hidden by a shorter one, and only curves read with reached= count it.
-        cut = [f"{m}'s {len(groups[m].seeds)} seeds to {int(groups[m].steps[-1]):,}" for m in TABLE1_METHODS
+        cut = [f"{m}'s {len(groups[m].seeds)} seeds to {int(groups[m].steps[-1]):,}" for m in TABLE1_PAPER_METHODS
                if m in groups and len(groups[m].seeds) > 1 and groups[m].steps[-1] < horizon]
         hidden = (f" (these curves hold {', '.join(cut)} steps, the steps all of a group's seeds have: a seed at "
                   "150k is counted in curves read with load_curves(folder, reached=150_000))") if cut else ""
@@ -679,7 +680,7 @@ def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10
                 "text": f"not yet: the methods' seeds at 150k differ ({listed}); the same seeds must be compared"}
     tsac = groups["TSAC"]
     comparisons = [probability_of_improvement(tsac, groups[m], step=horizon, reps=reps, last=last)
-                   for m in TABLE1_METHODS[1:]]
+                   for m in TABLE1_PAPER_METHODS[1:]]
     beaten = [p["low"] > 0.5 for p in comparisons]
     beats_tsac = [p["high"] < 0.5 for p in comparisons]
     if all(beaten):
@@ -691,9 +692,9 @@ def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10
     else:
         outcome = "neither confirms nor contradicts"
     paper = {m: float(r["mean"]) for m, r in table1_paper_cells(benchmark, path).items()}
-    mean = {m: float(task_success(groups[m], horizon, last).mean()) for m in TABLE1_METHODS}
+    mean = {m: float(task_success(groups[m], horizon, last).mean()) for m in TABLE1_PAPER_METHODS}
     means = ", ".join(f"{m} {mean[m]:.2f} (paper {paper[m]:.3f})" if m in paper else f"{m} {mean[m]:.2f}"
-                      for m in sorted(TABLE1_METHODS, key=lambda m: -mean[m]))
+                      for m in sorted(TABLE1_PAPER_METHODS, key=lambda m: -mean[m]))
     detail = "; ".join(f"P(TSAC > {p['y']}) = {p['value']:.2f} [{p['low']:.2f}, {p['high']:.2f}]" for p in comparisons)
     seeds = len(tsac.seeds)
     return {"outcome": outcome, "comparisons": comparisons,
