@@ -1,8 +1,10 @@
+import dataclasses
 import json
 
 import numpy as np
 import pytest
 import torch
+import tyro
 from conftest import TIMING_COLUMNS, short_cli_run
 
 from tsac_lite import cli
@@ -299,3 +301,23 @@ def test_cli_help_names_each_default_once(capsys):
         text = capsys.readouterr().out
         assert "{None}" not in text and "(default: None)" not in text and ". (default:" in text
         assert all(s in text for s in said), command
+
+
+@dataclasses.dataclass
+class _Wrapped:
+    width: int = 1
+    """Hidden width ('wide' means 256, 'narrow'
+    (the default) 64), per layer.
+
+    A second paragraph."""
+
+
+def test_cli_help_prints_a_docstring_as_prose(capsys, monkeypatch):
+    """cli._join_docstring_lines: a field docstring's lines print joined, a continuation line that starts with a
+    bracket too, and its paragraphs stay apart."""
+    monkeypatch.setenv("COLUMNS", "200")
+    with pytest.raises(SystemExit):
+        tyro.cli(_Wrapped, args=["--help"])
+    lines = [line.strip(" │") for line in capsys.readouterr().out.splitlines()]
+    assert "--width INT  Hidden width ('wide' means 256, 'narrow' (the default) 64), per layer." in lines
+    assert "A second paragraph. (default: 1)" in lines

@@ -134,11 +134,11 @@ COMMANDS = {"train": Train, "study": Study, "video": Video, "evaluate": Evaluate
 
 
 def _join_docstring_lines() -> None:
-    """Have tyro print each field's docstring as the prose it is: its lines joined, its paragraphs kept.
+    """Have tyro print each field's docstring as prose: its lines joined, its paragraphs kept.
 
-    tyro 1.0 keeps a docstring's line break before a line that starts with anything but a letter, as every indented
-    continuation line does, so --help broke a flag's help wherever its source line ended. This wraps the private
-    function tyro reads field docstrings with; a tyro without it prints the breaks again, and nothing else changes.
+    tyro offers no public setting for this, so this wraps the private function that reads field docstrings
+    (``tyro._docstrings.parse_docstring_from_object``); with a tyro that lacks it, help keeps the source's line
+    breaks and nothing else changes (tests/test_training.py, test_cli_help_prints_a_docstring_as_prose).
     """
     from tyro import _docstrings
 
