@@ -2,6 +2,7 @@
 without the task id, mtrl's burst of updates at the end of the warm-up, mtrl's initialisation, and evaluation under
 fixed goals (one episode per task is every episode)."""
 
+import dataclasses
 import math
 
 import metaworld
@@ -17,7 +18,7 @@ from tsac_lite.experiments import study as study_lib
 from tsac_lite.experiments.catalogue import STUDIES
 from tsac_lite.run import checkpoint as ckpt_lib
 from tsac_lite.run.agents import make_agent
-from tsac_lite.run.config import ConfigError, SACConfig, TrainConfig, from_dict, resume_differences
+from tsac_lite.run.config import ConfigError, SACConfig, TrainConfig, compare, from_dict, resume_differences
 from tsac_lite.run.envs import MultiTaskEnv, ScriptedPolicy
 from tsac_lite.run.training import Run, evaluate, train
 
@@ -263,12 +264,28 @@ def test_paper_studies_and_the_table1_study_use_mtrls_values():
                 assert c.one_hot_input
     table1 = study_lib.plan(STUDIES["table1-mt10-cpu"])
     assert [(s.method, s.seed) for s in table1] == [(m, k) for k in (1, 2, 3)
-                                                    for m in ("tsac", "care", "mtsac", "mtsac-one-hot")]
+                                                    for m in ("tsac", "care", "mtsac", "mtsac-one-hot", "softmod",
+                                                              "pcgrad")]
     assert {(s.config.algo, s.config.one_hot_input) for s in table1 if s.method == "mtsac-one-hot"} == {
         ("mtsac", True)}
     c = table1[0].config
     assert (c.algo, c.steps, c.eval_every, c.checkpoint_every, c.batch_size_per_task, c.sac.hidden_sizes) == (
         "tsac-care", 150_000, 3_000, 1_500, 64, (256, 256, 256))
+    # Fig. 6 at CPU scale: the Table I study's TSAC but for the editing function.
+    tsac = next(s.config for s in table1 if s.method == "tsac" and s.seed == 1)
+    for spec in study_lib.plan(STUDIES["fig6-mt10-cpu"]):
+        assert spec.config.tsac.editing == spec.method != tsac.tsac.editing
+        if spec.seed == 1:
+            assert compare(spec.config, tsac) == [f"tsac.editing: {spec.method!r} -> 'sp_dominated'"]
+    # The MT-SAC gap study: the Table I study's MT-SAC with one change each, to 60k.
+    mtsac = dataclasses.replace(next(s.config for s in table1 if s.method == "mtsac" and s.seed == 1), steps=60_000)
+    changes = {spec.method: compare(spec.config, mtsac) for spec in study_lib.plan(STUDIES["mtsac-gap-mt10"])
+               if spec.seed == 1}
+    assert changes == {"v2-rewards": ["reward_version: 'v2' -> 'v1'"],
+                       "v1-observation": ["observation: 'v1' -> 'v3'"],
+                       "reset-next-obs": ["time_limit_next_obs: 'reset' -> 'final'"],
+                       "width-batch": ["batch_size_per_task: 128 -> 64",
+                                       "sac.hidden_sizes: (400, 400, 400) -> (256, 256, 256)"]}
     # The diagnosis studies stay what they trained: no burst, torch's initialisation, V1's own success, 5 episodes.
     for name in ("tsac-diagnosis", "tsac-diagnosis-mt10"):
         for spec in study_lib.plan(STUDIES[name]):
