@@ -6,7 +6,7 @@
 #   bash benchmarks/study_queue.sh start     # in the background; every study resumes from its checkpoints
 #   bash benchmarks/study_queue.sh status    # where each study's runs stand, and what the queue is doing
 #   bash benchmarks/study_queue.sh stop      # polite: each run checkpoints at its next episode boundary
-#   bash benchmarks/study_queue.sh export    # snapshots into data/results/<study> (final policies included)
+#   bash benchmarks/study_queue.sh export    # snapshots into data/results/<study>: final policies, robust scores
 #
 # A study's commit is recorded in $TSAC_STUDIES/pins/<study> the first time the queue starts with it: this
 # checkout's HEAD (what is committed; changes not committed never reach a study). Later starts use the recorded
@@ -140,7 +140,8 @@ case "${1:-}" in
   export)
     for s in "${STUDIES[@]}"; do
       [ -d "$ROOT/$s" ] || continue
-      "$REPO/.venv/bin/python" -m tsac_lite study "$s" --out "$ROOT/$s" --export "$REPO/data/results/$s" --weights
+      "$REPO/.venv/bin/python" -m tsac_lite study "$s" --out "$ROOT/$s" --export "$REPO/data/results/$s" --weights \
+        --robust
     done
     ;;
   *)

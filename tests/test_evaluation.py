@@ -106,3 +106,23 @@ def test_robust_scores_are_read_as_one_evaluation_per_group_at_the_policies_step
     assert results.load_robust_curves(tmp_path, "protocol")["care", "MT10"].success[:, 0].tolist() == [1.0, 1.0]
     with pytest.raises(ValueError, match="have no 'goals' score"):
         results.load_robust_curves(tmp_path, "goals")
+
+
+def test_a_study_export_with_robust_scores_each_final_policy_once_per_step(tmp_path, capsys):
+    from tsac_lite.experiments import study as study_lib
+
+    study = {"name": "tiny", "methods": ["mtsac"], "benchmarks": ["reach-v3"], "seeds": [1], "steps": 40,
+             "overrides": {"warmup_steps": 20, "max_episode_steps": 20, "eval_every": 20, "checkpoint_every": 20,
+                           "eval_episodes": 1, "goals": "fixed", "batch_size_per_task": 4, "buffer_capacity": 1000,
+                           "sac.hidden_sizes": [16, 16]}}
+    spec, out, dest = tmp_path / "tiny.json", tmp_path / "study", tmp_path / "export"
+    spec.write_text(json.dumps(study))
+    study_lib.run_local(study_lib.Study.from_dict(study), out, workers=1, progress=False)
+    args = ["study", str(spec), "--out", str(out), "--export", str(dest), "--weights", "--robust"]
+    assert cli.main(args) == 0
+    record = dest / "reach-v3/mtsac/seed1" / ROBUST_SCORE_FILE
+    assert json.loads(record.read_text())["step"] == 40 and "perturbed 0." in capsys.readouterr().out
+    assert cli.main(args) == 0  # scored already for this step: left as it is
+    assert "perturbed" not in capsys.readouterr().out
+    assert cli.main(["study", str(spec), "--out", str(out), "--export", str(dest), "--robust"]) == 2
+    assert "give it with --export DEST --weights" in capsys.readouterr().err

@@ -81,6 +81,9 @@ class Study:
     """With --export: also the final policy weights of each finished run, from its last checkpoint
     (policy.safetensors, and policy.json with the config; no critics, no replay buffer); runs still training get
     none."""
+    robust: bool = False
+    """With --export --weights: also score each exported final policy that has no robust_score.json for its step by
+    ``evaluate --robust`` (10 perturbed episodes per task, noise 1e-4) and write it beside the policy."""
     progress: bool = True
     """Show a progress bar."""
 
@@ -275,6 +278,25 @@ def _evaluate(args: Evaluate) -> int:
     return 0
 
 
+def _score_exported(dest: Path) -> None:
+    """``study --export DEST --weights --robust``: the robust scores of every final policy in DEST that has none for
+    its step."""
+    from tsac_lite.run import evaluation
+    from tsac_lite.run.checkpoint import load_json
+    from tsac_lite.run.policy import POLICY_WEIGHTS_FILE, load_policy
+    from tsac_lite.run.rundir import ROBUST_SCORE_FILE
+
+    for weights in sorted(Path(dest).glob(f"*/*/seed*/{POLICY_WEIGHTS_FILE}")):
+        policy = load_policy(weights.parent)
+        record = weights.parent / ROBUST_SCORE_FILE
+        if record.exists() and load_json(record).get("step") == policy.step:
+            continue
+        scores = evaluation.robust_scores(policy.config, policy.agent)
+        path = evaluation.save_scores(weights.parent, policy, policy.config, scores,
+                                      episodes=evaluation.PERTURBED_EPISODES, noise=evaluation.OBSERVATION_NOISE)
+        print(f"{path}: perturbed {scores['perturbed'].mean():.3f}, protocol {scores['protocol'].mean():.3f}")
+
+
 def _robust(args: Evaluate, trained, cfg, protocol) -> None:
     """The robust scores of ``evaluate --robust``: printed per task, and saved with --save."""
     from tsac_lite.experiments.results import format_table
@@ -299,6 +321,8 @@ def _study(args: Study) -> int:
     from tsac_lite.experiments import study as study_lib
     from tsac_lite.experiments.catalogue import STUDIES, load_study
 
+    if args.robust and not args.weights:
+        raise ValueError("--robust scores the exported final policies: give it with --export DEST --weights")
     if args.weights and args.export is None:
         raise ValueError("--weights adds the final policies to an export: give it with --export DEST")
     ray_only = [flag for flag, given in (("--ray-address", args.ray_address is not None),
@@ -321,6 +345,8 @@ def _study(args: Study) -> int:
     out = args.out or Path("runs/study") / study.name
     if args.export is not None:
         print(f"exported {out} to {study_lib.export(out, args.export, weights=args.weights)}")
+        if args.robust:
+            _score_exported(args.export)
         return 0
     if args.list:
         from tsac_lite.experiments import results
