@@ -58,7 +58,8 @@ step() {  # one step of a lane: a study and its flags, from its pinned checkout,
   local dir
   dir=$(checkout "$(pin "$study")") || return 1
   if [ ! -d "$ROOT/$study" ] && [ -d "$REPO/data/results/$study" ]; then
-    log "filling $ROOT/$study from data/results/$study (its complete runs)"
+    log "filling $ROOT/$study from data/results/$study (its finished runs)"
+    rm -rf "$ROOT/$study.filling"
     cp -r "$REPO/data/results/$study" "$ROOT/$study.filling"
     # A snapshot holds no checkpoints: a run it has not finished trains again from step 0, in a folder of its own.
     (cd "$dir" && .venv/bin/python -c '

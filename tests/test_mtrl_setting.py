@@ -79,20 +79,25 @@ def _mtrl(tiny, **kw):
     return tiny(**{**fields, **kw})
 
 
-def test_mtrl_setting_resumes_exactly_with_the_normaliser_and_fixed_goals(tmp_path, tiny, monkeypatch):
-    cfg = _mtrl(tiny, benchmark="reach-v3")
-    train(cfg, tmp_path / "whole", progress=False)
+def _train_killed_after_evaluating(cfg, out, step, monkeypatch):
+    """Train ``cfg`` into ``out``, killed (KeyboardInterrupt) right after its metrics row of ``step`` is written."""
     original = ckpt_lib.MetricsLog.append
 
     def append_then_die(self, row):
         original(self, row)
-        if row["env_steps"] == 75:
+        if row["env_steps"] == step:
             raise KeyboardInterrupt
 
     monkeypatch.setattr(ckpt_lib.MetricsLog, "append", append_then_die)
     with pytest.raises(KeyboardInterrupt):
-        train(cfg, tmp_path / "cut", progress=False)
+        train(cfg, out, progress=False)
     monkeypatch.setattr(ckpt_lib.MetricsLog, "append", original)
+
+
+def test_mtrl_setting_resumes_exactly_with_the_normaliser_and_fixed_goals(tmp_path, tiny, monkeypatch):
+    cfg = _mtrl(tiny, benchmark="reach-v3")
+    train(cfg, tmp_path / "whole", progress=False)
+    _train_killed_after_evaluating(cfg, tmp_path / "cut", 75, monkeypatch)
     saved = ckpt_lib.load_checkpoint(tmp_path / "cut" / "checkpoint.pt")["reward_normalizer"]
     assert saved["var"].shape == (1,) and not np.allclose(saved["var"], 1.0)
     train(None, tmp_path / "cut", resume=True, progress=False)
@@ -242,17 +247,7 @@ def test_v1_observation_and_reset_next_obs_resume_exactly(tmp_path, tiny, monkey
     cfg = tiny(algo="mtsac", steps=100, warmup_steps=30, eval_every=25, checkpoint_every=20,
                observation="v1", time_limit_next_obs="reset")
     train(cfg, tmp_path / "whole", progress=False)
-    original = ckpt_lib.MetricsLog.append
-
-    def append_then_die(self, row):
-        original(self, row)
-        if row["env_steps"] == 75:
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(ckpt_lib.MetricsLog, "append", append_then_die)
-    with pytest.raises(KeyboardInterrupt):
-        train(cfg, tmp_path / "cut", progress=False)
-    monkeypatch.setattr(ckpt_lib.MetricsLog, "append", original)
+    _train_killed_after_evaluating(cfg, tmp_path / "cut", 75, monkeypatch)
     assert ckpt_lib.load_checkpoint(tmp_path / "cut" / "checkpoint.pt")["step"] == 60
     train(None, tmp_path / "cut", resume=True, progress=False)
 

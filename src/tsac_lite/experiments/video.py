@@ -61,7 +61,7 @@ def policy_frames(agent, cfg, task_names: list[str], *, camera: str = "corner", 
     """One episode of ``agent`` on every task of ``cfg.benchmark`` as its run was evaluated (episode length, reward
     version, success test, observation and goals of ``cfg``: under fixed goals the run's own), as tiled frames
     (T, H, W, 3), each tile labelled with its task and whether that episode succeeded; and the per-task success."""
-    from tsac_lite.run.training import EVAL_SEED_OFFSET
+    from tsac_lite.run.config import EVAL_SEED_OFFSET
 
     # Fixed goals are drawn from the training env's seed; random ones from the evaluation env's, as in training.
     seed = cfg.seed if cfg.goals == "fixed" else cfg.seed + EVAL_SEED_OFFSET

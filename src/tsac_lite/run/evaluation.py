@@ -20,17 +20,10 @@ import numpy as np
 import torch
 
 from tsac_lite.run.checkpoint import save_json
-from tsac_lite.run.config import TrainConfig
+from tsac_lite.run.config import EVAL_SEED_OFFSET, TrainConfig
 from tsac_lite.run.envs import MultiTaskEnv
 from tsac_lite.run.rundir import ROBUST_SCORE_FILE, provenance
-from tsac_lite.run.training import (
-    EVAL_SEED_OFFSET,
-    _env_options,
-    evaluate,
-    evaluate_policy,
-    evaluation_env,
-    training_env,
-)
+from tsac_lite.run.training import env_options, evaluate, evaluate_policy, evaluation_env, training_env
 
 PERTURBED_EPISODES = 10
 """Episodes per task of :func:`perturbed_success`."""
@@ -71,7 +64,7 @@ def perturbed_success(cfg: TrainConfig, agent, *, episodes: int = PERTURBED_EPIS
 def goal_sweep_success(cfg: TrainConfig, agent, *, goals: int = SWEEP_GOALS) -> np.ndarray:
     """Per-task success of ``agent`` (deterministic, one episode per goal) over the first ``goals`` of each task's
     train goals for the run's seed, whatever goal the run trained on."""
-    options = {**_env_options(cfg), "goals": "random"}
+    options = {**env_options(cfg), "goals": "random"}
     with MultiTaskEnv(cfg.benchmark, cfg.seed + EVAL_SEED_OFFSET, terminate_on_success=True, **options) as env:
         every = env.vec.get_attr("tasks")
         available = min(len(tasks) for tasks in every)

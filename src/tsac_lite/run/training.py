@@ -115,20 +115,21 @@ def evaluate_run(cfg: TrainConfig, agent, env: MultiTaskEnv) -> dict[str, np.nda
     return evaluation
 
 
-def _env_options(cfg: TrainConfig) -> dict:
+def env_options(cfg: TrainConfig) -> dict:
+    """The MultiTaskEnv options of the benchmark setting of ``cfg`` (episode length, rewards, goals, success test)."""
     return dict(max_episode_steps=cfg.max_episode_steps, reward_version=cfg.reward_version,
                 vector_strategy=cfg.vector_strategy, goals=cfg.goals, success=cfg.success, observation=cfg.observation)
 
 
 def training_env(cfg: TrainConfig) -> MultiTaskEnv:
     """The env a run of ``cfg`` trains in (seeded with its seed: under fixed goals, its goals)."""
-    return MultiTaskEnv(cfg.benchmark, cfg.seed, **_env_options(cfg))
+    return MultiTaskEnv(cfg.benchmark, cfg.seed, **env_options(cfg))
 
 
 def evaluation_env(cfg: TrainConfig, train_env: MultiTaskEnv) -> MultiTaskEnv:
     """The env a run of ``cfg`` is evaluated in: its own seed, ending episodes on success, and under fixed goals the
     goals of ``train_env``, the ones it trains on."""
-    env = MultiTaskEnv(cfg.benchmark, cfg.seed + EVAL_SEED_OFFSET, terminate_on_success=True, **_env_options(cfg))
+    env = MultiTaskEnv(cfg.benchmark, cfg.seed + EVAL_SEED_OFFSET, terminate_on_success=True, **env_options(cfg))
     if cfg.goals == "fixed":
         try:
             env.set_goals(train_env.fixed_goals())
