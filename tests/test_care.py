@@ -194,7 +194,7 @@ def test_context_reads_the_relu_of_the_metadata_and_attention_its_temperature():
     (dict(num_encoders=0), "care.num_encoders: 0 must be positive"),
     (dict(context_dim=2.5), "care.context_dim: 2.5 must be an int"),
     (dict(context_hidden=(100, 0)), "care.context_hidden: \\(100, 0\\) must be a sequence of positive ints"),
-    (dict(attention_hidden=50), "care.attention_hidden: 50 must be a sequence"),
+    (dict(attention_hidden=50), "care.attention_hidden: 50 must be a list of ints"),
     (dict(attention_temperature=0.0), "care.attention_temperature: 0.0 must be a positive number"),
     (dict(metadata_relu="yes"), "care.metadata_relu: 'yes' must be true or false"),
 ])
