@@ -48,7 +48,7 @@ $(STAMP): pyproject.toml
 setup: system-deps $(STAMP)
 
 test: setup
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=25
 
 # JupyterLab on the notebooks, in the project's environment. As root (most containers) it adds --allow-root, which
 # jupyter otherwise demands. LAB_ARGS go to jupyter, e.g. LAB_ARGS='--ip=0.0.0.0 --no-browser' to reach it from
