@@ -78,15 +78,13 @@ def robust(found: list[Path], args: argparse.Namespace) -> None:
         policy = load_policy(folder)
         cfg = policy.config
         recorded = np.array([load_metrics(folder)[f"eval_success/{t}"][-1] for t in policy.task_names])
-        scores = evaluation.robust_scores(cfg, policy.agent)
+        scores = (evaluation.score_and_save(folder, policy) if args.save
+                  else evaluation.robust_scores(cfg, policy.agent))
         flipped = [f"{t.removesuffix('-v3')} {a:.0f}->{b:.0f}"
                    for t, a, b in zip(policy.task_names, recorded, scores["protocol"]) if a != b]
         per_task = " ".join(f"{t.removesuffix('-v3')} {s:.1f}" for t, s in zip(policy.task_names, scores["perturbed"]))
         print(f"{folder.relative_to(args.study)} | {recorded.mean():.2f} | {scores['protocol'].mean():.2f} | "
               f"{', '.join(flipped) or 'none'} | {scores['perturbed'].mean():.2f} | {per_task}", flush=True)
-        if args.save:
-            evaluation.save_scores(folder, policy, cfg, scores, episodes=evaluation.PERTURBED_EPISODES,
-                                   noise=evaluation.OBSERVATION_NOISE)
 
 
 if __name__ == "__main__":

@@ -291,10 +291,8 @@ def _score_exported(dest: Path) -> None:
         record = weights.parent / ROBUST_SCORE_FILE
         if record.exists() and load_json(record).get("step") == policy.step:
             continue
-        scores = evaluation.robust_scores(policy.config, policy.agent)
-        path = evaluation.save_scores(weights.parent, policy, policy.config, scores,
-                                      episodes=evaluation.PERTURBED_EPISODES, noise=evaluation.OBSERVATION_NOISE)
-        print(f"{path}: perturbed {scores['perturbed'].mean():.3f}, protocol {scores['protocol'].mean():.3f}")
+        scores = evaluation.score_and_save(weights.parent, policy)
+        print(f"{record}: perturbed {scores['perturbed'].mean():.3f}, protocol {scores['protocol'].mean():.3f}")
 
 
 def _robust(args: Evaluate, trained, cfg, protocol) -> None:

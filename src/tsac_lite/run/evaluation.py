@@ -100,3 +100,11 @@ def save_scores(run_dir: str | Path, trained, cfg: TrainConfig, scores: dict[str
     path = Path(run_dir) / ROBUST_SCORE_FILE
     save_json(path, record)
     return path
+
+
+def score_and_save(run_dir: str | Path, policy) -> dict[str, np.ndarray]:
+    """:func:`robust_scores` of an exported final policy (:func:`tsac_lite.run.policy.load_policy` of ``run_dir``)
+    at the default settings, written beside it (:func:`save_scores`); returns the scores."""
+    scores = robust_scores(policy.config, policy.agent)
+    save_scores(run_dir, policy, policy.config, scores, episodes=PERTURBED_EPISODES, noise=OBSERVATION_NOISE)
+    return scores
