@@ -15,9 +15,9 @@ import time
 from pathlib import Path
 
 from tsac_lite.algos.registry import ALGORITHMS
-from tsac_lite.run.checkpoint import MetricsLog
 from tsac_lite.run.config import SACConfig, TrainConfig
 from tsac_lite.run.envs import task_names
+from tsac_lite.run.metrics import MetricsLog
 from tsac_lite.run.training import train
 
 

@@ -167,7 +167,7 @@ def main() -> None:
 
     import torch
 
-    from tsac_lite.run.rundir import provenance, source_state
+    from tsac_lite.run.origin import provenance, source_state
 
     info = provenance()
     print(f"machine: {info['machine']}; torch {torch.__version__}"

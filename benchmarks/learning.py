@@ -14,8 +14,8 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from tsac_lite.run.checkpoint import load_metrics
 from tsac_lite.run.config import TrainConfig
+from tsac_lite.run.metrics import load_metrics
 from tsac_lite.run.training import train
 
 

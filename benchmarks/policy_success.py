@@ -1,6 +1,6 @@
 """Every final policy of an exported study, scored again by its run's success test and by the other one.
 
-For each run holding ``policy.safetensors``: evaluated as its run evaluates it (``training.evaluate_policy``), does
+For each run holding ``policy.safetensors``: evaluated as its run evaluates it (``evaluation.evaluate_policy``), does
 it give the per-task success and the return of the run's last evaluation again; and scored by the other success test
 Meta-World 3.1.1 offers (``TrainConfig.success``: 'standard' or 'reward_version'), which tasks change. One line per
 run; too slow for the test suite (an MT10 policy takes about 25 s per test on one thread).
@@ -25,10 +25,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from tsac_lite.run.checkpoint import load_metrics
 from tsac_lite.run.envs import SUCCESS_CRITERIA
+from tsac_lite.run.evaluation import evaluate_policy
+from tsac_lite.run.metrics import load_metrics
 from tsac_lite.run.policy import POLICY_WEIGHTS_FILE, load_policy
-from tsac_lite.run.training import evaluate_policy
 
 
 def main() -> None:

@@ -23,8 +23,8 @@ import torch
 from throughput import synthetic_batch
 
 from tsac_lite.run.agents import make_agent
-from tsac_lite.run.checkpoint import load_metrics
 from tsac_lite.run.config import TrainConfig
+from tsac_lite.run.metrics import load_metrics
 from tsac_lite.run.training import train
 
 NUMERIC_ALGOS = ("mtsac", "tsac-care")

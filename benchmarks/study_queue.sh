@@ -62,13 +62,15 @@ step() {  # one step of a lane: a study and its flags, from its pinned checkout,
     rm -rf "$ROOT/$study.filling"
     cp -r "$REPO/data/results/$study" "$ROOT/$study.filling"
     # A snapshot holds no checkpoints: a run it has not finished trains again from step 0, in a folder of its own.
-    (cd "$dir" && .venv/bin/python -c '
+    # Which runs are finished is read with this checkout's package (the rule of experiments.sessions.finished), as the
+    # status and export commands read a study: a pinned checkout may predate that module.
+    (cd "$REPO" && .venv/bin/python -c '
 import shutil, sys
 from pathlib import Path
+from tsac_lite.experiments.sessions import finished
 from tsac_lite.run.rundir import RunDir
 for config in sorted(Path(sys.argv[1]).glob("*/*/seed*/config.json")):
-    run = RunDir(config.parent)
-    if not run.finished(run.config().steps):
+    if not finished(config.parent, RunDir(config.parent).config().steps):
         shutil.rmtree(config.parent)
         print(f"left out {config.parent.name} of {config.parent.parent.name}: not finished in the snapshot")
 ' "$ROOT/$study.filling")

@@ -21,7 +21,7 @@ import torch
 from tsac_lite.experiments import study as study_lib
 from tsac_lite.experiments.catalogue import load_study
 from tsac_lite.run import config as config_lib
-from tsac_lite.run.checkpoint import load_metrics
+from tsac_lite.run.metrics import load_metrics
 from tsac_lite.run.training import train
 
 

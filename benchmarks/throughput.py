@@ -43,9 +43,9 @@ from tsac_lite.algos.contract import Batch
 from tsac_lite.algos.precision import PRECISIONS, supports_bf16
 from tsac_lite.algos.registry import ALGORITHMS
 from tsac_lite.run.agents import make_agent
-from tsac_lite.run.checkpoint import load_metrics
 from tsac_lite.run.config import PCGradConfig, TrainConfig
 from tsac_lite.run.envs import MultiTaskEnv
+from tsac_lite.run.metrics import load_metrics
 
 PAPER_LOOP_ALGOS = ("mtsac", "care", "tsac-care")
 

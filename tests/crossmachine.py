@@ -85,7 +85,7 @@ def this_machine() -> dict:
 
 def writer_record() -> dict:
     """:func:`this_machine` and the package's commit: what a file written now records."""
-    from tsac_lite.run.rundir import source_state
+    from tsac_lite.run.origin import source_state
 
     state = source_state()
     return {**this_machine(), "commit": state["commit"], "dirty": state["dirty"]}

@@ -17,10 +17,12 @@ from tsac_lite.algos.networks import EnsembleLinear
 from tsac_lite.experiments import study as study_lib
 from tsac_lite.experiments.catalogue import STUDIES
 from tsac_lite.run import checkpoint as ckpt_lib
+from tsac_lite.run import metrics as metrics_lib
 from tsac_lite.run.agents import make_agent
 from tsac_lite.run.config import ConfigError, SACConfig, TrainConfig, compare, from_dict, resume_differences
 from tsac_lite.run.envs import MultiTaskEnv, ScriptedPolicy
-from tsac_lite.run.training import Run, evaluate, train
+from tsac_lite.run.evaluation import evaluate
+from tsac_lite.run.training import Run, train
 
 
 def _expert_rollout(env: MultiTaskEnv, steps: int = 150, noise_seed: int = 0):
@@ -212,7 +214,7 @@ def test_the_warmup_burst_happens_once_and_a_resume_across_it_is_exact(tmp_path,
 
     def timeless(run):
         return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS}
-                for r in ckpt_lib.MetricsLog(tmp_path / run / "metrics.csv").rows()]
+                for r in metrics_lib.MetricsLog(tmp_path / run / "metrics.csv").rows()]
 
     assert timeless("cut") == timeless("whole")
     with pytest.raises(ConfigError, match="warmup_updates: -1 is negative"):

@@ -12,6 +12,7 @@ import torch
 from tsac_lite.algos.contract import Batch
 from tsac_lite.algos.precision import PRECISIONS, supports_bf16
 from tsac_lite.run import checkpoint as ckpt_lib
+from tsac_lite.run import metrics as metrics_lib
 from tsac_lite.run.agents import make_agent
 from tsac_lite.run.config import TrainConfig
 from tsac_lite.run.training import load_run, train
@@ -58,7 +59,7 @@ def test_a_short_run_trains_and_resumes_on_the_device(tmp_path, tiny, algo):
         run = tmp_path / precision
         train(cfg, run, progress=False)
         train(dataclasses.replace(cfg, steps=80), run, resume=True, progress=False)
-        rows = ckpt_lib.MetricsLog(run / "metrics.csv").rows()
+        rows = metrics_lib.MetricsLog(run / "metrics.csv").rows()
         assert [int(r["env_steps"]) for r in rows] == [30, 60, 80]
         assert math.isfinite(float(rows[-1]["critic_loss"]))
         assert next(load_run(run).agent.parameters()).device.type == torch.device(DEVICE).type

@@ -112,7 +112,7 @@ def test_bad_render_camera_is_named():
 
 def test_expert_solves_every_mt10_task_and_evaluation_sees_it():
     from tsac_lite.run.envs import ScriptedPolicy
-    from tsac_lite.run.training import evaluate
+    from tsac_lite.run.evaluation import evaluate
 
     with MultiTaskEnv("MT10", seed=0, terminate_on_success=True) as env:
         result = evaluate(ScriptedPolicy("MT10"), env, episodes=1)

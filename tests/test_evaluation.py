@@ -10,8 +10,9 @@ import pytest
 from tsac_lite import cli
 from tsac_lite.run import evaluation
 from tsac_lite.run.envs import ScriptedPolicy
+from tsac_lite.run.evaluation import evaluate_policy
 from tsac_lite.run.rundir import ROBUST_SCORE_FILE
-from tsac_lite.run.training import evaluate_policy, train
+from tsac_lite.run.training import train
 
 
 class _Recorder:
@@ -85,7 +86,7 @@ def test_cli_evaluate_robust_prints_and_saves_the_scores(tmp_path, tiny, capsys)
 def test_robust_scores_are_read_as_one_evaluation_per_group_at_the_policies_step(tmp_path):
     """Two methods, two seeds each, with scores worked out by hand: each group's success is its seeds' task means,
     and the Table I readers take them as they take evaluations."""
-    from tsac_lite.experiments import results
+    from tsac_lite.experiments import statistics, study_curves, tables
 
     scores = {("tsac", 1): [1.0, 0.5], ("tsac", 2): [0.5, 0.5], ("care", 1): [0.0, 0.5], ("care", 2): [0.0, 0.0]}
     for (method, seed), values in scores.items():
@@ -95,20 +96,21 @@ def test_robust_scores_are_read_as_one_evaluation_per_group_at_the_policies_step
         record = {"step": 150_000, "scores": {"perturbed": dict(zip(["reach-v3", "push-v3"], values)),
                                                "protocol": dict(zip(["reach-v3", "push-v3"], [1.0, 1.0]))}}
         (run / ROBUST_SCORE_FILE).write_text(json.dumps(record))
-    curves = results.load_robust_curves(tmp_path)
+    curves = study_curves.load_robust_curves(tmp_path)
     tsac, care = curves["tsac", "MT10"], curves["care", "MT10"]
     assert (tsac.label, care.label) == ("TSAC", "CARE") and tsac.steps.tolist() == [150_000]
     assert tsac.success[:, 0].tolist() == [0.75, 0.5] and care.success[:, 0].tolist() == [0.25, 0.0]
-    cells = {r["method"]: r for r in results.table1_cells(curves, last=1)}
+    cells = {r["method"]: r for r in tables.table1_cells(curves, last=1)}
     assert cells["TSAC"]["at_150k_mean"] == 0.625 and cells["CARE"]["at_150k_mean"] == 0.125
     # P(TSAC > CARE): reach 4 of 4 pairs above; push: 0.5 > 0.5 tie, 0.5 > 0.0 above, twice each -> 3 of 4.
-    assert results.improvement(results.task_success(tsac), results.task_success(care)) == (1.0 + 0.75) / 2
-    assert results.load_robust_curves(tmp_path, "protocol")["care", "MT10"].success[:, 0].tolist() == [1.0, 1.0]
+    assert statistics.improvement(statistics.task_success(tsac), statistics.task_success(care)) == (1.0 + 0.75) / 2
+    assert study_curves.load_robust_curves(tmp_path, "protocol")["care", "MT10"].success[:, 0].tolist() == [1.0, 1.0]
     with pytest.raises(ValueError, match="have no 'goals' score"):
-        results.load_robust_curves(tmp_path, "goals")
+        study_curves.load_robust_curves(tmp_path, "goals")
 
 
 def test_a_study_export_with_robust_scores_each_final_policy_once_per_step(tmp_path, capsys):
+    from tsac_lite.experiments import runner
     from tsac_lite.experiments import study as study_lib
 
     study = {"name": "tiny", "methods": ["mtsac"], "benchmarks": ["reach-v3"], "seeds": [1], "steps": 40,
@@ -117,7 +119,7 @@ def test_a_study_export_with_robust_scores_each_final_policy_once_per_step(tmp_p
                            "sac.hidden_sizes": [16, 16]}}
     spec, out, dest = tmp_path / "tiny.json", tmp_path / "study", tmp_path / "export"
     spec.write_text(json.dumps(study))
-    study_lib.run_local(study_lib.Study.from_dict(study), out, workers=1, progress=False)
+    runner.run_local(study_lib.Study.from_dict(study), out, workers=1, progress=False)
     args = ["study", str(spec), "--out", str(out), "--export", str(dest), "--weights", "--robust"]
     assert cli.main(args) == 0
     record = dest / "reach-v3/mtsac/seed1" / ROBUST_SCORE_FILE

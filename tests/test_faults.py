@@ -17,15 +17,18 @@ from conftest import TIMING_COLUMNS
 
 from tsac_lite import cli
 from tsac_lite.algos.sac import MTSAC
+from tsac_lite.experiments import runner
 from tsac_lite.experiments import study as study_lib
 from tsac_lite.run import checkpoint as ckpt_lib
 from tsac_lite.run import faults
+from tsac_lite.run import files as files_lib
+from tsac_lite.run import metrics as metrics_lib
 from tsac_lite.run.config import ConfigError, SACConfig
 from tsac_lite.run.training import load_run, train
 
 
 def _rows(run):
-    return ckpt_lib.MetricsLog(run / "metrics.csv").rows()
+    return metrics_lib.MetricsLog(run / "metrics.csv").rows()
 
 
 def _timeless(rows):
@@ -43,14 +46,14 @@ def _config(tiny, **overrides):
 
 def _after_row(monkeypatch, env_steps, action):
     """Call ``action()`` right after the metrics row of ``env_steps`` is written."""
-    original = ckpt_lib.MetricsLog.append
+    original = metrics_lib.MetricsLog.append
 
     def append(self, row):
         original(self, row)
         if row["env_steps"] == env_steps:
             action()
 
-    monkeypatch.setattr(ckpt_lib.MetricsLog, "append", append)
+    monkeypatch.setattr(metrics_lib.MetricsLog, "append", append)
     return original
 
 
@@ -63,7 +66,7 @@ def test_sigterm_stops_at_the_next_episode_with_a_checkpoint_and_resumes_exactly
     original = _after_row(monkeypatch, 50, lambda: os.kill(os.getpid(), signal.SIGTERM))
     with pytest.raises(faults.TrainingStopped) as stopped:
         train(cfg, tmp_path / "cut", progress=False)
-    monkeypatch.setattr(ckpt_lib.MetricsLog, "append", original)
+    monkeypatch.setattr(metrics_lib.MetricsLog, "append", original)
     # The signal came at step 50, inside the third episode; the run finished it and checkpointed at step 60.
     assert stopped.value.step == 60 and "SIGTERM" in str(stopped.value)
     assert f"--resume {tmp_path / 'cut'}" in str(stopped.value)
@@ -127,11 +130,11 @@ def test_a_study_stops_its_runs_and_resumes(tmp_path, monkeypatch, capsys):
     assert cli.main(["study", str(spec), "--out", str(out), "--workers", "1", "--no-progress"]) == 0
     err = capsys.readouterr().err
     assert "study tiny stopped" in err and "reach-v3/mtsac/seed1 (step 20)" in err and "run the same command" in err
-    assert not (out / study_lib.STOP_FILE).exists()
+    assert not (out / runner.STOP_FILE).exists()
     assert not (out / "reach-v3/tsac/seed1").exists()  # the second run did not start
     sessions = json.loads((out / "reach-v3/mtsac/seed1/provenance.json").read_text())["sessions"]
     assert sessions[-1]["to_step"] == 20 and "stopped" in sessions[-1]
-    monkeypatch.setattr(ckpt_lib.MetricsLog, "append", original)
+    monkeypatch.setattr(metrics_lib.MetricsLog, "append", original)
     assert cli.main(["study", str(spec), "--out", str(out), "--workers", "1", "--no-progress"]) == 0
     assert all(study_lib.trained_steps(out / s.path) == 60 for s in study_lib.plan(study))
 
@@ -142,23 +145,23 @@ def test_runs_of_a_stopping_study_stop_at_their_checkpoint_and_new_runs_do_not_s
     out = tmp_path / "study"
     first, second = study_lib.plan(tiny_study(steps=60))
     (out).mkdir()
-    (out / study_lib.STOP_FILE).touch()
-    assert study_lib.execute(first, out, progress=False)["status"] == "not started (stopping)"
-    (out / study_lib.STOP_FILE).unlink()
+    (out / runner.STOP_FILE).touch()
+    assert runner.execute(first, out, state="new", progress=False)["status"] == "not started (stopping)"
+    (out / runner.STOP_FILE).unlink()
     # A worker's run sees the stop file at its next episode boundary.
-    original = ckpt_lib.MetricsLog.append
+    original = metrics_lib.MetricsLog.append
 
     def append(self, row):
         original(self, row)
-        (out / study_lib.STOP_FILE).touch()
+        (out / runner.STOP_FILE).touch()
 
-    ckpt_lib.MetricsLog.append = append
+    metrics_lib.MetricsLog.append = append
     try:
-        summary = study_lib._execute_logged(second, str(out), 1)
+        summary = runner._execute_logged(second, "new", str(out), 1)
     finally:
-        ckpt_lib.MetricsLog.append = original
+        metrics_lib.MetricsLog.append = original
     assert summary == {"run": str(second.path), "status": "stopped at step 20", "steps": 20}
-    assert "stopped at step 20" in (out / second.path / study_lib.LOG_FILE).read_text()
+    assert "stopped at step 20" in (out / second.path / runner.LOG_FILE).read_text()
 
 
 # --- divergence -------------------------------------------------------------------------------------------------
@@ -307,11 +310,11 @@ def test_a_torn_last_metrics_row_is_left_out_and_a_resume_rewrites_it(tmp_path, 
     _after_row(monkeypatch, 50, die)
     with pytest.raises(KeyboardInterrupt):
         train(_config(tiny), cut, progress=False)
-    with pytest.warns(ckpt_lib.TornRowWarning, match="metrics.csv: its last row is cut short"):
+    with pytest.warns(metrics_lib.TornRowWarning, match="metrics.csv: its last row is cut short"):
         rows = _rows(cut)
     assert _steps(rows) == [25, 50]
-    with pytest.warns(ckpt_lib.TornRowWarning):
-        assert list(ckpt_lib.load_metrics(cut)["env_steps"]) == [25, 50]
+    with pytest.warns(metrics_lib.TornRowWarning):
+        assert list(metrics_lib.load_metrics(cut)["env_steps"]) == [25, 50]
     monkeypatch.undo()
     train(None, cut, resume=True, progress=False)
     assert "dropped its last row, which was cut short" in capsys.readouterr().err
@@ -323,8 +326,8 @@ def test_a_torn_last_metrics_row_is_left_out_and_a_resume_rewrites_it(tmp_path, 
 def test_a_damaged_row_inside_metrics_is_an_error_naming_the_line(tmp_path):
     path = tmp_path / "metrics.csv"
     path.write_text("env_steps,eval_success\n10,0.5\n20\n30,0.7\n")
-    with pytest.raises(ckpt_lib.MetricsError, match=r"metrics.csv, line 3: 1 fields where the header has 2"):
-        ckpt_lib.MetricsLog(path).rows()
+    with pytest.raises(metrics_lib.MetricsError, match=r"metrics.csv, line 3: 1 fields where the header has 2"):
+        metrics_lib.MetricsLog(path).rows()
 
 
 # --- failed writes ----------------------------------------------------------------------------------------------
@@ -341,7 +344,7 @@ def test_a_failed_checkpoint_write_leaves_the_previous_one_loadable(tmp_path, ti
         real_fsync(fd)
 
     monkeypatch.setattr(ckpt_lib.os, "fsync", fsync)
-    with pytest.raises(ckpt_lib.RunWriteError, match="No space left on device; the previous checkpoint.pt is intact"):
+    with pytest.raises(files_lib.RunWriteError, match="No space left on device; the previous checkpoint.pt is intact"):
         train(_config(tiny), run, progress=False)
     assert ckpt_lib.load_checkpoint(run / "checkpoint.pt")["step"] == 40
     assert sorted(p.name for p in run.iterdir()) == ["checkpoint.pt", "config.json", "metrics.csv"]  # no .tmp left
@@ -351,24 +354,24 @@ def test_a_failed_checkpoint_write_leaves_the_previous_one_loadable(tmp_path, ti
 
 
 def test_a_failed_metrics_write_is_a_clear_error(tmp_path, monkeypatch):
-    log = ckpt_lib.MetricsLog(tmp_path / "metrics.csv")
+    log = metrics_lib.MetricsLog(tmp_path / "metrics.csv")
     log.append({"env_steps": 10, "eval_success": 0.5})
 
     def full(*args, **kwargs):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr(ckpt_lib.csv.DictWriter, "writerow", full)
-    with pytest.raises(ckpt_lib.RunWriteError, match="could not append to .*metrics.csv: No space left on device"):
+    monkeypatch.setattr(metrics_lib.csv.DictWriter, "writerow", full)
+    with pytest.raises(files_lib.RunWriteError, match="could not append to .*metrics.csv: No space left on device"):
         log.append({"env_steps": 20, "eval_success": 0.6})
     monkeypatch.undo()
     assert log.rows() == [{"env_steps": "10", "eval_success": "0.5"}]
 
 
 def test_a_metrics_row_with_other_columns_is_refused_naming_both_lists(tmp_path):
-    log = ckpt_lib.MetricsLog(tmp_path / "metrics.csv")
+    log = metrics_lib.MetricsLog(tmp_path / "metrics.csv")
     log.append({"env_steps": 1, "eval_success": 0.5})
     both = r"\['eval_success', 'env_steps'\].*\['env_steps', 'eval_success'\]"
-    with pytest.raises(ckpt_lib.MetricsError, match=both):
+    with pytest.raises(metrics_lib.MetricsError, match=both):
         log.append({"eval_success": 0.5, "env_steps": 2})  # the same columns in another order
     assert log.rows() == [{"env_steps": "1", "eval_success": "0.5"}]
 

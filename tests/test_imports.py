@@ -84,7 +84,7 @@ def test_no_module_imports_another_in_a_circle():
     graph = {name: {m for m in _imports(path, top_level_only=False, at_run_time=True) if m in modules and m != name}
              for name, path in modules.items()}
     assert "tsac_lite.algos.registry" in graph["tsac_lite.run.config"]  # the parse sees edges
-    assert "tsac_lite.run.training" in graph["tsac_lite.experiments.study"]  # deferred ones too
+    assert "tsac_lite.run.training" in graph["tsac_lite.experiments.runner"]  # deferred ones too
     state: dict[str, str] = {}
 
     def visit(node, path):

@@ -10,6 +10,7 @@ from conftest import TIMING_COLUMNS
 
 from tsac_lite.algos.tsac import DENSE, TSAC
 from tsac_lite.run import checkpoint as ckpt_lib
+from tsac_lite.run import metrics as metrics_lib
 from tsac_lite.run.config import ConfigError, SACConfig, TrainConfig, TSACConfig, with_overrides
 from tsac_lite.run.envs import MultiTaskEnv, RunningRewardNormalizer
 from tsac_lite.run.training import train
@@ -81,17 +82,17 @@ def _mtrl(tiny, **kw):
 
 def _train_killed_after_evaluating(cfg, out, step, monkeypatch):
     """Train ``cfg`` into ``out``, killed (KeyboardInterrupt) right after its metrics row of ``step`` is written."""
-    original = ckpt_lib.MetricsLog.append
+    original = metrics_lib.MetricsLog.append
 
     def append_then_die(self, row):
         original(self, row)
         if row["env_steps"] == step:
             raise KeyboardInterrupt
 
-    monkeypatch.setattr(ckpt_lib.MetricsLog, "append", append_then_die)
+    monkeypatch.setattr(metrics_lib.MetricsLog, "append", append_then_die)
     with pytest.raises(KeyboardInterrupt):
         train(cfg, out, progress=False)
-    monkeypatch.setattr(ckpt_lib.MetricsLog, "append", original)
+    monkeypatch.setattr(metrics_lib.MetricsLog, "append", original)
 
 
 def test_mtrl_setting_resumes_exactly_with_the_normaliser_and_fixed_goals(tmp_path, tiny, monkeypatch):
@@ -104,7 +105,7 @@ def test_mtrl_setting_resumes_exactly_with_the_normaliser_and_fixed_goals(tmp_pa
 
     def timeless(run):
         return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS}
-                for r in ckpt_lib.MetricsLog(tmp_path / run / "metrics.csv").rows()]
+                for r in metrics_lib.MetricsLog(tmp_path / run / "metrics.csv").rows()]
 
     assert timeless("cut") == timeless("whole")
     rows = timeless("whole")
@@ -253,7 +254,7 @@ def test_v1_observation_and_reset_next_obs_resume_exactly(tmp_path, tiny, monkey
 
     def timeless(run):
         return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS}
-                for r in ckpt_lib.MetricsLog(tmp_path / run / "metrics.csv").rows()]
+                for r in metrics_lib.MetricsLog(tmp_path / run / "metrics.csv").rows()]
 
     assert timeless("cut") == timeless("whole")
     whole, cut = (ckpt_lib.load_checkpoint(tmp_path / run / "checkpoint.pt") for run in ("whole", "cut"))

@@ -10,7 +10,7 @@ import numpy as np
 import papermill
 import pytest
 
-from tsac_lite.run.checkpoint import MetricsLog
+from tsac_lite.run.metrics import MetricsLog
 
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 COMMITTED = str(NOTEBOOKS.parent / "data" / "results")
@@ -241,9 +241,10 @@ def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
     assert "MT-SAC, no task id, as in mtrl  0.198 ± 0.068" in text
     # One-hot MT-SAC, trained beside them, gets a row of its own and no paper cell.
     assert re.search(r"^MT-SAC with one-hot task id +\S+ +0\.500 ± 0\.000 +0\.500 ± 0\.000 +3 of 3", text, re.M)
-    assert ("outcome: confirms Table I's ordering (TSAC above CARE and MT-SAC) at 150k steps per task, at CPU scale: "
-            "mean success over the last 5 evaluations TSAC 1.00 (paper 0.390), CARE 0.50 (paper 0.260), MT-SAC 0.00 "
-            "(paper 0.198)") in text
+    # All five Table I methods at 150k: TSAC is judged against every baseline.
+    assert ("outcome: confirms Table I's ordering (TSAC above CARE, MT-SAC, Soft-Mod and PCGrad) at 150k steps per "
+            "task, at CPU scale: mean success over the last 5 evaluations TSAC 1.00 (paper 0.390), CARE 0.50 (paper "
+            "0.260), Soft-Mod 0.50 (paper 0.180), PCGrad 0.50 (paper 0.276), MT-SAC 0.00 (paper 0.198)") in text
     assert "P(TSAC > CARE) at step 150,000" in text and "P(TSAC > MT-SAC with one-hot task id) at step 150,000" in text
     assert "step 150,000: solved" in text and (tmp_path / "out" / "table1_tsac.mp4").exists()
     assert "P(TSAC > CARE) at step 150,000, last 5, seeds [1, 2, 3]" in text  # paired by seed
@@ -278,34 +279,35 @@ def test_notebook_claims_about_committed_data_hold():
     """What the notebooks' text says of the committed studies is true of them: no word of a study still growing once
     its Table I runs are complete, and the readings the text states (MT-SAC without the task id the cell furthest
     from its paper cell, above it and level with or above TSAC) hold on the committed runs."""
-    from tsac_lite.experiments import results
+    from tsac_lite.experiments import statistics, study_curves, study_record, tables
 
     folder = Path(COMMITTED) / "table1-mt10-cpu"
-    states = {row["run"]: row["state"] for row in results.progress_table(folder)}
+    states = {row["run"]: row["state"] for row in study_record.progress_table(folder)}
     table1 = [run for run in states if run.split("/")[1] in ("tsac", "care", "mtsac")]
     if all(states[run] == "complete" for run in table1):
         for name in sorted(TINY):
             for source in _markdown(name):
                 stale = [word for word in STALE_WHEN_COMPLETE if word in source.lower()]
                 assert not stale, f"{name} says {stale} of a complete study: {source[:120]!r}"
-    cells = {r["paper_method"]: r for r in results.table1_cells(results.load_curves(folder, reached=150_000))
-             if r["paper_method"] in results.TABLE1_PAPER_METHODS}
-    if all(cells[m]["seeds"] for m in results.TABLE1_PAPER_METHODS):
-        ratio = {m: cells[m]["last_mean"] / cells[m]["paper_mean"] for m in results.TABLE1_PAPER_METHODS}
+    cells = {r["paper_method"]: r for r in tables.table1_cells(study_curves.load_curves(folder, reached=150_000))
+             if r["paper_method"] in tables.TABLE1_PAPER_METHODS}
+    ran = [m for m in tables.TABLE1_PAPER_METHODS if cells[m]["seeds"]]  # the Table I rows with seeds at 150k
+    if {"TSAC", "CARE", "MT-SAC"} <= set(ran):
+        ratio = {m: cells[m]["last_mean"] / cells[m]["paper_mean"] for m in ran}
         assert max(ratio, key=lambda m: abs(np.log(ratio[m]))) == "MT-SAC" and ratio["MT-SAC"] > 1.5
         assert cells["MT-SAC"]["last_mean"] >= cells["TSAC"]["last_mean"] - cells["TSAC"]["last_stderr"]
     # 04 reads the committed reach-v3 comparison as softclip ahead of sp_dominated on every seed.
     reading = next(s for s in _markdown("04_ablation_editing.ipynb") if "What the committed runs say" in s)
     if "on every seed" in reading:
-        rows = {r["method"]: r for r in results.variant_table(Path(COMMITTED) / "tsac-diagnosis", steps=30_000)}
+        rows = {r["method"]: r for r in tables.variant_table(Path(COMMITTED) / "tsac-diagnosis", steps=30_000)}
         sp, soft = rows["tsac"]["late_by_seed"], rows["softclip"]["late_by_seed"]
         assert sp.keys() == soft.keys() and all(soft[s] > sp[s] for s in sp)
     # 02 and 03 read the committed Table I curves as MT-SAC without the task id level with or above TSAC on CARE for
     # most of the 150k steps.
-    curves = {c.algo: c for c in results.load_curves(folder, reached=150_000).values() if c.algo in ("tsac-care",
+    curves = {c.algo: c for c in study_curves.load_curves(folder, reached=150_000).values() if c.algo in ("tsac-care",
                                                                                                         "mtsac")}
     if len(curves) == 2 and not curves["mtsac"].one_hot_input:
-        tsac, mtsac = (results.smooth(curves[a].success, 5).mean(0) for a in ("tsac-care", "mtsac"))
+        tsac, mtsac = (statistics.smooth(curves[a].success, 5).mean(0) for a in ("tsac-care", "mtsac"))
         assert (mtsac >= tsac).mean() > 0.5
 
 

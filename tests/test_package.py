@@ -6,7 +6,7 @@ import zipfile
 from pathlib import Path
 
 from tsac_lite.algos import care
-from tsac_lite.experiments import results
+from tsac_lite.experiments import tables
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -16,5 +16,5 @@ def test_the_wheel_ships_the_data_the_code_reads(tmp_path):
                     str(tmp_path)], check=True, capture_output=True)
     (wheel,) = tmp_path.glob("tsac_lite-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
-    for path in (care.EMBEDDINGS, results.PAPER_RESULTS):
+    for path in (care.EMBEDDINGS, tables.PAPER_RESULTS):
         assert path.exists() and f"tsac_lite/data/{path.name}" in names

@@ -7,9 +7,9 @@ import matplotlib
 import numpy as np
 import pytest
 
-from tsac_lite.experiments import plotting, results
-from tsac_lite.run.checkpoint import MetricsLog
+from tsac_lite.experiments import plotting, reference_runs, study_curves, tables
 from tsac_lite.run.config import TrainConfig, to_dict
+from tsac_lite.run.metrics import MetricsLog
 
 matplotlib.use("Agg")
 
@@ -67,7 +67,7 @@ def _reference_study(root, name="ref-study", method="mtsac", steps=(100, 200, 30
 
 def test_committed_references_read_a_study_and_say_how_it_differs(tmp_path):
     root = _reference_study(tmp_path)
-    refs = results.committed_references("reach-v3", {"ref-study": ["mtsac", "absent"], "no-such-study": None},
+    refs = reference_runs.committed_references("reach-v3", {"ref-study": ["mtsac", "absent"], "no-such-study": None},
                                         root=root)
     assert [r.label for r in refs] == ["ref-study: MT-SAC with one-hot task id, 2 seeds, 400 steps"]
     ref = refs[0]
@@ -77,11 +77,11 @@ def test_committed_references_read_a_study_and_say_how_it_differs(tmp_path):
     assert ref.wall_time_at(150) == pytest.approx(15.0) and np.isnan(ref.wall_time_at(500))
     mine = TrainConfig(algo="mtsac", benchmark="reach-v3", seed=7, steps=50, max_episode_steps=100, eval_every=25)
     assert ref.differences(mine) == ["eval_every: 25 -> 5000"]  # seed and steps never count
-    assert results.committed_references("MT10", root=root) == []
+    assert reference_runs.committed_references("MT10", root=root) == []
 
 
 def test_plot_over_reference_draws_runs_above_references_with_expected_lines(tmp_path):
-    refs = results.committed_references("reach-v3", {"ref-study": ["mtsac"]}, root=_reference_study(tmp_path))
+    refs = reference_runs.committed_references("reach-v3", {"ref-study": ["mtsac"]}, root=_reference_study(tmp_path))
     run = _run(tmp_path / "short", [50, 100], success=0.1)
     ax = plotting.plot_over_reference({"this run": run}, refs, lines={"paper: 0.39": 0.39}, title="t")
     labels = [line.get_label() for line in ax.get_lines()]
@@ -94,7 +94,7 @@ def test_plot_over_reference_draws_runs_above_references_with_expected_lines(tmp
 
 
 def test_plot_columns_draws_references_and_expected_curves(tmp_path):
-    refs = results.committed_references("reach-v3", {"ref-study": ["mtsac"]}, root=_reference_study(tmp_path))
+    refs = reference_runs.committed_references("reach-v3", {"ref-study": ["mtsac"]}, root=_reference_study(tmp_path))
     run = _run(tmp_path / "tsac", [10, 20, 30], **_tsac_columns())
     t = np.array([0.0, 30.0])
     fig = plotting.plot_columns(run, {"lambda": "lambda", "delta_abs": "|delta|"}, ncols=2, references=refs,
@@ -117,7 +117,7 @@ def test_task_heatmaps_stay_readable_at_fifty_tasks(tmp_path):
     assert min(t.get_fontsize() for t in heatmap.get_yticklabels()) >= 7
     assert "success rate" in colourbar.get_ylabel()
 
-    curves = {("tsac", "MT50"): results.Curves("tsac", "MT50", [1], np.array([1500]), np.array([[0.1]]), tasks,
+    curves = {("tsac", "MT50"): study_curves.Curves("tsac", "MT50", [1], np.array([1500]), np.array([[0.1]]), tasks,
                                                np.full((1, 1, 50), 0.1), "tsac")}
     fig = plotting.plot_task_success(curves, "MT50")
     ax = fig.axes[0]
@@ -127,7 +127,7 @@ def test_task_heatmaps_stay_readable_at_fifty_tasks(tmp_path):
 
 
 def test_plot_curves_draws_reference_lines_on_every_panel():
-    curves = {("mtsac", b): results.Curves("mtsac", b, [1], np.array([10, 20]), np.array([[0.0, 0.5]]), ["x-v3"],
+    curves = {("mtsac", b): study_curves.Curves("mtsac", b, [1], np.array([10, 20]), np.array([[0.0, 0.5]]), ["x-v3"],
                                            np.zeros((1, 2, 1)), "mtsac") for b in ("MT10", "MT50")}
     fig = plotting.plot_curves(curves, window=1, lines={"paper: 0.2": 0.2})
     for ax in fig.axes:
@@ -137,7 +137,7 @@ def test_plot_curves_draws_reference_lines_on_every_panel():
 def test_plot_curves_draws_training_seeds_and_references_in_their_methods_colours():
     def one(method, seeds, steps, algo):
         n = len(steps)
-        return results.Curves(method, "MT10", seeds, np.array(steps), np.full((len(seeds), n), 0.5), ["x-v3"],
+        return study_curves.Curves(method, "MT10", seeds, np.array(steps), np.full((len(seeds), n), 0.5), ["x-v3"],
                               np.zeros((len(seeds), n, 1)), algo, one_hot_input=False)
 
     done = {("care", "MT10"): one("care", [1], [3_000, 6_000], "care")}
@@ -173,7 +173,7 @@ def test_a_loss_smoothed_over_reference_is_drawn_past_its_first_nan(tmp_path):
                    critic_loss=[np.nan, 1.0, 3.0, 5.0])
         cfg = TrainConfig(algo="mtsac", benchmark="reach-v3", seed=seed, steps=400, max_episode_steps=100)
         (run / "config.json").write_text(json.dumps(to_dict(cfg)))
-    refs = results.committed_references("reach-v3", {"ref-study": None}, root=tmp_path)
+    refs = reference_runs.committed_references("reach-v3", {"ref-study": None}, root=tmp_path)
     run = _run(tmp_path / "short", [100, 200, 300], critic_loss=[np.nan, 2.0, 4.0])
     ax = plotting.plot_over_reference({"this run": run}, refs, column="critic_loss", window=2)
     lines = {line.get_label(): line.get_ydata() for line in ax.get_lines()}
@@ -190,8 +190,9 @@ def test_one_name_and_one_colour_per_method_from_one_table():
     assert len(set(names)) == len(names) and len(set(colours)) == len(colours)
     for algo in ALGORITHMS:  # every algorithm, and MT-SAC both ways, has a style
         assert styles.method_style(algo).name
-    assert styles.method_style("mtsac", False).name == results.MTSAC_LABELS["mtsac"][False]
-    # results' labels map to the figures' names: the paper's TSAC is TSAC on CARE, one-hot MT-SAC is not mtrl's
+    assert styles.method_style("mtsac", False).name == study_curves.MTSAC_LABELS["mtsac"][False]
+    # the tables' labels (Curves.label) map to the figures' names: the paper's TSAC is TSAC on CARE, one-hot MT-SAC
+    # is not mtrl's
     assert styles.name("TSAC") == "TSAC on CARE" and styles.name("TSAC (MT-SAC trunk)") == "TSAC (MT-SAC trunk)"
     assert styles.colour("MT-SAC") == styles.colour("MT-SAC with one-hot task id") != styles.colour(
         "MT-SAC, no task id, as in mtrl")
@@ -201,7 +202,7 @@ def test_figures_draw_each_method_in_its_colour_and_name_the_papers_cells_and_se
     from tsac_lite.experiments import styles
 
     def one(method, seeds, algo, one_hot=True):
-        return results.Curves(method, "MT10", seeds, np.array([3_000, 6_000]), np.full((len(seeds), 2), 0.5),
+        return study_curves.Curves(method, "MT10", seeds, np.array([3_000, 6_000]), np.full((len(seeds), 2), 0.5),
                               ["x-v3"], np.zeros((len(seeds), 2, 1)), algo, one_hot_input=one_hot)
 
     done = {("tsac", "MT10"): one("tsac", [1, 2], "tsac-care")}
@@ -214,3 +215,27 @@ def test_figures_draw_each_method_in_its_colour_and_name_the_papers_cells_and_se
     seed_2 = lines["MT-SAC, no task id, as in mtrl, seed 2 (training)"]
     assert seed_1.get_color() == seed_2.get_color() == styles.colour("MT-SAC, no task id, as in mtrl")
     assert seed_1.get_marker() != seed_2.get_marker()  # seeds told apart
+
+
+def test_plot_variants_draws_a_bar_per_method_a_dot_per_seed_and_the_references(tmp_path):
+    import matplotlib.collections
+
+    def run(method, seed, success):
+        log = MetricsLog(tmp_path / "reach-v3" / method / f"seed{seed}" / "metrics.csv")
+        log.path.parent.mkdir(parents=True)
+        for i, s in enumerate(success):
+            log.append({"env_steps": 10 * (i + 1), "eval_success": s})
+
+    for seed, late in ((1, 1.0), (2, 0.5)):
+        run("mtsac", seed, [0.0, 0.0, late])
+    run("tsac", 1, [0.0, 0.0, 0.0])
+    rows = tables.variant_table(tmp_path, steps=30)
+    fig = plotting.plot_variants(rows, labels={"mtsac": "MT-SAC"})
+    ax = fig.axes[0]
+    assert sorted(t.get_text() for t in ax.get_yticklabels()) == ["MT-SAC (n=2)", "tsac (n=1)"]
+    assert [round(b.get_width(), 6) for b in ax.patches] == [0.75, 0.0]  # the late means, in row order
+    dots = sorted(float(x) for coll in ax.collections if isinstance(coll, matplotlib.collections.PathCollection)
+                  for x, _ in coll.get_offsets())
+    assert dots == [0.0, 0.5, 1.0]  # one dot per seed
+    assert sorted(line.get_label() for line in ax.get_lines() if line.get_linestyle() == "--") == [
+        "MT-SAC: 0.75", "tsac: 0.00"]

@@ -11,8 +11,9 @@ from tsac_lite.algos.contract import Batch
 from tsac_lite.algos.networks import Critic, SquashedGaussianActor
 from tsac_lite.algos.registry import ALGORITHMS
 from tsac_lite.run.agents import make_agent
-from tsac_lite.run.checkpoint import load_json, load_metrics
 from tsac_lite.run.config import ConfigError, SACConfig, TrainConfig
+from tsac_lite.run.files import load_json
+from tsac_lite.run.metrics import load_metrics
 from tsac_lite.run.training import train
 
 

@@ -26,9 +26,12 @@ from safetensors.torch import load_file, save_file
 from tsac_lite import cli
 from tsac_lite.experiments import study as study_lib
 from tsac_lite.experiments.catalogue import load_study
+from tsac_lite.experiments.export import export
 from tsac_lite.run import checkpoint as ckpt_lib
 from tsac_lite.run import config as config_lib
 from tsac_lite.run import envs
+from tsac_lite.run import files as files_lib
+from tsac_lite.run import metrics as metrics_lib
 from tsac_lite.run.agents import make_agent
 from tsac_lite.run.config import TrainConfig
 from tsac_lite.run.policy import (
@@ -40,6 +43,7 @@ from tsac_lite.run.policy import (
     policy_modules,
     save_policy,
 )
+from tsac_lite.run.rundir import CONFIG_FILE
 from tsac_lite.run.training import load_run, train
 
 FORMAT2_RUN = Path(__file__).resolve().parent / "data" / "format2-run"
@@ -174,7 +178,7 @@ def test_a_checkpoint_written_through_save_checkpoint_that_would_run_code_stops_
     """The file as ``save_checkpoint`` writes it (header, checksum, the previous one kept), in a run's folder."""
     run, marker = tmp_path / "run", tmp_path / "ran"
     run.mkdir()
-    ckpt_lib.save_json(run / ckpt_lib.CONFIG_FILE, config_lib.to_dict(tiny_config(steps=80)))
+    files_lib.save_json(run / CONFIG_FILE, config_lib.to_dict(tiny_config(steps=80)))
     with monkeypatch.context() as patch:
         patch.setattr(ckpt_lib, "_storable", lambda state, where: state)  # a writer that stores any object
         for _ in range(2):
@@ -285,7 +289,7 @@ def test_a_run_resumes_from_a_format_2_checkpoint_exactly(tmp_path):
     """Resumed from the format-2 checkpoint at step 40, the run writes what a run trained straight to 80 writes:
     exactly on the machine that wrote the checkpoint (``tests/data/written-by.json``), to ``crossmachine.RTOL``
     elsewhere, where the straight run's first 40 steps compute a little differently from the checkpoint's."""
-    cfg = config_lib.from_dict(TrainConfig, ckpt_lib.load_json(FORMAT2_RUN / "config.json"))
+    cfg = config_lib.from_dict(TrainConfig, files_lib.load_json(FORMAT2_RUN / "config.json"))
     cfg.steps = 80
     straight = train(cfg, tmp_path / "straight", progress=False)
     resumed = tmp_path / "resumed"
@@ -394,7 +398,7 @@ def test_a_study_exports_each_runs_policy_as_safetensors_and_json(tmp_path):
     config = json.loads((training / "config.json").read_text())
     (training / "config.json").write_text(json.dumps({**config, "steps": 80}))
     (study / study_lib.STUDY_FILE).write_text("{}")
-    dest = study_lib.export(study, tmp_path / "export", weights=True)
+    dest = export(study, tmp_path / "export", weights=True)
     assert sorted(p.name for p in (dest / "reach-v3" / "care" / "seed1").iterdir()) == ["config.json", "metrics.csv"]
     exported = dest / "reach-v3" / "tsac" / "seed1"
     assert sorted(p.name for p in exported.iterdir()) == ["config.json", "metrics.csv", POLICY_CONFIG_FILE,
@@ -516,8 +520,8 @@ def test_deeply_nested_json_is_a_named_error(tmp_path):
     with pytest.raises(PolicyFileError, match="policy.json is nested too deeply"):
         load_policy(folder)
     (tmp_path / "config.json").write_text("[" * 100_000 + "]" * 100_000)
-    with pytest.raises(ckpt_lib.RunFileError, match="config.json is nested too deeply"):
-        ckpt_lib.load_json(tmp_path / "config.json")
+    with pytest.raises(files_lib.RunFileError, match="config.json is nested too deeply"):
+        files_lib.load_json(tmp_path / "config.json")
 
 
 # --- study folders and exports ---------------------------------------------------------------------------------------
@@ -535,17 +539,17 @@ def _snapshot(folder: Path) -> dict[str, bytes]:
 
 
 def test_an_export_never_overwrites_or_deletes_another_studys_files(tmp_path):
-    theirs = study_lib.export(_study_folder(tmp_path, "theirs"), tmp_path / "shared")
+    theirs = export(_study_folder(tmp_path, "theirs"), tmp_path / "shared")
     (theirs / "reach-v3" / "tsac" / "seed1" / "failure.json").write_text("{}")
     before = _snapshot(theirs)
     with pytest.raises(FileExistsError, match=r"cannot export study 'mine' to .*shared: it holds an export of "
                                               r"'theirs'"):
-        study_lib.export(_study_folder(tmp_path, "mine"), theirs)
+        export(_study_folder(tmp_path, "mine"), theirs)
     assert _snapshot(theirs) == before
     (tmp_path / "notes").mkdir()
     (tmp_path / "notes" / "todo.txt").write_text("mine")
     with pytest.raises(FileExistsError, match="holds files and no study.json"):
-        study_lib.export(tmp_path / "mine", tmp_path / "notes")
+        export(tmp_path / "mine", tmp_path / "notes")
     assert (tmp_path / "notes" / "todo.txt").read_text() == "mine"
     assert cli.main(["study", str(tmp_path / "mine" / "study.json"), "--out", str(tmp_path / "mine"), "--export",
                      str(theirs)]) == 2
@@ -554,20 +558,20 @@ def test_an_export_never_overwrites_or_deletes_another_studys_files(tmp_path):
 
 def test_an_export_writes_through_no_link_and_goes_again_into_its_own_earlier_export(tmp_path):
     study = _study_folder(tmp_path, "mine")
-    dest = study_lib.export(study, tmp_path / "export")
+    dest = export(study, tmp_path / "export")
     outside = tmp_path / "outside.csv"
     outside.write_text("not the export's")
     metrics = dest / "reach-v3" / "tsac" / "seed1" / "metrics.csv"
     metrics.unlink()
     metrics.symlink_to(outside)
     with pytest.raises(FileExistsError, match=r"metrics.csv is a link, which an export does not write through"):
-        study_lib.export(study, dest)
+        export(study, dest)
     assert outside.read_text() == "not the export's"
     metrics.unlink()
-    assert study_lib.export(study, dest) == dest  # its own earlier export: written again
+    assert export(study, dest) == dest  # its own earlier export: written again
     assert metrics.read_bytes() == (study / "reach-v3" / "tsac" / "seed1" / "metrics.csv").read_bytes()
     with pytest.raises(FileExistsError, match="the study folder itself"):
-        study_lib.export(study, study)
+        export(study, study)
 
 
 @pytest.mark.parametrize("name", ["../../../escaped", "/tmp/absolute", "a/b", "..", "a\\b"])
@@ -657,19 +661,19 @@ def test_a_text_cell_in_metrics_is_an_error_naming_the_file_line_and_column(tmp_
     lines[line - 1] = ",".join(cells)
     (run / "metrics.csv").write_text("".join(lines))
     name = ["env_steps", "", "", "", "eval_success"][column]
-    with pytest.raises(ckpt_lib.MetricsError, match=rf"metrics.csv, line {line}: {name} is 'oops', not a"):
-        ckpt_lib.load_metrics(run)
+    with pytest.raises(metrics_lib.MetricsError, match=rf"metrics.csv, line {line}: {name} is 'oops', not a"):
+        metrics_lib.load_metrics(run)
 
 
 def test_a_whole_last_metrics_row_without_its_line_break_is_kept(tmp_path, recwarn):
     run = _metrics_run(tmp_path)
     (run / "metrics.csv").write_text((run / "metrics.csv").read_text().rstrip("\r\n"))
-    assert list(ckpt_lib.load_metrics(run)["env_steps"]) == [40.0, 60.0]
+    assert list(metrics_lib.load_metrics(run)["env_steps"]) == [40.0, 60.0]
     assert not recwarn.list
     text = (run / "metrics.csv").read_text()
     (run / "metrics.csv").write_text(text[: text.rindex(",")])  # a row cut short: one field missing
-    with pytest.warns(ckpt_lib.TornRowWarning):
-        assert list(ckpt_lib.load_metrics(run)["env_steps"]) == [40.0]
+    with pytest.warns(metrics_lib.TornRowWarning):
+        assert list(metrics_lib.load_metrics(run)["env_steps"]) == [40.0]
 
 
 # --- config values ---------------------------------------------------------------------------------------------------

@@ -15,9 +15,11 @@ from crossmachine import this_machine
 
 from tsac_lite import cli
 from tsac_lite.algos.editing import EDITING_FUNCTIONS
-from tsac_lite.experiments import results
+from tsac_lite.experiments import runner, study_curves, study_record
 from tsac_lite.experiments import study as study_lib
 from tsac_lite.experiments.catalogue import STUDIES, load_study
+from tsac_lite.experiments.export import export
+from tsac_lite.experiments.sessions import read_sessions, write_sessions
 from tsac_lite.run.config import ConfigError, TrainConfig, from_dict, resume_differences, with_overrides
 from tsac_lite.run.rundir import RunDir
 
@@ -79,7 +81,7 @@ def test_plan_rejects_bad_studies_before_training(tmp_path):
         load_study("no-such-study")
     for workers in (0, -2):  # 0 is not "one per core": that is None
         with pytest.raises(ValueError, match=f"workers={workers}: a study needs at least 1 worker"):
-            study_lib.run_local(tiny_study(), tmp_path / "none", workers=workers, progress=False)
+            runner.run_local(tiny_study(), tmp_path / "none", workers=workers, progress=False)
     assert not (tmp_path / "none").exists()
 
 
@@ -109,7 +111,7 @@ def test_builtin_studies_plan_and_match_the_paper():
     short, long = STUDIES["paper-short"], STUDIES["paper-long"]
     assert (short.steps, long.steps) == (150_000, 1_000_000)
     assert len(short.seeds) == len(long.seeds) == 4  # "the mean over 4 runs" (Fig. 5 caption)
-    assert set(short.methods) == set(results.PAPER_LABELS)
+    assert set(short.methods) == set(study_curves.PAPER_LABELS)
     assert study_lib.plan(short)[0].config.sac.hidden_sizes == TrainConfig().sac.hidden_sizes
     assert list(STUDIES["paper-editing"].methods) == list(EDITING_FUNCTIONS)  # one method per editing function
     for paper_study in (short, long, STUDIES["paper-editing"]):
@@ -123,26 +125,26 @@ def test_builtin_studies_plan_and_match_the_paper():
 
 def test_local_study_runs_skips_resumes_and_exports(tmp_path):
     out = tmp_path / "study"
-    first = study_lib.run_local(tiny_study(), out, workers=2, progress=False)
+    first = runner.run_local(tiny_study(), out, workers=2, progress=False)
     assert sorted((r["run"], r["status"], r["steps"]) for r in first) == [
         ("reach-v3/mtsac/seed1", "trained", 40), ("reach-v3/tsac/seed1", "trained", 40)]
     assert json.loads((out / "study.json").read_text())["name"] == "tiny"
-    again = study_lib.run_local(tiny_study(), out, workers=2, progress=False)
+    again = runner.run_local(tiny_study(), out, workers=2, progress=False)
     assert {r["status"] for r in again} == {"skipped (complete)"}
     # A longer horizon resumes every run from its checkpoint; one worker runs them in this process.
-    longer = study_lib.run_local(tiny_study(steps=60), out, workers=1, progress=False)
+    longer = runner.run_local(tiny_study(steps=60), out, workers=1, progress=False)
     assert {(r["status"], r["steps"]) for r in longer} == {("resumed", 60)}
     sessions = json.loads((out / "reach-v3/tsac/seed1/provenance.json").read_text())["sessions"]
     assert [(s["from_step"], s["to_step"]) for s in sessions] == [(0, 40), (40, 60)]
     assert sessions[0]["packages"]["torch"] and "CPUs" in sessions[0]["machine"]
     assert [r["state"] for r in _states(tiny_study(steps=60), out)] == ["complete", "complete"]
     # The export holds the small files only, and reads back as the same curves.
-    dest = study_lib.export(out, tmp_path / "export")
+    dest = export(out, tmp_path / "export")
     assert not list(dest.rglob("checkpoint.pt")) and len(list(dest.rglob("metrics.csv"))) == 2
-    a, b = results.load_curves(out), results.load_curves(dest)
+    a, b = study_curves.load_curves(out), study_curves.load_curves(dest)
     assert a.keys() == b.keys() and all((a[k].success == b[k].success).all() for k in a)
-    assert [r["steps"] for r in results.provenance_table(dest)] == [60, 60]
-    assert "max_episode_steps: 150 -> 20" in results.reduced_settings(dest)
+    assert [r["steps"] for r in study_record.provenance_table(dest)] == [60, 60]
+    assert "max_episode_steps: 150 -> 20" in study_record.reduced_settings(dest)
 
 
 def test_a_run_killed_between_its_last_row_and_its_final_checkpoint_is_resumed_not_skipped(tmp_path):
@@ -152,19 +154,19 @@ def test_a_run_killed_between_its_last_row_and_its_final_checkpoint_is_resumed_n
 
     out = tmp_path / "study"
     study = tiny_study(methods=["mtsac"])
-    study_lib.run_local(study, out, workers=1, progress=False)
+    runner.run_local(study, out, workers=1, progress=False)
     run = RunDir(out / "reach-v3/mtsac/seed1")
     rows = run.metrics().rows()
     # What a kill at that moment leaves: the final row on disk, the checkpoint of the step before, the session open.
     shutil.copy(run.path / PREVIOUS_CHECKPOINT_FILE, run.path / CHECKPOINT_FILE)
     assert find_checkpoint(run.path)[0]["step"] == 20 and int(rows[-1]["env_steps"]) == 40
-    sessions = run.sessions()
+    sessions = read_sessions(run.path)
     del sessions[-1]["finished"], sessions[-1]["to_step"]
-    run.record_session(sessions)
-    assert run.state(study_lib.plan(study)[0].config) == "partial"
-    again = study_lib.run_local(study, out, workers=1, progress=False)
+    write_sessions(run.path, sessions)
+    assert study_lib.run_state(run.path, study_lib.plan(study)[0].config) == "partial"
+    again = runner.run_local(study, out, workers=1, progress=False)
     assert [(r["status"], r["steps"]) for r in again] == [("resumed", 40)]
-    assert find_checkpoint(run.path)[0]["step"] == 40 and "finished" in run.sessions()[-1]
+    assert find_checkpoint(run.path)[0]["step"] == 40 and "finished" in read_sessions(run.path)[-1]
     def untimed(rows):
         return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
 
@@ -174,13 +176,13 @@ def test_a_run_killed_between_its_last_row_and_its_final_checkpoint_is_resumed_n
 def test_a_study_run_again_finishes_what_it_began_then_what_it_planned_then_what_it_grew_by(tmp_path):
     out = tmp_path / "study"
     first = tiny_study(methods=["tsac"], seeds=[1, 2])
-    study_lib._write_study(first, out)
-    study_lib.execute(study_lib.plan(first)[0], out, progress=False)  # tsac seed 1 trained to 40 steps; seed 2 not
+    study_lib.write_study(first, out)
+    runner.execute(study_lib.plan(first)[0], out, state="new", progress=False)  # tsac seed 1 to 40 steps; seed 2 not
     grown = tiny_study(methods=["mtsac", "tsac"], seeds=[1, 2], steps=60)  # plan: mtsac 1, tsac 1, mtsac 2, tsac 2
     order = study_lib.run_order(study_lib.plan(grown), out)
     assert [(s.method, s.seed, state) for s, state in order] == [
         ("tsac", 1, "partial"), ("tsac", 2, "new"), ("mtsac", 1, "new"), ("mtsac", 2, "new")]
-    done = study_lib.run_local(grown, out, workers=1, progress=False)
+    done = runner.run_local(grown, out, workers=1, progress=False)
     assert [(r["run"], r["status"]) for r in done] == [
         ("reach-v3/tsac/seed1", "resumed"), ("reach-v3/tsac/seed2", "trained"), ("reach-v3/mtsac/seed1", "trained"),
         ("reach-v3/mtsac/seed2", "trained")]
@@ -193,7 +195,7 @@ def test_a_study_run_again_finishes_what_it_began_then_what_it_planned_then_what
 def test_a_start_restricted_to_methods_and_seeds_trains_those_runs_and_records_the_whole_study(tmp_path):
     out = tmp_path / "study"
     study = tiny_study(methods=["mtsac", "tsac"], seeds=[1, 2])
-    done = study_lib.run_local(study, out, workers=1, progress=False, methods=["tsac"], seeds=[2])
+    done = runner.run_local(study, out, workers=1, progress=False, methods=["tsac"], seeds=[2])
     assert [(r["run"], r["status"]) for r in done] == [("reach-v3/tsac/seed2", "trained")]
     assert not (out / "reach-v3/mtsac/seed1").exists() and not (out / "reach-v3/tsac/seed1").exists()
     assert json.loads((out / study_lib.STUDY_FILE).read_text())["seeds"] == [1, 2]
@@ -206,19 +208,19 @@ def test_a_start_restricted_to_methods_and_seeds_trains_those_runs_and_records_t
 
 def test_a_reexport_keeps_only_final_policies_and_carries_a_failure_record(tmp_path):
     out, dest = tmp_path / "study", tmp_path / "export"
-    study_lib.run_local(tiny_study(methods=["mtsac"]), out, workers=1, progress=False)
+    runner.run_local(tiny_study(methods=["mtsac"]), out, workers=1, progress=False)
     run, exported = out / "reach-v3/mtsac/seed1", dest / "reach-v3/mtsac/seed1"
-    study_lib.export(out, dest, weights=True)
+    export(out, dest, weights=True)
     assert (exported / "policy.safetensors").exists() and (exported / "policy.json").exists()
     # The study grows: the run is now short of its steps, and its policy of step 40 is no final policy any more.
     config = json.loads((run / "config.json").read_text())
     (run / "config.json").write_text(json.dumps({**config, "steps": 60}))
     (run / "failure.json").write_text(json.dumps({"step": 20, "resumed_with": []}))
-    study_lib.export(out, dest, weights=True)
+    export(out, dest, weights=True)
     assert not (exported / "policy.safetensors").exists() and not (exported / "policy.json").exists()
     assert json.loads((exported / "failure.json").read_text())["step"] == 20
     (run / "failure.json").unlink()  # trained anew since: the next export must not keep the old record
-    study_lib.export(out, dest)
+    export(out, dest)
     assert not (exported / "failure.json").exists()
 
 
@@ -228,12 +230,12 @@ def _states(study, out):
 
 def test_study_folder_refuses_another_config_or_study(tmp_path):
     out = tmp_path / "study"
-    study_lib.run_local(tiny_study(methods=["mtsac"]), out, workers=1, progress=False)
+    runner.run_local(tiny_study(methods=["mtsac"]), out, workers=1, progress=False)
     changed = tiny_study(methods=["mtsac"], overrides={**TINY, "sac.tau": 0.5})
     with pytest.raises(ConfigError, match="holds study 'tiny', which differs in \\['overrides'\\]"):
-        study_lib.run_local(changed, out, workers=1, progress=False)
+        runner.run_local(changed, out, workers=1, progress=False)
     with pytest.raises(ConfigError, match="differs in .*benchmarks \\(dropped \\['reach-v3'\\]\\)"):
-        study_lib.run_local(tiny_study(methods=["mtsac"], benchmarks=["push-v3"]), out, workers=1, progress=False)
+        runner.run_local(tiny_study(methods=["mtsac"], benchmarks=["push-v3"]), out, workers=1, progress=False)
     # Each run folder is checked too (a study.json edited by hand, or a run copied in from elsewhere).
     with pytest.raises(ConfigError, match="another config than the study asks for: sac.tau: 0.005 -> 0.5"):
         study_lib.run_state(out / "reach-v3/mtsac/seed1", study_lib.plan(changed)[0].config)
@@ -253,8 +255,8 @@ def test_failed_run_is_reported_and_the_others_finish(tmp_path):
     out = tmp_path / "study"
     study = tiny_study()
     bad = _corrupt_run(study, out, index=1)
-    with pytest.raises(study_lib.StudyError, match="1 of 2 runs failed:\nreach-v3/tsac/seed1: .*train.log"):
-        study_lib.run_local(study, out, workers=2, progress=False)
+    with pytest.raises(runner.StudyError, match="1 of 2 runs failed:\nreach-v3/tsac/seed1: .*train.log"):
+        runner.run_local(study, out, workers=2, progress=False)
     assert study_lib.trained_steps(out / "reach-v3/mtsac/seed1") == 40
     assert "Traceback" in (bad / "train.log").read_text()
 
@@ -299,7 +301,7 @@ def test_cli_study_lists_runs_and_runs_a_json_study(tmp_path, capsys):
 
 def test_ray_runs_the_same_study_on_a_local_instance(tmp_path):
     out = tmp_path / "ray"
-    done = study_lib.run_ray(tiny_study(methods=["mtsac"]), out, progress=False)
+    done = runner.run_ray(tiny_study(methods=["mtsac"]), out, progress=False)
     assert [(r["run"], r["status"], r["steps"]) for r in done] == [("reach-v3/mtsac/seed1", "trained", 40)]
     assert study_lib.trained_steps(out / "reach-v3/mtsac/seed1") == 40
 
@@ -307,16 +309,16 @@ def test_ray_runs_the_same_study_on_a_local_instance(tmp_path):
 def test_a_study_may_grow_but_not_shrink(tmp_path):
     out = tmp_path / "study"
     base = tiny_study(methods=["mtsac"], seeds=(1,), overrides={**TINY, "sac.hidden_sizes": (16, 16)})
-    study_lib.run_local(base, out, workers=1, progress=False)
+    runner.run_local(base, out, workers=1, progress=False)
     # Tuples and lists are the same study; a new description, a second seed and a second benchmark only add runs.
     grown = tiny_study(methods=["mtsac"], seeds=[1, 2], benchmarks=["reach-v3", "push-v3"], description="more")
     assert [state for _, state, _ in study_lib.status(grown, out)] == ["complete", "new", "new", "new"]
-    study_lib._write_study(grown, out)
+    study_lib.write_study(grown, out)
     with pytest.raises(ConfigError, match="steps may only grow"):
-        study_lib._write_study(tiny_study(methods=["mtsac"], seeds=[1, 2], benchmarks=["reach-v3", "push-v3"],
+        study_lib.write_study(tiny_study(methods=["mtsac"], seeds=[1, 2], benchmarks=["reach-v3", "push-v3"],
                                           steps=20), out)
     with pytest.raises(ConfigError, match="seeds \\(dropped \\['2'\\]\\)"):
-        study_lib._write_study(tiny_study(methods=["mtsac"], benchmarks=["reach-v3", "push-v3"]), out)
+        study_lib.write_study(tiny_study(methods=["mtsac"], benchmarks=["reach-v3", "push-v3"]), out)
 
 
 def test_exclude_leaves_pairs_out():
@@ -333,8 +335,8 @@ def test_one_worker_reports_failures_after_finishing_the_others(tmp_path, capsys
     out = tmp_path / "study"
     study = tiny_study()
     _corrupt_run(study, out, index=0)  # mtsac comes first: tsac must still train
-    with pytest.raises(study_lib.StudyError, match="1 of 2 runs failed:\nreach-v3/mtsac/seed1: "):
-        study_lib.run_local(study, out, workers=1, progress=False)
+    with pytest.raises(runner.StudyError, match="1 of 2 runs failed:\nreach-v3/mtsac/seed1: "):
+        runner.run_local(study, out, workers=1, progress=False)
     assert study_lib.trained_steps(out / "reach-v3/tsac/seed1") == 40
     spec = tmp_path / "s.json"
     spec.write_text(json.dumps(study.to_dict()))
@@ -348,26 +350,26 @@ def test_one_worker_reports_failures_after_finishing_the_others(tmp_path, capsys
 def test_start_over_if_changed_keeps_a_grown_study_and_deletes_another(tmp_path):
     out = tmp_path / "study"
     base = tiny_study(methods=["mtsac"], steps=40, seeds=[1, 2])
-    assert not study_lib.start_over_if_changed(base, out)
-    study_lib.run_local(base, out, workers=1, progress=False)
-    assert not study_lib.start_over_if_changed(tiny_study(methods=["mtsac"], steps=60, seeds=[1, 2, 3]), out)
+    assert not runner.start_over_if_changed(base, out)
+    runner.run_local(base, out, workers=1, progress=False)
+    assert not runner.start_over_if_changed(tiny_study(methods=["mtsac"], steps=60, seeds=[1, 2, 3]), out)
     assert out.exists()
     with pytest.raises(ConfigError, match="warmup_steps"):  # an invalid study deletes nothing
-        study_lib.start_over_if_changed(tiny_study(methods=["mtsac"], steps=20), out)
+        runner.start_over_if_changed(tiny_study(methods=["mtsac"], steps=20), out)
     # The same study, smaller (a notebook re-run at its short defaults): kept, and said so.
     kept = r"holds a larger or longer version of study 'tiny' \(seeds \(dropped \['2'\]\)\).*it is kept"
     with pytest.raises(ConfigError, match=kept):
-        study_lib.start_over_if_changed(tiny_study(methods=["mtsac"], steps=40, seeds=[1]), out)
+        runner.start_over_if_changed(tiny_study(methods=["mtsac"], steps=40, seeds=[1]), out)
     assert study_lib.trained_steps(out / "reach-v3/mtsac/seed2") == 40
     another = tiny_study(methods=["mtsac"], steps=40, overrides={**TINY, "sac.tau": 0.5})
     # Another study: deleted, but never while a study process trains in the folder.
-    (out / study_lib.LOCK_FILE).write_text(json.dumps({"pid": os.getppid(), "host": socket.gethostname(),
+    (out / runner.LOCK_FILE).write_text(json.dumps({"pid": os.getppid(), "host": socket.gethostname(),
                                                        "started": "2026-01-01T00:00:00+00:00"}))
     with pytest.raises(FileExistsError, match=f"is in use: .*pid {os.getppid()} on "):
-        study_lib.start_over_if_changed(another, out)
+        runner.start_over_if_changed(another, out)
     assert out.exists()
-    (out / study_lib.LOCK_FILE).unlink()
-    assert study_lib.start_over_if_changed(another, out)
+    (out / runner.LOCK_FILE).unlink()
+    assert runner.start_over_if_changed(another, out)
     assert not out.exists()
 
 
@@ -375,37 +377,37 @@ def test_a_second_study_process_on_one_folder_is_refused_and_a_stale_lock_is_tak
     out = tmp_path / "study"
     study = tiny_study(methods=["mtsac"])
     out.mkdir()
-    lock = out / study_lib.LOCK_FILE
+    lock = out / runner.LOCK_FILE
     lock.write_text(json.dumps({"pid": os.getppid(), "host": socket.gethostname(), "started": "then"}))
     with pytest.raises(FileExistsError, match=f"{out} is in use: a study has trained there since then .*delete"):
-        study_lib.run_local(study, out, workers=1, progress=False)
+        runner.run_local(study, out, workers=1, progress=False)
     assert not (out / study_lib.STUDY_FILE).exists()  # refused before writing anything
     gone = subprocess.Popen([sys.executable, "-c", "pass"])
     gone.wait()
     lock.write_text(json.dumps({"pid": gone.pid, "host": socket.gethostname(), "started": "then"}))
     seen = []
-    original = study_lib.execute
+    original = runner.execute
 
     def execute(spec, out_, **kwargs):
         seen.append(json.loads(lock.read_text())["pid"])
         return original(spec, out_, **kwargs)
 
-    study_lib.execute = execute
+    runner.execute = execute
     try:
-        study_lib.run_local(study, out, workers=1, progress=False)
+        runner.run_local(study, out, workers=1, progress=False)
     finally:
-        study_lib.execute = original
+        runner.execute = original
     assert seen == [os.getpid()] and not lock.exists()  # held while training, released after
     # This process's own pid with a token it never wrote (a container restarted with the same pid): stale.
     lock.write_text(json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "started": "then", "token": "x"}))
-    study_lib.run_local(study, out, workers=1, progress=False)
+    runner.run_local(study, out, workers=1, progress=False)
     assert not lock.exists()
     # A lock that cannot be read yet is one being written: respected until it is a minute old.
     lock.write_text("")
     with pytest.raises(FileExistsError, match="is in use: a study has trained there since a moment ago"):
-        study_lib.run_local(study, out, workers=1, progress=False)
+        runner.run_local(study, out, workers=1, progress=False)
     os.utime(lock, (0, 0))
-    study_lib.run_local(study, out, workers=1, progress=False)
+    runner.run_local(study, out, workers=1, progress=False)
     assert not lock.exists()
 
 
@@ -413,15 +415,15 @@ def test_a_study_goes_on_from_its_export_on_another_machine(tmp_path):
     import shutil
 
     first = tmp_path / "first"
-    study_lib.run_local(tiny_study(methods=["mtsac"], steps=40), first, workers=1, progress=False)
-    study_lib.export(first, tmp_path / "export")
+    runner.run_local(tiny_study(methods=["mtsac"], steps=40), first, workers=1, progress=False)
+    export(first, tmp_path / "export")
     assert not (tmp_path / "export" / "reach-v3/mtsac/seed1/checkpoint.pt").exists()
     shutil.copytree(tmp_path / "export", tmp_path / "second")
-    done = study_lib.run_local(tiny_study(methods=["mtsac"], steps=40), tmp_path / "second", workers=1,
+    done = runner.run_local(tiny_study(methods=["mtsac"], steps=40), tmp_path / "second", workers=1,
                                progress=False)
     assert done[0]["status"] == "skipped (complete)"
     # A longer horizon: the run has no checkpoint here, so it trains again from step 0.
-    done = study_lib.run_local(tiny_study(methods=["mtsac"], steps=60), tmp_path / "second", workers=1,
+    done = runner.run_local(tiny_study(methods=["mtsac"], steps=60), tmp_path / "second", workers=1,
                                progress=False)
     run = tmp_path / "second" / "reach-v3/mtsac/seed1"
     assert done[0]["status"] == "resumed" and study_lib.trained_steps(run) == 60
@@ -437,7 +439,7 @@ def test_published_studies_are_what_their_builtin_study_trains_today(name):
     published folder (so ``study NAME`` goes on from the export)."""
     folder = Path(__file__).parents[1] / "data/results" / name
     study = STUDIES[name]
-    assert study_lib._study_changes(study, folder) == []
+    assert study_lib.study_changes(study, folder) == []
     checked = 0
     for spec in study_lib.plan(study):
         saved = folder / spec.path / "config.json"
@@ -450,14 +452,14 @@ def test_published_studies_are_what_their_builtin_study_trains_today(name):
 
 def test_study_bar_counts_earlier_sessions_as_its_start_and_rates_this_one(tmp_path):
     """The bar starts at the steps trained before (not counted in its rate) and follows the runs' metrics."""
-    from tsac_lite.run.checkpoint import MetricsLog
+    from tsac_lite.run.metrics import MetricsLog
 
     study = tiny_study(steps=40)
     specs = study_lib.plan(study)
     log = MetricsLog(tmp_path / specs[0].path / "metrics.csv")
     log.path.parent.mkdir(parents=True)
     log.append({"env_steps": 20, "eval_success": 0.0})
-    with study_lib._StudyBar(study, specs, tmp_path, enabled=True) as bar:
+    with runner._StudyBar(study, specs, tmp_path, enabled=True) as bar:
         assert (bar.bar.n, bar.bar.format_dict["initial"]) == (20, 20)
         log.append({"env_steps": 40, "eval_success": 0.0})
         bar.refresh()
@@ -466,39 +468,39 @@ def test_study_bar_counts_earlier_sessions_as_its_start_and_rates_this_one(tmp_p
 
 def test_provenance_reads_the_source_commit_once_per_process(monkeypatch):
     """A study worker's runs name the commit it imported: git is asked once, whatever the tree does after."""
-    from tsac_lite.run import rundir
+    from tsac_lite.run import origin
 
     calls = []
 
     def fake_git(args, **kwargs):
         calls.append(args)
-        return rundir.subprocess.CompletedProcess(args, 0, stdout="abc123\n" if "rev-parse" in args else "")
+        return origin.subprocess.CompletedProcess(args, 0, stdout="abc123\n" if "rev-parse" in args else "")
 
-    monkeypatch.setattr(rundir.subprocess, "run", fake_git)
-    rundir.source_state.cache_clear()
+    monkeypatch.setattr(origin.subprocess, "run", fake_git)
+    origin.source_state.cache_clear()
     try:
-        first = rundir.provenance()
-        monkeypatch.setattr(rundir.subprocess, "run", lambda *a, **k: pytest.fail("git asked again"))
+        first = origin.provenance()
+        monkeypatch.setattr(origin.subprocess, "run", lambda *a, **k: pytest.fail("git asked again"))
         assert (first["commit"], first["dirty"]) == ("abc123", False) and len(calls) == 2
-        assert rundir.provenance()["commit"] == "abc123"
+        assert origin.provenance()["commit"] == "abc123"
     finally:
-        rundir.source_state.cache_clear()
+        origin.source_state.cache_clear()
 
 
 def test_provenance_of_a_dirty_tree_names_a_hash_of_its_diff(monkeypatch):
     """A run trained from a tree with changes records which changes: the SHA-256 of ``git diff HEAD``."""
     import hashlib
 
-    from tsac_lite.run import rundir
+    from tsac_lite.run import origin
 
     out = {"rev-parse": "abc123\n", "status": " M src/x.py\n", "diff": "diff --git a/src/x.py b/src/x.py\n"}
-    monkeypatch.setattr(rundir.subprocess, "run", lambda args, **k: rundir.subprocess.CompletedProcess(
+    monkeypatch.setattr(origin.subprocess, "run", lambda args, **k: origin.subprocess.CompletedProcess(
         args, 0, stdout=next(v for key, v in out.items() if key in args)))
-    rundir.source_state.cache_clear()
+    origin.source_state.cache_clear()
     try:
-        state = rundir.source_state()
+        state = origin.source_state()
     finally:
-        rundir.source_state.cache_clear()
+        origin.source_state.cache_clear()
     assert state == {"commit": "abc123", "dirty": True,
                      "diff_sha256": hashlib.sha256(out["diff"].strip().encode()).hexdigest()}
 
@@ -510,10 +512,10 @@ def test_committed_final_policies_give_their_runs_last_evaluation_again():
     machine that trained the run (and with no setting that changes the instructions its kernels use, such as
     ``ATEN_CPU_CAPABILITY``); on another CPU, floating-point differences may tip one borderline task and move the
     return a little, and no more."""
-    from tsac_lite.run.checkpoint import load_metrics
+    from tsac_lite.run.evaluation import evaluate_policy
+    from tsac_lite.run.metrics import load_metrics
+    from tsac_lite.run.origin import provenance
     from tsac_lite.run.policy import POLICY_WEIGHTS_FILE, load_policy
-    from tsac_lite.run.rundir import RunDir, provenance
-    from tsac_lite.run.training import evaluate_policy
 
     here = provenance()["machine"] if not this_machine()["isa_settings"] else None
 
@@ -529,7 +531,7 @@ def test_committed_final_policies_give_their_runs_last_evaluation_again():
         assert policy.config.goals == "fixed" and policy.config.eval_episodes == 1, folder
         evaluation = evaluate_policy(policy.config, policy.agent)
         recorded = np.array([metrics[f"eval_success/{t}"][-1] for t in policy.task_names])
-        if RunDir(folder).sessions()[-1]["machine"] == here:
+        if read_sessions(folder)[-1]["machine"] == here:
             np.testing.assert_array_equal(evaluation["success"], recorded, err_msg=str(folder))
             assert evaluation["return"].mean() == pytest.approx(metrics["eval_return"][-1], rel=1e-9), folder
         else:

@@ -140,6 +140,7 @@ def test_a_study_worker_keeps_its_share_of_the_cores_beside_other_trainings(tmp_
     keeps it beside the study's other workers instead of dropping to one thread."""
     from test_study import tiny_study
 
+    from tsac_lite.experiments import runner
     from tsac_lite.experiments import study as study_lib
     from tsac_lite.run.config import with_overrides
 
@@ -152,9 +153,9 @@ def test_a_study_worker_keeps_its_share_of_the_cores_beside_other_trainings(tmp_
 
     monkeypatch.setattr(training.threads, "training_slot", training_slot)
     spec = study_lib.plan(tiny_study(methods=["mtsac"]))[0]
-    study_lib.execute(spec, tmp_path / "a", progress=False, torch_threads=3)
+    runner.execute(spec, tmp_path / "a", state="new", progress=False, torch_threads=3)
     pinned = study_lib.RunSpec(spec.method, spec.benchmark, spec.seed,
                                with_overrides(spec.config, {"torch_threads": 2}))
-    study_lib.execute(pinned, tmp_path / "b", progress=False, torch_threads=3)
-    study_lib.execute(spec, tmp_path / "c", progress=False)
+    runner.execute(pinned, tmp_path / "b", state="new", progress=False, torch_threads=3)
+    runner.execute(spec, tmp_path / "c", state="new", progress=False)
     assert asked == [3, 2, 0]  # the worker's share; the config's own count first; neither: the load decides

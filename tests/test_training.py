@@ -9,10 +9,12 @@ from conftest import TIMING_COLUMNS, short_cli_run
 
 from tsac_lite import cli
 from tsac_lite.run import checkpoint as ckpt_lib
-from tsac_lite.run import training
+from tsac_lite.run import evaluation, training
+from tsac_lite.run import metrics as metrics_lib
 from tsac_lite.run.config import ConfigError
 from tsac_lite.run.envs import Step
-from tsac_lite.run.training import evaluate, train
+from tsac_lite.run.evaluation import evaluate
+from tsac_lite.run.training import train
 
 
 class ScriptedEnv:
@@ -59,23 +61,24 @@ def test_killed_run_resumes_exactly(tmp_path, tiny, monkeypatch, algo, precision
                precision=precision)
     train(cfg, tmp_path / "whole", progress=False)
 
-    original_append = ckpt_lib.MetricsLog.append
+    original_append = metrics_lib.MetricsLog.append
 
     def append_then_die(self, row):
         original_append(self, row)
         if row["env_steps"] == 75:  # after the checkpoint at 40 (and the next at 80 has not happened yet)
             raise KeyboardInterrupt
 
-    monkeypatch.setattr(ckpt_lib.MetricsLog, "append", append_then_die)
+    monkeypatch.setattr(metrics_lib.MetricsLog, "append", append_then_die)
     with pytest.raises(KeyboardInterrupt):
         train(cfg, tmp_path / "cut", progress=False)
-    monkeypatch.setattr(ckpt_lib.MetricsLog, "append", original_append)
-    assert [int(r["env_steps"]) for r in ckpt_lib.MetricsLog(tmp_path / "cut" / "metrics.csv").rows()] == [25, 50, 75]
+    monkeypatch.setattr(metrics_lib.MetricsLog, "append", original_append)
+    cut = metrics_lib.MetricsLog(tmp_path / "cut" / "metrics.csv").rows()
+    assert [int(r["env_steps"]) for r in cut] == [25, 50, 75]
     assert ckpt_lib.load_checkpoint(tmp_path / "cut" / "checkpoint.pt")["step"] == 40
 
     train(None, tmp_path / "cut", resume=True, progress=False)
-    whole = ckpt_lib.MetricsLog(tmp_path / "whole" / "metrics.csv").rows()
-    cut = ckpt_lib.MetricsLog(tmp_path / "cut" / "metrics.csv").rows()
+    whole = metrics_lib.MetricsLog(tmp_path / "whole" / "metrics.csv").rows()
+    cut = metrics_lib.MetricsLog(tmp_path / "cut" / "metrics.csv").rows()
     assert [int(r["env_steps"]) for r in cut] == [25, 50, 75, 100]
     assert _timeless(cut) == _timeless(whole)
     task = "push-v3" if benchmark == "MT10" else benchmark
@@ -108,7 +111,7 @@ def test_resume_with_a_different_config_is_an_error(tmp_path, tiny):
     # A longer horizon is allowed: it extends the run.
     train(tiny(steps=60, warmup_steps=10, checkpoint_every=20, eval_every=50), tmp_path / "r", resume=True,
           progress=False)
-    rows = ckpt_lib.MetricsLog(tmp_path / "r" / "metrics.csv").rows()
+    rows = metrics_lib.MetricsLog(tmp_path / "r" / "metrics.csv").rows()
     assert [int(r["env_steps"]) for r in rows] == [50, 60]
     assert json.loads((tmp_path / "r" / "config.json").read_text())["steps"] == 60
     with pytest.raises(ConfigError, match="steps: 30 is below the 60 steps"):
@@ -124,7 +127,7 @@ def test_cli_trains_and_resumes(tmp_path, capsys):
     assert cli.main(args) == 0
     saved = json.loads((out / "config.json").read_text())
     assert saved["sac"]["hidden_sizes"] == [16, 16] and saved["steps"] == 40
-    assert len(ckpt_lib.MetricsLog(out / "metrics.csv").rows()) == 1
+    assert len(metrics_lib.MetricsLog(out / "metrics.csv").rows()) == 1
     assert cli.main(["train", "--resume", str(out), "--no-progress"]) == 0  # complete: nothing left to do
     assert cli.main(["train", "--resume", str(out), "--seed", "9"]) == 2
     assert "seed: 1 -> 9" in capsys.readouterr().err
@@ -156,7 +159,7 @@ def test_cli_evaluate_scores_a_run_as_its_last_evaluation_did(tmp_path, tiny, ca
 
     run = tmp_path / "r"
     train(tiny(steps=40, warmup_steps=20, checkpoint_every=20, eval_every=20, goals="fixed"), run, progress=False)
-    last = ckpt_lib.MetricsLog(run / "metrics.csv").rows()[-1]
+    last = metrics_lib.MetricsLog(run / "metrics.csv").rows()[-1]
     capsys.readouterr()
     assert cli.main(["evaluate", str(run)]) == 0
     out = capsys.readouterr().out
@@ -186,13 +189,13 @@ def test_cli_evaluate_scores_with_the_success_test_asked_for(tmp_path, tiny, cap
     train(tiny(steps=40, warmup_steps=20, checkpoint_every=20, eval_every=40, goals="fixed", reward_version="v1"),
           run, progress=False)
     seen = []
-    real = training.MultiTaskEnv
+    real = evaluation.MultiTaskEnv
 
     def spy(*args, **kwargs):
         seen.append(kwargs["success"])
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(training, "MultiTaskEnv", spy)
+    monkeypatch.setattr(evaluation, "MultiTaskEnv", spy)
     capsys.readouterr()
     assert cli.main(["evaluate", str(run), "--success", "reward_version"]) == 0
     assert "v1 rewards, success test 'reward_version'" in capsys.readouterr().out
@@ -224,7 +227,7 @@ def test_every_other_algorithm_trains_resumes_and_logs_on_mt10(tmp_path, algo):
     out = tmp_path / algo  # mtsac and tsac: test_killed_run_resumes_exactly
     assert cli.main(short_cli_run(algo, out, steps=20, episode=10)) == 0
     assert cli.main(["train", "--resume", str(out), "--steps", "30", "--no-progress"]) == 0
-    rows = ckpt_lib.MetricsLog(out / "metrics.csv").rows()
+    rows = metrics_lib.MetricsLog(out / "metrics.csv").rows()
     assert [int(r["env_steps"]) for r in rows] == [20, 30] and "eval_success/window-close-v3" in rows[0]
 
 
@@ -232,22 +235,22 @@ def test_tensorboard_scalars_match_metrics_and_a_resume_does_not_repeat_them(tmp
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     cfg = tiny(steps=100, warmup_steps=30, eval_every=25, checkpoint_every=40)
-    original = ckpt_lib.MetricsLog.append
+    original = metrics_lib.MetricsLog.append
 
     def append_then_die(self, row):
         original(self, row)
         if row["env_steps"] == 75:  # rows 50 and 75 come after the checkpoint at 40: the resume rewrites them
             raise KeyboardInterrupt
 
-    monkeypatch.setattr(ckpt_lib.MetricsLog, "append", append_then_die)
+    monkeypatch.setattr(metrics_lib.MetricsLog, "append", append_then_die)
     with pytest.raises(KeyboardInterrupt):
         train(cfg, tmp_path / "run", progress=False, tensorboard=True)
-    monkeypatch.setattr(ckpt_lib.MetricsLog, "append", original)
+    monkeypatch.setattr(metrics_lib.MetricsLog, "append", original)
     assert cli.main(["train", "--resume", str(tmp_path / "run"), "--tensorboard", "--no-progress"]) == 0
     events = EventAccumulator(str(tmp_path / "run" / "tensorboard")).Reload()
     assert {"eval/eval_success", "eval/eval_success/reach-v3", "train/critic_loss", "train/alpha/reach-v3"} <= set(
         events.Tags()["scalars"])
-    rows = ckpt_lib.MetricsLog(tmp_path / "run" / "metrics.csv").rows()
+    rows = metrics_lib.MetricsLog(tmp_path / "run" / "metrics.csv").rows()
     logged = events.Scalars("train/critic_loss")
     assert [e.step for e in logged] == [50, 75, 100]  # once each, the first row (no update yet) has no value
     assert [e.value for e in logged] == pytest.approx([float(r["critic_loss"]) for r in rows[1:]])
@@ -262,13 +265,13 @@ def test_train_or_resume_goes_on_with_the_same_run_and_starts_anew_when_fresh(tm
     training.train_or_resume(tiny(steps=40, warmup_steps=20, eval_every=20, checkpoint_every=20), run, progress=False)
     # The same settings, a longer horizon: a resume that keeps the first rows.
     training.train_or_resume(tiny(steps=60, warmup_steps=20, eval_every=20, checkpoint_every=20), run, progress=False)
-    rows = ckpt_lib.MetricsLog(run / "metrics.csv").rows()
+    rows = metrics_lib.MetricsLog(run / "metrics.csv").rows()
     assert [int(r["env_steps"]) for r in rows] == [20, 40, 60]
     # The same run asked for fewer steps is kept, even when fresh: a shorter re-run must not wipe a longer one.
     with pytest.raises(ConfigError, match="set to train for steps=60, more than steps=40.*another folder"):
         training.train_or_resume(tiny(steps=40, warmup_steps=20, eval_every=20, checkpoint_every=20), run,
                                  progress=False)
-    assert len(ckpt_lib.MetricsLog(run / "metrics.csv").rows()) == 3
+    assert len(metrics_lib.MetricsLog(run / "metrics.csv").rows()) == 3
     changed = tiny(steps=40, warmup_steps=20, eval_every=20, checkpoint_every=20, seed=2)
     with pytest.raises(ConfigError, match="seed: 1 -> 2.*fresh=True"):
         training.train_or_resume(changed, run, fresh=False, progress=False)
@@ -278,7 +281,7 @@ def test_train_or_resume_goes_on_with_the_same_run_and_starts_anew_when_fresh(tm
     assert json.loads((run / "config.json").read_text())["seed"] == 1
     training.train_or_resume(changed, run, progress=False)
     assert json.loads((run / "config.json").read_text())["seed"] == 2
-    assert [int(r["env_steps"]) for r in ckpt_lib.MetricsLog(run / "metrics.csv").rows()] == [20, 40]
+    assert [int(r["env_steps"]) for r in metrics_lib.MetricsLog(run / "metrics.csv").rows()] == [20, 40]
 
 
 def test_cli_flags_come_from_the_config_with_its_docstrings_as_help(capsys):

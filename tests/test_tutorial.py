@@ -9,8 +9,8 @@ import torch
 
 from tsac_lite.algos.networks import squashed_sample
 from tsac_lite.experiments import tutorial
-from tsac_lite.run.checkpoint import MetricsLog
 from tsac_lite.run.config import ConfigError, TrainConfig
+from tsac_lite.run.metrics import MetricsLog
 
 
 def test_run_config_builds_a_validated_config_with_checkpoints_at_episode_boundaries():

@@ -1,20 +1,23 @@
 """tsac_lite: Task-Specific Action Correction (TSAC) and the multi-task SAC baselines on Meta-World v3.
 
-Threads: a training alone on the machine keeps the threads it started with (torch's default, a thread per core),
-and importing this package before torch loads sets ``GOMP_SPINCOUNT`` to :data:`SPIN_COUNT`, so that OpenMP's
-threads keep spinning through the gaps that the environment steps leave between two updates (on MT10 ten steps, about
-7 ms, longer than libgomp's default spin of about 3 ms, after which they sleep and must be woken), and sleep only
-after about 0.3 s idle. It is left alone where the environment sets ``OMP_WAIT_POLICY`` or ``GOMP_SPINCOUNT``, or
-where torch was imported first. The times are the development machine's (an Intel Xeon): the spin is a count of
-checks, so how long it lasts follows the processor's speed, on AMD as on Intel; and only GNU OpenMP (libgomp, which
-torch's Linux wheels load) reads the variable, so where torch brings another OpenMP it changes nothing. While
-another training of this package runs, a run with ``torch_threads = 0`` takes one thread (``tsac_lite.run.threads``,
-looked at every episode boundary), so that no thread of its own is left to spin;
-a study's parallel workers take one thread each and let theirs sleep while they wait (``OMP_WAIT_POLICY=PASSIVE``,
-and no spin count of this package's). ``benchmarks/throughput.py --only-threads`` measures each case.
+The method is that of "Efficient Multi-Task Reinforcement Learning via Task-Specific Action Correction" (Feng et al.,
+2024, arXiv:2404.05950). Three sub-packages, each importing only itself and those before it (``docs/layout.md``):
 
-ffmpeg: importing this package points mediapy, now or whenever it is first imported, at imageio-ffmpeg's binary
-(:func:`use_bundled_ffmpeg`), so ``mediapy.read_video`` and ``write_video`` need no ffmpeg on ``PATH``.
+- ``tsac_lite.algos``: the algorithms (SP and ACP, dense and sparse critics, editing functions, the Lagrange
+  multiplier; MT-SAC, CARE, Soft Modularization, PCGrad) and their settings;
+- ``tsac_lite.run``: one training run (envs, replay, the loop, evaluation, checkpoints, published policies);
+- ``tsac_lite.experiments``: studies of many runs and what is read from them (the paper's tables, plots, videos).
+
+``python -m tsac_lite`` is the command line (``tsac_lite.cli``).
+
+Importing the package does two things before anything else loads:
+
+- where torch is not yet imported and neither ``OMP_WAIT_POLICY`` nor ``GOMP_SPINCOUNT`` is set, it sets
+  ``GOMP_SPINCOUNT`` to :data:`SPIN_COUNT`, so that GNU OpenMP's threads keep spinning through the gaps the
+  environment steps leave between two updates instead of sleeping (how many threads a run takes is
+  ``tsac_lite.run.threads``; the measurements behind the count are in ``docs/benchmarks.md``, "Thread policy");
+- it points mediapy, now or whenever it is first imported, at imageio-ffmpeg's binary (:func:`use_bundled_ffmpeg`),
+  so ``mediapy.read_video`` and ``write_video`` need no ffmpeg on ``PATH``.
 """
 
 import os

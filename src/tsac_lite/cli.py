@@ -18,10 +18,10 @@ from typing import Annotated
 
 import tyro
 
-from tsac_lite.experiments.study import StudyError, StudyStopped
-from tsac_lite.run.checkpoint import RunFileError
+from tsac_lite.experiments.runner import StudyError, StudyStopped
 from tsac_lite.run.config import ConfigError, TrainConfig
 from tsac_lite.run.faults import TrainingDiverged, TrainingStopped
+from tsac_lite.run.files import RunFileError
 
 
 def _none_means(metavar: str, meaning: str | None = None) -> object:
@@ -248,9 +248,9 @@ def _video(args: Video) -> int:
 
 
 def _evaluate(args: Evaluate) -> int:
-    from tsac_lite.experiments.results import format_table
+    from tsac_lite.experiments.tables import format_table
+    from tsac_lite.run.evaluation import evaluate_policy
     from tsac_lite.run.policy import load_trained
-    from tsac_lite.run.training import evaluate_policy
 
     if args.episodes is not None and args.episodes < 1:
         raise ValueError(f"--episodes {args.episodes}: give at least 1 episode per task")
@@ -282,7 +282,7 @@ def _score_exported(dest: Path) -> None:
     """``study --export DEST --weights --robust``: the robust scores of every final policy in DEST that has none for
     its step."""
     from tsac_lite.run import evaluation
-    from tsac_lite.run.checkpoint import load_json
+    from tsac_lite.run.files import load_json
     from tsac_lite.run.policy import POLICY_WEIGHTS_FILE, load_policy
     from tsac_lite.run.rundir import ROBUST_SCORE_FILE
 
@@ -297,7 +297,7 @@ def _score_exported(dest: Path) -> None:
 
 def _robust(args: Evaluate, trained, cfg, protocol) -> None:
     """The robust scores of ``evaluate --robust``: printed per task, and saved with --save."""
-    from tsac_lite.experiments.results import format_table
+    from tsac_lite.experiments.tables import format_table
     from tsac_lite.run import evaluation
 
     perturbed = evaluation.perturbed_success(cfg, trained.agent, episodes=args.robust_episodes, noise=args.noise)
@@ -316,8 +316,10 @@ def _robust(args: Evaluate, trained, cfg, protocol) -> None:
 
 
 def _study(args: Study) -> int:
+    from tsac_lite.experiments import runner
     from tsac_lite.experiments import study as study_lib
     from tsac_lite.experiments.catalogue import STUDIES, load_study
+    from tsac_lite.experiments.export import export
 
     if args.robust and not args.weights:
         raise ValueError("--robust scores the exported final policies: give it with --export DEST --weights")
@@ -342,18 +344,19 @@ def _study(args: Study) -> int:
         study = dataclasses.replace(study, overrides={**study.overrides, "device": args.device})
     out = args.out or Path("runs/study") / study.name
     if args.export is not None:
-        print(f"exported {out} to {study_lib.export(out, args.export, weights=args.weights)}")
+        print(f"exported {out} to {export(out, args.export, weights=args.weights)}")
         if args.robust:
             _score_exported(args.export)
         return 0
     if args.list:
-        from tsac_lite.experiments import results
+        from tsac_lite.experiments.study_record import progress_table
+        from tsac_lite.experiments.tables import format_table
 
         print(f"{study.name}: {study.description}\nfolder: {out}\n")
         todo = [spec for spec, state in study_lib.run_order(study_lib.plan(study), out) if state != "complete"]
         queue = {str(spec.path): str(k) for k, spec in enumerate(todo, 1)}
-        rows = [{**row, "queue": queue.get(row["run"], "")} for row in results.progress_table(out, study=study)]
-        print(results.format_table(rows, {
+        rows = [{**row, "queue": queue.get(row["run"], "")} for row in progress_table(out, study=study)]
+        print(format_table(rows, {
             "run": "run", "state": "state", "steps": f"steps of {study.steps:,}", "last_eval": "last evaluation",
             "last": "last 5", "sessions": "sessions", "commit": "last commit", "queue": "queue"}))
         print("\nqueue: the order in which the study, started now, takes the runs not complete (those begun first)")
@@ -362,12 +365,12 @@ def _study(args: Study) -> int:
         raise ValueError("--methods and --seeds restrict a study on this machine; on Ray give a study file of those "
                          "runs")
     if args.ray:
-        results = study_lib.run_ray(study, out, address=args.ray_address, cpus_per_run=args.cpus_per_run,
-                                    gpus_per_run=args.gpus_per_run, progress=args.progress)
+        results = runner.run_ray(study, out, address=args.ray_address, cpus_per_run=args.cpus_per_run,
+                                 gpus_per_run=args.gpus_per_run, progress=args.progress)
     else:
-        results = study_lib.run_local(study, out, workers=args.workers, progress=args.progress,
-                                      methods=None if args.methods is None else list(args.methods),
-                                      seeds=None if args.seeds is None else list(args.seeds))
+        results = runner.run_local(study, out, workers=args.workers, progress=args.progress,
+                                   methods=None if args.methods is None else list(args.methods),
+                                   seeds=None if args.seeds is None else list(args.seeds))
     for r in results:
         print(f"  {r['run']:40s} {r['status']:20s} {r['steps']:,d} steps")
     print(f"study {study.name} written to {out}")

@@ -26,8 +26,8 @@ from pathlib import Path
 from typing import Any
 
 from tsac_lite.experiments.study import Study
-from tsac_lite.run.checkpoint import _short, load_json
 from tsac_lite.run.config import ConfigError
+from tsac_lite.run.files import load_json, quoted
 
 CATALOGUE = json.loads((resources.files(__package__) / "catalogue.json").read_text())
 """``catalogue.json`` as read."""
@@ -112,7 +112,7 @@ def load_study(spec: str | Path) -> Study:
     try:
         data = load_json(path)
     except ValueError as err:
-        raise ConfigError(f"{path} is not valid JSON: {_short(str(err), 200, raw=True)}") from None
+        raise ConfigError(f"{path} is not valid JSON: {quoted(str(err), 200, raw=True)}") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path} holds a {type(data).__name__}, not a study (a JSON object)")
     try:

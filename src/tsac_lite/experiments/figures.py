@@ -18,7 +18,7 @@ import matplotlib.pyplot as plt
 import matplotlib.ticker
 import numpy as np
 
-from tsac_lite.experiments import results, styles
+from tsac_lite.experiments import statistics, study_curves, styles, tables
 from tsac_lite.experiments.catalogue import STUDIES
 
 RESULTS = Path("data/results")
@@ -42,11 +42,11 @@ def _planned(study: str) -> int:
     return len(STUDIES[study].seeds)
 
 
-def _band(ax: plt.Axes, c: results.Curves, label: str, planned: int, **style) -> str:
+def _band(ax: plt.Axes, c: study_curves.Curves, label: str, planned: int, **style) -> str:
     """The seed mean of ``c``'s smoothed success with its standard-error band, in the method's colour
     (:mod:`tsac_lite.experiments.styles`) unless ``style`` gives one; returns the line's colour."""
-    y = results.smooth(c.success, WINDOW)
-    mean, stderr = results.mean_and_stderr(y)
+    y = statistics.smooth(c.success, WINDOW)
+    mean, stderr = statistics.mean_and_stderr(y)
     seeds = len(c.seeds)
     partial = f", partial: {seeds} of {planned} seeds" if seeds < planned else f", {seeds} seeds"
     style.setdefault("color", styles.colour(label))
@@ -66,8 +66,8 @@ def _axes(ax: plt.Axes, title: str, horizon: int = HORIZON) -> None:
 
 def table1_curves(root: Path = RESULTS) -> plt.Figure:
     """Table I at CPU scale: every method's curve to 150k, the paper's 150k cell (mean ± s.e.) marked beside it."""
-    curves = results.load_curves(root / TABLE1_STUDY, furthest=True)
-    paper = results.table1_paper_cells("MT10")
+    curves = study_curves.load_curves(root / TABLE1_STUDY, furthest=True)
+    paper = tables.table1_paper_cells("MT10")
     fig, ax = plt.subplots(figsize=(7.5, 4.2), constrained_layout=True)
     ran = set()
     for c in curves.values():
@@ -85,10 +85,10 @@ def table1_curves(root: Path = RESULTS) -> plt.Figure:
 
 def fig6_curves(root: Path = RESULTS) -> plt.Figure:
     """Fig. 6 at CPU scale: TSAC (on CARE) with each editing function; sp_dominated is the Table I study's TSAC."""
-    tsac = results.load_curves(root / TABLE1_STUDY, furthest=True)["tsac", "MT10"]
+    tsac = study_curves.load_curves(root / TABLE1_STUDY, furthest=True)["tsac", "MT10"]
     groups = {"sp_dominated": dataclasses.replace(tsac, method="sp_dominated")}
     if (root / FIG6_STUDY).exists():
-        groups.update({m: c for (m, _), c in results.load_curves(root / FIG6_STUDY, furthest=True).items()})
+        groups.update({m: c for (m, _), c in study_curves.load_curves(root / FIG6_STUDY, furthest=True).items()})
     fig, ax = plt.subplots(figsize=(7.5, 4.2), constrained_layout=True)
     for name in ("sp_dominated", "acp_dominated", "equal", "softclip"):
         if name in groups:
@@ -101,15 +101,15 @@ def fig6_curves(root: Path = RESULTS) -> plt.Figure:
 
 def mtsac_gap(root: Path = RESULTS) -> plt.Figure:
     """The MT-SAC gap study: MT-SAC without the task id with one change each, beside the Table I study's MT-SAC to
-    the same horizon, the window the reading uses (:func:`results.gap_reading`) shaded."""
+    the same horizon, the window the reading uses (:func:`tables.gap_reading`) shaded."""
     study = STUDIES[GAP_STUDY]
-    base = results.load_curves(root / TABLE1_STUDY, furthest=True)["mtsac", "MT10"]
+    base = study_curves.load_curves(root / TABLE1_STUDY, furthest=True)["mtsac", "MT10"]
     keep = base.steps <= study.steps
     base = dataclasses.replace(base, method="Table I's MT-SAC (baseline)", steps=base.steps[keep],
                                success=base.success[:, keep], per_task=base.per_task[:, keep])
-    variants = results.load_curves(root / GAP_STUDY, furthest=True) if (root / GAP_STUDY).exists() else {}
+    variants = study_curves.load_curves(root / GAP_STUDY, furthest=True) if (root / GAP_STUDY).exists() else {}
     fig, ax = plt.subplots(figsize=(7.5, 4.2), constrained_layout=True)
-    ax.axvspan(*results.GAP_WINDOW, color="0.92", lw=0, label="the window the reading uses")
+    ax.axvspan(*tables.GAP_WINDOW, color="0.92", lw=0, label="the window the reading uses")
     _band(ax, base, base.method, _planned(TABLE1_STUDY), color="black")
     for name in study.methods:
         if (name, "MT10") in variants:
@@ -125,9 +125,9 @@ def task_success(root: Path = RESULTS) -> plt.Figure:
     final policies are scored, the robust score (:mod:`tsac_lite.run.evaluation`), each the mean over seeds."""
     folder = root / TABLE1_STUDY
     grids = {"protocol: mean of the last 5 evaluations to 150k":
-             {c.label: (results.task_success(c, HORIZON, WINDOW).mean(0), c.tasks, len(c.seeds))
-              for c in results.load_curves(folder, reached=HORIZON).values()}}
-    robust = results.load_robust_curves(folder) if any(folder.glob("*/*/seed*/robust_score.json")) else {}
+             {c.label: (statistics.task_success(c, HORIZON, WINDOW).mean(0), c.tasks, len(c.seeds))
+              for c in study_curves.load_curves(folder, reached=HORIZON).values()}}
+    robust = study_curves.load_robust_curves(folder) if any(folder.glob("*/*/seed*/robust_score.json")) else {}
     if robust:
         grids["robust: 10 perturbed episodes per task (noise 1e-4)"] = {
             c.label: (c.per_task[:, 0].mean(0), c.tasks, len(c.seeds)) for c in robust.values()}

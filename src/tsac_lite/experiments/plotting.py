@@ -12,8 +12,8 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from tsac_lite.experiments import results, styles
-from tsac_lite.run.checkpoint import load_metrics
+from tsac_lite.experiments import reference_runs, statistics, study_curves, styles
+from tsac_lite.run.metrics import load_metrics
 
 _PANELS = (
     ("Evaluation success", ["eval_success", "eval_success_sp"], "success rate"),
@@ -180,7 +180,7 @@ def _mean_band(ax: plt.Axes, x: np.ndarray, y: np.ndarray, label: str, **kwargs)
     """The mean over rows of ``y`` as a line labelled with their number (one row: no band, so no error is drawn
     that there is none of), the standard error as a band, in ``label``'s colour (:mod:`styles`) unless one is
     given; returns the line's colour."""
-    mean, stderr = results.mean_and_stderr(y)
+    mean, stderr = statistics.mean_and_stderr(y)
     n = len(y)
     kwargs.setdefault("color", styles.colour(label))
     (line,) = ax.plot(x, mean, marker="o", ms=3, label=f"{label} (n={n})", **kwargs)
@@ -189,13 +189,13 @@ def _mean_band(ax: plt.Axes, x: np.ndarray, y: np.ndarray, label: str, **kwargs)
     return line.get_color()
 
 
-def plot_curves(curves: Mapping[tuple[str, str], results.Curves], window: int = 5,
+def plot_curves(curves: Mapping[tuple[str, str], study_curves.Curves], window: int = 5,
                 title: str | None = None, lines: Mapping[str, Line] | None = None,
                 references: Mapping[str, float] | None = None,
-                partial: list[results.Curves] | None = None) -> plt.Figure:
+                partial: list[study_curves.Curves] | None = None) -> plt.Figure:
     """Fig. 5 of the paper for a study: one panel per benchmark, success smoothed (trailing mean over ``window``
     evaluations) with the mean over seeds and its standard error, one line per method; ``lines`` ({label: value})
-    are drawn across every panel as reference values. ``partial`` (one-seed curves, :func:`results.run_curves`) are
+    are drawn across every panel as reference values. ``partial`` (one-seed curves, :func:`study_curves.run_curves`) are
     runs still training, each drawn thin and dashed in its method's colour; ``references`` ({method: value}, a method
     named by its label or its paper name, e.g. the paper's cells) are dotted lines across, each in the colour of the
     method it belongs to."""
@@ -207,12 +207,12 @@ def plot_curves(curves: Mapping[tuple[str, str], results.Curves], window: int = 
         colours: dict[str, str] = {}
         for (_, b), c in curves.items():
             if b == benchmark:
-                colours[c.label] = _mean_band(ax, c.steps, results.smooth(c.success, window), styles.curves_name(c),
+                colours[c.label] = _mean_band(ax, c.steps, statistics.smooth(c.success, window), styles.curves_name(c),
                                               color=styles.curves_colour(c))
                 colours.setdefault(c.paper_method, colours[c.label])
         for c in partial:
             if c.benchmark == benchmark:
-                (line,) = ax.plot(c.steps, results.smooth(c.success, window)[0], ls="--", lw=1,
+                (line,) = ax.plot(c.steps, statistics.smooth(c.success, window)[0], ls="--", lw=1,
                                   marker=styles.seed_marker(c.seeds[0]), ms=3, markevery=max(1, len(c.steps) // 12),
                                   color=colours.get(c.label, styles.curves_colour(c)),
                                   label=f"{styles.curves_name(c)}, seed {c.seeds[0]} (training)")
@@ -234,7 +234,7 @@ def plot_curves(curves: Mapping[tuple[str, str], results.Curves], window: int = 
 
 def plot_variants(rows: list[dict], references: tuple[str, ...] = ("mtsac", "tsac"), title: str | None = None,
                   labels: Mapping[str, str] | None = None) -> plt.Figure:
-    """The rows of :func:`results.variant_table` side by side: for each method, its mean success over the last third
+    """The rows of :func:`tables.variant_table` side by side: for each method, its mean success over the last third
     of the horizon as a bar with its standard error, and each seed's value as a dot named by its seed, with the means of
     the ``references`` (those present) as dashed lines across; ``labels`` renames methods on the axis."""
     labels = labels or {}
@@ -266,7 +266,7 @@ def plot_variants(rows: list[dict], references: tuple[str, ...] = ("mtsac", "tsa
     return fig
 
 
-def plot_task_success(curves: Mapping[tuple[str, str], results.Curves], benchmark: str,
+def plot_task_success(curves: Mapping[tuple[str, str], study_curves.Curves], benchmark: str,
                       step: int | None = None) -> plt.Figure:
     """Per-task success (mean over seeds) of every method on ``benchmark`` at ``step`` (default: the last
     evaluation of each), as an annotated heatmap: methods down and tasks across, or, beyond 20 tasks (MT50), tasks
@@ -275,7 +275,7 @@ def plot_task_success(curves: Mapping[tuple[str, str], results.Curves], benchmar
     if not group:
         raise ValueError(f"no runs on {benchmark!r}; benchmarks are {sorted({b for _, b in curves})}")
     tasks = group[0].tasks
-    grid = np.array([results.task_success(c, step).mean(0) for c in group])
+    grid = np.array([statistics.task_success(c, step).mean(0) for c in group])
     methods = [f"{styles.curves_name(c)} (n={len(c.seeds)})" for c in group]
     names = [t.removesuffix("-v3") for t in tasks]
     tall = len(tasks) > 20
@@ -299,7 +299,7 @@ def plot_task_success(curves: Mapping[tuple[str, str], results.Curves], benchmar
 
 
 def plot_beside_paper(rows: list[dict], title: str = "") -> plt.Figure:
-    """Grouped bars of a :func:`results.beside_paper` table: the paper's mean ± standard error and ours, per cell.
+    """Grouped bars of a :func:`tables.beside_paper` table: the paper's mean ± standard error and ours, per cell.
 
     A cell without our number shows only the paper's bar, and why there is none (the row's ``ours_missing``: not
     run, not reached, not evaluated at the checkpoint; "no number" for a row that does not say)."""
@@ -322,7 +322,7 @@ def plot_beside_paper(rows: list[dict], title: str = "") -> plt.Figure:
 
 
 def plot_aggregates(rows: list[dict], title: str = "") -> plt.Figure:
-    """Aggregate metrics (:func:`results.aggregate_metrics`) as points with their 95% bootstrap intervals."""
+    """Aggregate metrics (:func:`statistics.aggregate_metrics`) as points with their 95% bootstrap intervals."""
     metrics = list(dict.fromkeys(r["metric"] for r in rows))
     groups = list(dict.fromkeys(f"{r['method']} ({r['benchmark']})" for r in rows))
     shown = [f"{styles.name(g.rsplit(' (', 1)[0])} ({g.rsplit(' (', 1)[1]}" for g in groups]
@@ -350,14 +350,14 @@ def _reference_band(ax: plt.Axes, steps: np.ndarray, values: np.ndarray, label: 
     finite = np.isfinite(values).all(0)
     if not finite.any():
         return
-    mean, stderr = results.mean_and_stderr(np.where(np.isfinite(values), values, 0.0))
+    mean, stderr = statistics.mean_and_stderr(np.where(np.isfinite(values), values, 0.0))
     mean, stderr = np.where(finite, mean, np.nan), np.where(finite, stderr, np.nan)
     ax.plot(steps, mean, color=colour, lw=1.3, ls=ls, label=label, zorder=2)
     if len(values) > 1:
         ax.fill_between(steps, mean - stderr, mean + stderr, color=colour, alpha=0.25, lw=0, zorder=2)
 
 
-def reference_label(ref: results.Reference) -> str:
+def reference_label(ref: reference_runs.Reference) -> str:
     """A reference's legend entry: '<study>: <method name>, <n> seed(s), <steps> steps', the method named as in
     :mod:`styles` (``Reference.label`` with the figure's name of the method)."""
     return ref.label.replace(f"{ref.study}: {ref.curves.label},", f"{ref.study}: {styles.curves_name(ref.curves)},",
@@ -376,23 +376,23 @@ def _reference_looks(references) -> list[tuple[str, object]]:
     return looks
 
 
-def plot_over_reference(runs: Mapping[str, str | Path], references: list[results.Reference] = (),
+def plot_over_reference(runs: Mapping[str, str | Path], references: list[reference_runs.Reference] = (),
                         column: str = "eval_success", ax: plt.Axes | None = None, window: int = 1,
                         lines: Mapping[str, Line] | None = None, title: str | None = None,
                         ylabel: str | None = None, colours: Mapping[str, str] | None = None,
                         line_colours: Mapping[str, str] | None = None, mark_end: bool = True,
                         legend: bool = True) -> plt.Axes:
-    """Short runs drawn over committed longer ones: each reference (:func:`results.committed_references`) as its mean
-    over seeds with a standard-error band in its method's colour, muted (a line style per study), each run as a bold
-    line with markers in its label's colour (:mod:`styles`, or ``colours[label]``), a dotted vertical line where the
-    runs end (``mark_end``), and ``lines`` ({label: value or (steps, values)}) as expected values in black (or in
+    """Short runs drawn over committed longer ones: each reference (:func:`reference_runs.committed_references`) as its
+    mean over seeds with a standard-error band in its method's colour, muted (a line style per study), each run as a
+    bold line with markers in its label's colour (:mod:`styles`, or ``colours[label]``), a dotted vertical line where
+    the runs end (``mark_end``), and ``lines`` ({label: value or (steps, values)}) as expected values in black (or in
     ``line_colours[label]``). Values are smoothed by a trailing mean over ``window`` evaluations (1: none); success
     columns get the axis 0..1. The legend sits beside the axis, off the curves."""
     if ax is None:
         _, ax = plt.subplots(figsize=(9.5, 4), constrained_layout=True)
     for ref, (colour, ls) in zip(references, _reference_looks(references)):
         steps, values = ref.column(column)
-        _reference_band(ax, steps, results.smooth(values, window) if window > 1 else values, reference_label(ref),
+        _reference_band(ax, steps, statistics.smooth(values, window) if window > 1 else values, reference_label(ref),
                         colour, ls)
     _expected_lines(ax, lines or {}, line_colours)
     end = 0
@@ -400,7 +400,7 @@ def plot_over_reference(runs: Mapping[str, str | Path], references: list[results
         m = load_metrics(run_dir)
         if column not in m:
             continue
-        values = results.smooth(m[column], window) if window > 1 else m[column]
+        values = statistics.smooth(m[column], window) if window > 1 else m[column]
         colour = (colours or {}).get(label) or styles.colour(label)
         ax.plot(m["env_steps"], values, marker="o", ms=4, lw=2.2, label=label, zorder=4, color=colour)
         end = max(end, int(m["env_steps"][-1]))
@@ -423,7 +423,7 @@ def run_end(runs: Mapping[str, str | Path]) -> int:
     return max(int(load_metrics(d)["env_steps"][-1]) for d in runs.values())
 
 
-def plot_short_over_long(runs: Mapping[str, str | Path], references: list[results.Reference] = (),
+def plot_short_over_long(runs: Mapping[str, str | Path], references: list[reference_runs.Reference] = (),
                          column: str = "eval_success", title: str | None = None, ylabel: str | None = None,
                          window: int = 1, colours: Mapping[str, str] | None = None,
                          lines: Mapping[str, Line] | None = None) -> plt.Figure:
@@ -456,7 +456,7 @@ def plot_short_over_long(runs: Mapping[str, str | Path], references: list[result
 
 
 def plot_columns(run_dir: str | Path, columns: Mapping[str, str], ncols: int = 3,
-                 references: list[results.Reference] = (),
+                 references: list[reference_runs.Reference] = (),
                  lines: Mapping[str, Mapping[str, Line]] | None = None, colour: str | None = None) -> plt.Figure:
     """One panel per metrics.csv column of a run, titled by ``columns`` ({column: title}), drawn over the same
     column of committed ``references`` (where they log it) and with the expected values of ``lines`` ({column:

@@ -1,8 +1,8 @@
 """One name and one colour per method, for every figure of the package and its notebooks.
 
 A method is named by what it trains: the algorithm (``TrainConfig.algo``) and, for MT-SAC and PCGrad, whether the
-networks read the one-hot task id (``one_hot_input``). The tables of :mod:`tsac_lite.experiments.results` label runs
-by :attr:`results.Curves.label`, the paper's names for the paper's methods ("TSAC" is TSAC on CARE, the paper's
+networks read the one-hot task id (``one_hot_input``). The tables (:mod:`tsac_lite.experiments.tables`) label runs
+by :attr:`study_curves.Curves.label`, the paper's names for the paper's methods ("TSAC" is TSAC on CARE, the paper's
 configuration); figures name them by :func:`name`, which tells the two TSACs apart, and colour them by
 :func:`colour`. Other groups (a study's variants: editing functions, diagnosis variants) keep their own names and
 get a colour of their own here where they have one, or matplotlib's next colour otherwise.
@@ -38,11 +38,12 @@ METHODS: dict[tuple[str, bool], Style] = {
 """(algo, one_hot_input) -> the method's style. Algorithms that always read the task id are keyed with True."""
 
 VARIANTS: dict[str, str] = {
-    "sp_dominated": "#ff7f0e", "acp_dominated": "#17becf", "equal": "#7f7f7f", "softclip": "#bcbd22",
+    "sp_dominated": "#d62728", "acp_dominated": "#17becf", "equal": "#7f7f7f", "softclip": "#bcbd22",
     "acp-alpha-0.05": "#ff7f0e",
 }
-"""Colours of named variants that are not methods: the editing functions of Eq. 10 and the ablation (the paper's
-``sp_dominated`` in TSAC's colour), and the MT10 diagnosis' default TSAC."""
+"""Colours of named variants that are not methods: the editing functions of Eq. 10 and the ablation, and the MT10
+diagnosis' default TSAC. The paper's choice, ``sp_dominated``, takes the colour of TSAC on CARE: the paper's TSAC,
+whose Table I runs are the ``sp_dominated`` curves of Fig. 6 at CPU scale."""
 
 PAPER = "paper"
 """The legend's word for the paper's cells (drawn dotted, in their method's colour)."""
@@ -81,19 +82,19 @@ def colour(label: str) -> str | None:
 
 
 def curves_style(curves) -> Style | None:
-    """The style of a :class:`results.Curves` group: by its label (which names a paper method's runs by the
+    """The style of a :class:`study_curves.Curves` group: by its label (which names a paper method's runs by the
     algorithm and task id they trained), or None for a variant."""
     return style(curves.label)
 
 
 def curves_name(curves) -> str:
-    """The figure name of a :class:`results.Curves` group (:func:`curves_style`), or its own label."""
+    """The figure name of a :class:`study_curves.Curves` group (:func:`curves_style`), or its own label."""
     found = curves_style(curves)
     return found.name if found else curves.label
 
 
 def curves_colour(curves) -> str | None:
-    """The colour of a :class:`results.Curves` group: its method's, or its variant's (:data:`VARIANTS`)."""
+    """The colour of a :class:`study_curves.Curves` group: its method's, or its variant's (:data:`VARIANTS`)."""
     return colour(curves.label)
 
 

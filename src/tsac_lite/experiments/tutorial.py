@@ -44,14 +44,14 @@ paper's TSAC, which is built on CARE."""
 
 def paper_setting(cfg: TrainConfig) -> TrainConfig:
     """``cfg``'s run as the paper trained it for Table I: the paper's method for ``cfg.algo``, on the same benchmark
-    and seed, with the paper's settings (``results.paper_settings``: mtrl's networks and batch on mtrl's benchmark)
-    and Table I's 150k steps per task."""
-    from tsac_lite.experiments import catalogue, results
+    and seed, with the paper's settings (``study_record.paper_settings``: mtrl's networks and batch on mtrl's
+    benchmark) and Table I's 150k steps per task."""
+    from tsac_lite.experiments import catalogue, study_record
 
     method = catalogue.PAPER_METHODS[PAPER_COUNTERPART[cfg.algo]]
     overrides = {**method, "benchmark": cfg.benchmark, "seed": cfg.seed,
                  "steps": catalogue.STUDIES["paper-short"].steps, "device": cfg.device}
-    return config_lib.with_overrides(results.paper_settings(), overrides)
+    return config_lib.with_overrides(study_record.paper_settings(), overrides)
 
 
 def differences_from_paper(cfg: TrainConfig) -> list[str]:
@@ -97,7 +97,7 @@ def run_times(runs: dict) -> str:
     (the median of metrics.csv's ``steps_per_second`` over the evaluation intervals after the warm-up, evaluations
     excluded). The progress bar's ``sps`` is a moving rate that an evaluation at the end of a run drags down; these
     are the run's own figures."""
-    from tsac_lite.run.checkpoint import load_metrics
+    from tsac_lite.run.metrics import load_metrics
 
     width = max(len(label) for label in runs)
     lines = []

@@ -1,12 +1,12 @@
-"""Run directories: config.json, metrics.csv and checkpoint.pt, each written so that a kill never corrupts them.
+"""Checkpoints: a run's whole state in ``checkpoint.pt``, checksummed, versioned, and read without running code
+from it.
 
 What is guaranteed, and how:
 
-- Every file is written to a temporary file and renamed into place, so a kill or a failed write (a full disk) leaves
-  the previous version whole; a failed write raises :class:`RunWriteError`, which says so.
 - ``checkpoint.pt`` carries a format version and a SHA-256 of its content, and the one before it is kept as
-  ``checkpoint.prev.pt``. :func:`find_checkpoint` loads the newest one whose checksum holds and says why it passed over
-  another; a damaged checkpoint is never loaded as if whole.
+  ``checkpoint.prev.pt``. Each is written whole or not at all (``tsac_lite.run.files``). :func:`find_checkpoint`
+  loads the newest one whose checksum holds and says why it passed over another; a damaged checkpoint is never loaded
+  as if whole.
 - Loading a checkpoint runs no code from the file. It is read by torch's safe loader (``weights_only=True``), which
   builds tensors, numbers, strings, lists and dicts and refuses everything else; numpy arrays and scalars are stored as
   tensors. Files of formats 1 and 2, which hold numpy arrays as numpy pickles them, are read through an allow-list of
@@ -16,36 +16,26 @@ What is guaranteed, and how:
   before the checkpoint is returned. A file that holds anything else is a :class:`CheckpointError`, unloaded.
 - Only a regular file is read (not a device or a pipe), and a checkpoint's length is checked against its header
   before its payload is read.
-- ``metrics.csv`` is appended row by row. A last row cut short (the process died while writing it) is left out by
-  the readers, with a warning that names the file; a resume rewrites the file without it. A damaged row elsewhere is a
-  :class:`MetricsError` that names the file and the line.
 """
 
 from __future__ import annotations
 
 import base64
-import contextlib
-import csv
 import functools
 import hashlib
 import io
-import json
-import math
 import os
 import pickle
 import re
-import stat
-import warnings
 from collections import OrderedDict
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-CONFIG_FILE = "config.json"
-METRICS_FILE = "metrics.csv"
+from tsac_lite.run.files import RunFileError, atomic_write, open_regular, quoted
+
 CHECKPOINT_FILE = "checkpoint.pt"
 PREVIOUS_CHECKPOINT_FILE = "checkpoint.prev.pt"
 """The checkpoint before the last one, kept so that a damaged last checkpoint costs one interval, not the run."""
@@ -58,73 +48,8 @@ ENV_STATE_KEYS = ("env_rng", "eval_env_rng")
 """The keys of a run's checkpoint that hold Meta-World env states, whose task descriptions are pickles."""
 
 
-class RunFileError(RuntimeError):
-    """A run's file is damaged or could not be written. The message names the file and what to do."""
-
-
 class CheckpointError(RunFileError):
     """No checkpoint of a run could be loaded whole."""
-
-
-class MetricsError(RunFileError):
-    """A row of metrics.csv other than the last is damaged, or a row to add has other columns than the file."""
-
-
-class RunWriteError(RunFileError):
-    """A file of a run could not be written (a full disk, a lost mount); its previous version is intact."""
-
-
-def _atomic_write(path: Path, write) -> None:
-    """``write(tmp)``, then rename tmp to ``path``. On failure tmp is removed and ``path`` is left as it was."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except OSError as err:
-        tmp.unlink(missing_ok=True)
-        kept = f"the previous {path.name} is intact" if path.exists() else f"no earlier {path.name} existed"
-        raise RunWriteError(f"could not write {path}: {err.strerror or err}; {kept}. Free space (or fix the "
-                            "folder) and run again; a run resumes from its last checkpoint") from err
-
-
-def save_json(path: Path, data: dict) -> None:
-    _atomic_write(path, lambda p: p.write_text(json.dumps(data, indent=2) + "\n"))
-
-
-JSON_FILE_LIMIT = 64 * 2**20
-"""The largest JSON file of a run or a study that is read (64 MiB; a study's metadata is kilobytes)."""
-
-
-def read_regular_file(path: Path, limit: int | None = None) -> bytes:
-    """The bytes of ``path``, which must be a regular file (a link to one is followed): at most the size it has when
-    opened, and a RunFileError if that is over ``limit``. A device, a pipe or a folder is a RunFileError, read
-    nothing from (a pipe is opened without waiting for a writer)."""
-    with _open_regular(path) as (f, size):
-        if limit is not None and size > limit:
-            raise RunFileError(f"{path} is {size:,} bytes, more than the {limit:,} such a file may be")
-        return f.read(size)
-
-
-@contextlib.contextmanager
-def _open_regular(path: Path):
-    """``(file, size)`` of ``path`` opened for reading, if it is a regular file; a RunFileError if not."""
-    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
-    with os.fdopen(fd, "rb") as f:
-        info = os.fstat(fd)
-        if not stat.S_ISREG(info.st_mode):
-            raise RunFileError(f"{path} is not a regular file (a device, a pipe or a folder) and is not read")
-        yield f, info.st_size
-
-
-def load_json(path: Path) -> Any:
-    """A JSON file of a run or a study (:func:`read_regular_file`, up to :data:`JSON_FILE_LIMIT`). A file that is not
-    JSON is a ValueError (json's), one nested too deeply to parse a RunFileError naming the file."""
-    text = read_regular_file(Path(path), JSON_FILE_LIMIT).decode("utf-8", errors="strict")
-    try:
-        return json.loads(text)
-    except RecursionError:
-        raise RunFileError(f"{path} is nested too deeply to be read as JSON") from None
 
 
 def save_checkpoint(path: Path, state: dict) -> None:
@@ -147,7 +72,7 @@ def save_checkpoint(path: Path, state: dict) -> None:
         if path.exists():
             os.replace(path, path.with_name(PREVIOUS_CHECKPOINT_FILE))
 
-    _atomic_write(path, write)
+    atomic_write(path, write)
 
 
 def load_checkpoint(path: Path) -> dict:
@@ -155,7 +80,7 @@ def load_checkpoint(path: Path) -> dict:
     :class:`CheckpointError` if it is not whole or holds anything a checkpoint of this package never holds."""
     path = Path(path)
     try:
-        with _open_regular(path) as (f, size):
+        with open_regular(path) as (f, size):
             head = f.read(min(size, 512))
             if head.startswith(_MAGIC):
                 version, length, digest, start = _header(head, path)
@@ -378,7 +303,7 @@ class _TaskDataReader(pickle.Unpickler):
             return _Constructor(self._NAMES[module, name])
         if module.startswith("metaworld.envs.") and name.isidentifier():
             return _EnvClassName(f"{module}.{name}")
-        named = _short(f"{module}.{name}", raw=True)
+        named = quoted(f"{module}.{name}", raw=True)
         raise pickle.UnpicklingError(f"it names {named}, which a task description never holds")
 
     def persistent_load(self, pid):
@@ -388,13 +313,6 @@ class _TaskDataReader(pickle.Unpickler):
 TASK_DESCRIPTION_KEYS = ("rand_vec", "env_cls", "partially_observable")
 """What Meta-World's multi-task benchmarks write into a task description, in the order they write it: the goal and
 initial positions (a float64 vector), the env class, and ``partially_observable`` (False: the goal is observed)."""
-
-
-def _short(value: Any, limit: int = 60, *, raw: bool = False) -> str:
-    """``value`` as its repr (a string as itself where ``raw``), shortened to about ``limit`` characters: how an error
-    quotes a value read from a file."""
-    text = value if raw else repr(value)
-    return text if len(text) <= limit else text[:limit] + f"... ({len(text):,} characters)"
 
 
 def _float64_vector(record: Any) -> np.ndarray:
@@ -408,7 +326,7 @@ def _float64_vector(record: Any) -> np.ndarray:
         return dtype.state[1]
 
     if not isinstance(record, _Recorded) or record.kind not in ("array", "buffer"):
-        raise pickle.UnpicklingError(f"its rand_vec is {_short(type(record).__name__, raw=True)}, not a numpy array")
+        raise pickle.UnpicklingError(f"its rand_vec is {quoted(type(record).__name__, raw=True)}, not a numpy array")
     if record.kind == "array":
         state = record.state
         if record.args != (_NDARRAY, (0,), b"b") or not (isinstance(state, tuple) and len(state) == 5
@@ -420,7 +338,7 @@ def _float64_vector(record: Any) -> np.ndarray:
             raise pickle.UnpicklingError("its rand_vec is not a numpy array as numpy pickles one")
         data, order, shape = record.args[0], dtype_order(record.args[1]), record.args[2]
     if not (isinstance(shape, tuple) and len(shape) == 1 and type(shape[0]) is int and 0 <= shape[0] <= 64):
-        raise pickle.UnpicklingError(f"its rand_vec has the shape {_short(shape)}, not that of a vector")
+        raise pickle.UnpicklingError(f"its rand_vec has the shape {quoted(shape)}, not that of a vector")
     if not isinstance(data, (bytes, bytearray)) or len(data) != 8 * shape[0]:
         raise pickle.UnpicklingError(f"its rand_vec's data is not {shape[0]} float64 values")
     return np.frombuffer(bytes(data), dtype=np.dtype(f"{order}f8")).astype(np.float64)
@@ -446,7 +364,7 @@ def checked_task_description(env_name: Any, data: Any) -> str:
     from metaworld.env_dict import ALL_V3_ENVIRONMENTS  # here: reading a checkpoint without env states needs none
 
     if not isinstance(env_name, str) or env_name not in ALL_V3_ENVIRONMENTS:
-        raise pickle.UnpicklingError(f"its task {_short(env_name)} is not a Meta-World v3 task")
+        raise pickle.UnpicklingError(f"its task {quoted(env_name)} is not a Meta-World v3 task")
     if not isinstance(data, str) or len(data) > 4096:
         raise pickle.UnpicklingError("its data is not a short base64 string")
     try:
@@ -458,12 +376,12 @@ def checked_task_description(env_name: Any, data: Any) -> str:
     except pickle.UnpicklingError:
         raise
     except Exception as err:  # a pickle cut short or malformed fails inside the unpickler, with any of several errors
-        why = _short(str(err), raw=True)
+        why = quoted(str(err), raw=True)
         raise pickle.UnpicklingError(f"its data is not a pickle ({type(err).__name__}: {why})") from None
     if not isinstance(description, dict):
-        raise pickle.UnpicklingError(f"it is a {_short(type(description).__name__, raw=True)}, not a dict")
+        raise pickle.UnpicklingError(f"it is a {quoted(type(description).__name__, raw=True)}, not a dict")
     if list(description) != list(TASK_DESCRIPTION_KEYS):
-        keys = _short(", ".join(_short(k, 30) for k in description), 200, raw=True)
+        keys = quoted(", ".join(quoted(k, 30) for k in description), 200, raw=True)
         raise pickle.UnpicklingError(f"it holds the keys [{keys}], where "
                                      f"Meta-World writes {list(TASK_DESCRIPTION_KEYS)}")
     env_cls = ALL_V3_ENVIRONMENTS[env_name]
@@ -471,10 +389,10 @@ def checked_task_description(env_name: Any, data: Any) -> str:
     named = description["env_cls"]
     if not isinstance(named, _EnvClassName) or named.name != own:
         given = named.name if isinstance(named, _EnvClassName) else type(named).__name__
-        raise pickle.UnpicklingError(f"its env class is {_short(given, raw=True)}, where Meta-World's {env_name} is "
+        raise pickle.UnpicklingError(f"its env class is {quoted(given, raw=True)}, where Meta-World's {env_name} is "
                                      f"{own}")
     if description["partially_observable"] is not False:
-        raise pickle.UnpicklingError(f"its partially_observable is {_short(description['partially_observable'])}, "
+        raise pickle.UnpicklingError(f"its partially_observable is {quoted(description['partially_observable'])}, "
                                      "where Meta-World's multi-task benchmarks write False")
     rand_vec = _float64_vector(description["rand_vec"])
     if rand_vec.shape != (_rand_vec_size(env_cls),):
@@ -513,7 +431,7 @@ def _check_env_tasks(state: dict, path: Path) -> None:
                     tasks[j] = {"env_name": task["env_name"],
                                 "data": checked_task_description(task["env_name"], task["data"])}
                 except pickle.UnpicklingError as reason:
-                    named = _short(task["env_name"])
+                    named = quoted(task["env_name"])
                     raise CheckpointError(f"{path} is refused, unloaded: {where} ({named}) is not a task description "
                                           f"as Meta-World writes one ({reason}); Meta-World "
                                           "would unpickle it on its next reset") from None
@@ -541,149 +459,3 @@ def find_checkpoint(run_dir: str | Path, check=None) -> tuple[dict | None, Path 
         raise CheckpointError("no checkpoint of the run can be loaded: " + "; ".join(notes) + ". Restore a copy of "
                               f"{run_dir}, or train it anew in another folder (its metrics.csv stays readable)")
     return None, None, []
-
-
-class MetricsLog:
-    """``metrics.csv``, one row per evaluation, appended and flushed row by row.
-
-    The columns are fixed by the first row. ``truncate(env_steps)`` drops rows written after a checkpoint, so a resumed
-    run does not repeat them.
-    """
-
-    def __init__(self, path: Path):
-        self.path = Path(path)
-
-    def rows(self) -> list[dict[str, str]]:
-        """The complete rows. A last row cut short is left out with a :class:`TornRowWarning`."""
-        rows, torn = self._read()
-        if torn:
-            warnings.warn(f"{self.path}: its last row is cut short (the run stopped while writing it) and is left "
-                          "out; resuming the run rewrites the file without it", TornRowWarning, stacklevel=2)
-        return rows
-
-    def _read(self) -> tuple[list[dict[str, str]], bool]:
-        """The complete rows and whether a last row cut short was left out."""
-        if not self.path.exists():
-            return [], False
-        with self.path.open(newline="") as f:
-            text = f.read()
-        records = list(csv.reader(io.StringIO(text)))
-        if not records:
-            return [], False
-        torn = not text.endswith("\n")  # every row the writer finishes ends with a line break
-        if torn and len(records) > 1 and len(records[-1]) == len(records[0]) and _bad_cell(records[-1]) is None:
-            torn = False  # a whole row that lacks only its line break (one cut inside its last number looks the same)
-        if torn:
-            records.pop()  # the header itself, if the cut came that early
-        if not records:
-            return [], torn
-        header, body = records[0], records[1:]
-        for line, record in enumerate(body, start=2):
-            if len(record) != len(header):
-                raise MetricsError(f"{self.path}, line {line}: {len(record)} fields where the header has "
-                                   f"{len(header)}; the file was edited or damaged: restore it from a copy, or "
-                                   "delete that line")
-            bad = _bad_cell(record, header)
-            if bad is not None:
-                raise MetricsError(f"{self.path}, line {line}: {bad}; the file was edited or damaged: restore it "
-                                   "from a copy, or delete that line")
-        return [dict(zip(header, record)) for record in body], torn
-
-    def append(self, row: dict[str, Any]) -> None:
-        new = not self.path.exists()
-        if not new:
-            with self.path.open(newline="") as f:
-                header = next(csv.reader(f))
-            if list(row) != header:
-                raise MetricsError(f"a metrics row with the columns {list(row)} cannot be added to {self.path}, "
-                                   f"whose columns are {header}")
-        try:
-            with self.path.open("a", newline="") as f:
-                writer = csv.DictWriter(f, fieldnames=list(row))
-                if new:
-                    writer.writeheader()
-                writer.writerow({k: _fmt(v) for k, v in row.items()})
-                f.flush()
-        except OSError as err:
-            raise RunWriteError(f"could not append to {self.path}: {err.strerror or err}; the rows before it are "
-                                "intact (a row cut short is dropped on resume). Free space and resume the run") from err
-
-    def truncate(self, env_steps: int) -> bool:
-        """Keep the rows up to ``env_steps`` (and drop a last row cut short); return whether one was cut short."""
-        rows, torn = self._read()
-        rows = [r for r in rows if int(r["env_steps"]) <= env_steps]
-        if not self.path.exists():
-            return False
-
-        def write(p: Path) -> None:
-            with p.open("w", newline="") as f:
-                if rows:
-                    writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-                    writer.writeheader()
-                    writer.writerows(rows)
-
-        _atomic_write(self.path, write)
-        if not rows:
-            self.path.unlink()
-        return torn
-
-
-def _bad_cell(record: list[str], header: list[str] | None = None) -> str | None:
-    """What is wrong with a metrics row's cells, or None: every cell is a number or empty (NaN), and ``env_steps``
-    (the first column) a whole number of steps."""
-    for i, cell in enumerate(record):
-        column = header[i] if header is not None else f"column {i + 1}"
-        if i == 0 and (header is None or column == "env_steps"):
-            if not (cell.isascii() and cell.isdigit()):
-                return f"{column} is {_short(cell)}, not a whole number of steps"
-            continue
-        if cell != "":
-            try:
-                float(cell)
-            except ValueError:
-                return f"{column} is {_short(cell)}, not a number"
-    return None
-
-
-class TornRowWarning(UserWarning):
-    """metrics.csv ends in a row cut short; the readers leave it out."""
-
-
-def _fmt(v: Any) -> Any:
-    if isinstance(v, float):
-        return "" if math.isnan(v) else repr(v)
-    return v
-
-
-def load_metrics(run_dir: str | Path) -> dict[str, np.ndarray]:
-    """A run's metrics.csv as one float array per column (empty cells become NaN)."""
-    rows = MetricsLog(Path(run_dir) / METRICS_FILE).rows()
-    if not rows:
-        raise FileNotFoundError(f"no metrics rows in {Path(run_dir) / METRICS_FILE}")
-    return {k: np.array([float(r[k]) if r[k] != "" else np.nan for r in rows]) for k in rows[0]}
-
-
-@dataclass(frozen=True)
-class StudyRun:
-    """Where one run of a study lives: ``<benchmark>/<method>/seed<k>/`` under the study folder."""
-
-    benchmark: str
-    method: str
-    seed: int
-    path: Path
-
-
-def run_path(benchmark: str, method: str, seed: int) -> Path:
-    """A run's folder within a study folder."""
-    return Path(benchmark) / method / f"seed{seed}"
-
-
-def study_runs(folder: str | Path, holding: str = CONFIG_FILE) -> list[StudyRun]:
-    """The runs of a study folder (or its export) whose folder holds the file ``holding``, sorted by path."""
-    runs = []
-    for path in sorted(Path(folder).glob(f"*/*/seed*/{holding}")):
-        run_dir = path.parent
-        seed = run_dir.name.removeprefix("seed")
-        if seed.isdigit():
-            runs.append(StudyRun(run_dir.parent.parent.name, run_dir.parent.name, int(seed), run_dir))
-    return runs

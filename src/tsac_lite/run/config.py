@@ -32,7 +32,7 @@ from tsac_lite.algos.settings import (
     check_one_of,
     check_positive_int,
 )
-from tsac_lite.run.checkpoint import _short
+from tsac_lite.run.files import quoted
 from tsac_lite.run.replay import SAMPLING_MODES, TIME_LIMIT_NEXT_OBS
 
 __all__ = ["CAREConfig", "ConfigError", "PCGradConfig", "SACConfig", "SoftModConfig", "TSACConfig", "TrainConfig"]
@@ -184,7 +184,7 @@ EVAL_SEED_OFFSET = 10_000
 """Evaluation envs are seeded with seed + this, so they never share random streams with training envs. Under random
 goals that also gives them other goals (Meta-World draws each task's 50 from the seed): success on held-out goals of
 the same distribution. Under fixed goals they take the training goals
-(:func:`~tsac_lite.run.training.evaluation_env`)."""
+(:func:`~tsac_lite.run.evaluation.evaluation_env`)."""
 
 
 def check_types(cfg: Any, prefix: str = "") -> None:
@@ -196,10 +196,10 @@ def check_types(cfg: Any, prefix: str = "") -> None:
         value, hint, name = getattr(cfg, f.name), hints[f.name], prefix + f.name
         if dataclasses.is_dataclass(hint):
             if not isinstance(value, hint):
-                raise ConfigError(f"{name}: {_short(value)} is not a section of settings (a mapping of its fields)")
+                raise ConfigError(f"{name}: {quoted(value)} is not a section of settings (a mapping of its fields)")
             check_types(value, name + ".")
         elif not _fits(value, hint):
-            raise ConfigError(f"{name}: {_short(value)} must be {_kind(hint)}")
+            raise ConfigError(f"{name}: {quoted(value)} must be {_kind(hint)}")
 
 
 def _fits(value: Any, hint: Any) -> bool:
@@ -277,7 +277,7 @@ def from_dict(cls: type, data: dict[str, Any]) -> Any:
     before the field existed), also inside a section left out whole.
     """
     if not isinstance(data, dict):
-        raise ConfigError(f"{cls.__name__}: {_short(data)} is not a mapping of its fields")
+        raise ConfigError(f"{cls.__name__}: {quoted(data)} is not a mapping of its fields")
     known = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(map(str, set(data) - set(known)))
     if unknown:
@@ -295,7 +295,7 @@ def from_dict(cls: type, data: dict[str, Any]) -> Any:
         value = data[name]
         if dataclasses.is_dataclass(sub):
             if not isinstance(value, dict):
-                raise ConfigError(f"{name}: {_short(value)} is not a section of settings (a mapping of its fields)")
+                raise ConfigError(f"{name}: {quoted(value)} is not a section of settings (a mapping of its fields)")
             kwargs[name] = from_dict(sub, value)
         elif isinstance(value, list):
             kwargs[name] = tuple(value)

@@ -1,10 +1,14 @@
-"""Robust scores of a trained policy, beside the evaluation protocol's own.
+"""How a policy is evaluated: Meta-World's protocol, the envs a run trains and is evaluated in, and robust scores.
 
-Under fixed goals with a deterministic policy the protocol (mtrl's, by which the paper's cells are read) evaluates
-one episode per task, and it is the same episode every time. A policy that ends near the edge of a task's goal region
-flips between solved and not solved with the last digits of float32 arithmetic, which differ between processors, so
-a cell moves in steps of 1/N for N tasks. Two scores say how much of a protocol success is the policy's
-(``docs/decisions.md``, "Robust scores"):
+The protocol (:func:`evaluate`, mtrl's, by which the paper's cells are read): the deterministic policy,
+``eval_episodes`` episodes per task in envs that end an episode on success, a task solved in an episode if success
+happened at any step. :func:`training_env` and :func:`evaluation_env` build a run's two envs from its config, so a
+published policy is evaluated again exactly as its run evaluated it (:func:`evaluate_policy`).
+
+Under fixed goals with a deterministic policy the protocol evaluates one episode per task, and it is the same episode
+every time. A policy that ends near the edge of a task's goal region flips between solved and not solved with the
+last digits of float32 arithmetic, which differ between processors, so a cell moves in steps of 1/N for N tasks. Two
+robust scores say how much of a protocol success is the policy's (``docs/decisions.md``, "Robust scores"):
 
 - :func:`perturbed_success`: success at the run's own goals over K episodes per task, each episode with its own
   small Gaussian noise added to the policy's view of the state at every step (the env itself is untouched);
@@ -19,11 +23,99 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from tsac_lite.run.checkpoint import save_json
 from tsac_lite.run.config import EVAL_SEED_OFFSET, TrainConfig
 from tsac_lite.run.envs import MultiTaskEnv
-from tsac_lite.run.rundir import ROBUST_SCORE_FILE, provenance
-from tsac_lite.run.training import env_options, evaluate, evaluate_policy, evaluation_env, training_env
+from tsac_lite.run.files import save_json
+from tsac_lite.run.origin import provenance
+from tsac_lite.run.rundir import ROBUST_SCORE_FILE
+
+
+def evaluate(agent, env: MultiTaskEnv, episodes: int) -> dict[str, np.ndarray]:
+    """Meta-World's protocol: ``episodes`` episodes per task with the deterministic policy.
+
+    Returns per-task arrays: ``success`` (fraction of episodes with success at any step) and ``return`` (mean
+    undiscounted dense return). ``env`` should terminate on success, as Meta-World's evaluation does.
+    """
+    n = env.num_tasks
+    finished = np.zeros(n, dtype=int)
+    solved = np.zeros(n)
+    returns = np.zeros(n)
+    ep_success = np.zeros(n, dtype=bool)
+    ep_return = np.zeros(n)
+    obs = env.reset()
+    while (finished < episodes).any():
+        step = env.step(agent.act(obs, deterministic=True))
+        ep_success |= step.sparse_reward > 0
+        ep_return += step.reward
+        count = step.done & (finished < episodes)
+        solved += count * ep_success
+        returns += count * ep_return
+        finished += count
+        obs = step.obs
+        if step.done.any():
+            ep_success[step.done] = False
+            ep_return[step.done] = 0.0
+            obs = env.reset(step.done)
+    return {"success": solved / episodes, "return": returns / episodes}
+
+
+class _Deterministic:
+    """A deterministic policy behind the ``act`` that :func:`evaluate` calls."""
+
+    def __init__(self, policy):
+        self.policy = policy
+
+    def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        return self.policy(obs)
+
+
+def evaluate_run(cfg: TrainConfig, agent, env: MultiTaskEnv) -> dict[str, np.ndarray]:
+    """:func:`evaluate` of the agent, and of each of its ``evaluation_policies`` on the same episodes (the envs'
+    random state is replayed for each) as ``success_<name>``. The env's random state after the call is that of the
+    agent's evaluation alone, so later evaluations do not depend on the extra ones."""
+    extras = agent.evaluation_policies()
+    before = env.rng_state() if extras else None
+    evaluation = evaluate(agent, env, cfg.eval_episodes)
+    if extras:
+        after = env.rng_state()
+        for name, policy in extras.items():
+            env.set_rng_state(before)
+            evaluation[f"success_{name}"] = evaluate(_Deterministic(policy), env, cfg.eval_episodes)["success"]
+        env.set_rng_state(after)
+    return evaluation
+
+
+def env_options(cfg: TrainConfig) -> dict:
+    """The MultiTaskEnv options of the benchmark setting of ``cfg`` (episode length, rewards, goals, success test)."""
+    return dict(max_episode_steps=cfg.max_episode_steps, reward_version=cfg.reward_version,
+                vector_strategy=cfg.vector_strategy, goals=cfg.goals, success=cfg.success, observation=cfg.observation)
+
+
+def training_env(cfg: TrainConfig) -> MultiTaskEnv:
+    """The env a run of ``cfg`` trains in (seeded with its seed: under fixed goals, its goals)."""
+    return MultiTaskEnv(cfg.benchmark, cfg.seed, **env_options(cfg))
+
+
+def evaluation_env(cfg: TrainConfig, train_env: MultiTaskEnv) -> MultiTaskEnv:
+    """The env a run of ``cfg`` is evaluated in: its own seed, ending episodes on success, and under fixed goals the
+    goals of ``train_env``, the ones it trains on."""
+    env = MultiTaskEnv(cfg.benchmark, cfg.seed + EVAL_SEED_OFFSET, terminate_on_success=True, **env_options(cfg))
+    if cfg.goals == "fixed":
+        try:
+            env.set_goals(train_env.fixed_goals())
+        except BaseException:
+            env.close()
+            raise
+    return env
+
+
+def evaluate_policy(cfg: TrainConfig, agent) -> dict[str, np.ndarray]:
+    """:func:`evaluate` ``agent`` (e.g. a published policy, :func:`tsac_lite.run.policy.load_policy`) as a run of
+    ``cfg`` evaluates it, in fresh envs: under fixed goals an evaluation is deterministic, so a run's final policy
+    gives the per-task success and return of its last evaluation again."""
+    with training_env(cfg) as train_env, evaluation_env(cfg, train_env) as env:
+        return evaluate(agent, env, cfg.eval_episodes)
+
 
 PERTURBED_EPISODES = 10
 """Episodes per task of :func:`perturbed_success`."""

@@ -1,6 +1,7 @@
 """What can go wrong in a long run, and what a run does then: a polite stop (SIGINT, SIGTERM, a stop file) and a
-divergence (a loss, Q or parameter that is no longer finite). Damaged or unwritable files are
-:mod:`tsac_lite.run.checkpoint`'s errors."""
+divergence (a loss, Q or parameter that is no longer finite). A damaged or unwritable file is a
+:class:`~tsac_lite.run.files.RunFileError` (of a checkpoint: a ``CheckpointError``; of metrics.csv: a
+``MetricsError``)."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from pathlib import Path
 import torch
 from tqdm.auto import tqdm
 
-from tsac_lite.run.checkpoint import save_json
+from tsac_lite.run.files import save_json
 
 FAILURE_FILE = "failure.json"
 """Written beside the checkpoint when a run diverges: what stopped being finite, when, and the way out."""

@@ -28,9 +28,9 @@ from safetensors.torch import save as save_safetensors
 from tsac_lite.algos import registry
 from tsac_lite.run import config as config_lib
 from tsac_lite.run.agents import make_agent
-from tsac_lite.run.checkpoint import RunFileError, _atomic_write, _open_regular, _short, read_regular_file, save_json
 from tsac_lite.run.config import ConfigError, TrainConfig
-from tsac_lite.run.rundir import RunDir
+from tsac_lite.run.files import RunFileError, atomic_write, open_regular, quoted, read_regular_file, save_json
+from tsac_lite.run.rundir import CONFIG_FILE, RunDir
 
 POLICY_WEIGHTS_FILE = "policy.safetensors"
 POLICY_CONFIG_FILE = "policy.json"
@@ -68,7 +68,7 @@ def save_policy(agent, cfg: TrainConfig, folder: str | Path, *, dims: dict[str, 
     weights = folder / POLICY_WEIGHTS_FILE
     if not _holds(weights, tensors, metadata):  # a policy written again as it was keeps its file, byte for byte
         data = save_safetensors(tensors, metadata=metadata)
-        _atomic_write(weights, lambda tmp: tmp.write_bytes(data))
+        atomic_write(weights, lambda tmp: tmp.write_bytes(data))
     save_json(folder / POLICY_CONFIG_FILE, {
         "format": POLICY_FORMAT, "algo": cfg.algo, "modules": list(modules), "weights": POLICY_WEIGHTS_FILE,
         "step": int(step), "dims": {key: int(dims[key]) for key in ("obs_dim", "act_dim", "num_tasks")},
@@ -133,22 +133,22 @@ def load_policy(folder: str | Path, device: str = "cpu") -> LoadedPolicy:
     try:
         cfg = dataclasses.replace(config_lib.from_dict(TrainConfig, spec["config"]), device=device).validate()
     except (ConfigError, TypeError) as err:
-        raise PolicyFileError(f"{spec_path}: its config is not valid: {_short(str(err), 400, raw=True)}") from None
+        raise PolicyFileError(f"{spec_path}: its config is not valid: {quoted(str(err), 400, raw=True)}") from None
     modules = policy_modules(cfg.algo)
     if spec["algo"] != cfg.algo or spec["modules"] != list(modules):
-        raise PolicyFileError(f"{spec_path} says algo {_short(spec['algo'])} with modules {_short(spec['modules'])}, "
+        raise PolicyFileError(f"{spec_path} says algo {quoted(spec['algo'])} with modules {quoted(spec['modules'])}, "
                               f"but its config trains {cfg.algo!r}, whose policy reads the modules {list(modules)}")
     from tsac_lite.run import envs
 
     names = envs.task_names(cfg.benchmark)
     if spec["task_names"] != names:
-        raise PolicyFileError(f"{spec_path} names the tasks {_short(spec['task_names'])}, where its benchmark "
-                              f"{cfg.benchmark} has {_short(names)}")
+        raise PolicyFileError(f"{spec_path} names the tasks {quoted(spec['task_names'])}, where its benchmark "
+                              f"{cfg.benchmark} has {quoted(names)}")
     try:
         with torch.random.fork_rng(devices=[]), torch.device("meta"):  # shapes only: no memory, no random draws
             agent = make_agent(dataclasses.replace(cfg, device="meta"), **spec["dims"])
     except ValueError as err:
-        why = _short(str(err), 200, raw=True)
+        why = quoted(str(err), 200, raw=True)
         raise PolicyFileError(f"{spec_path}: its config and dims build no agent: {why}") from None
     expected = _policy_tensors(agent, modules)
     tensors = _read_weights(weights_path, spec_path.name, cfg.algo, expected)
@@ -179,35 +179,35 @@ def _read_spec(path: Path) -> dict:
     except RecursionError:
         raise PolicyFileError(f"{path} is nested too deeply to be read as JSON") from None
     except (OSError, RunFileError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise PolicyFileError(f"{path} cannot be read as JSON: {_short(str(err), 200, raw=True)}") from None
+        raise PolicyFileError(f"{path} cannot be read as JSON: {quoted(str(err), 200, raw=True)}") from None
     if not isinstance(spec, dict):
         raise PolicyFileError(f"{path} holds a {type(spec).__name__}, not a JSON object")
     unknown = sorted(set(spec) - set(_SPEC_FIELDS))
     if unknown:
-        named = _short(", ".join(_short(k, 30) for k in unknown), 200, raw=True)
+        named = quoted(", ".join(quoted(k, 30) for k in unknown), 200, raw=True)
         raise PolicyFileError(f"{path}: unknown field(s) [{named}]; a policy.json "
                               f"holds {sorted(_SPEC_FIELDS)}")
     for name, kind in _SPEC_FIELDS.items():
         value = spec.get(name)
         if not isinstance(value, kind) or isinstance(value, bool):
-            raise PolicyFileError(f"{path}: field {name!r} is {_short(value)}, where a {kind.__name__} belongs")
+            raise PolicyFileError(f"{path}: field {name!r} is {quoted(value)}, where a {kind.__name__} belongs")
     if not 1 <= spec["format"] <= POLICY_FORMAT:
         if spec["format"] > POLICY_FORMAT:
             raise PolicyFileError(f"{path} is format {spec['format']}, newer than this tsac_lite reads "
                                   f"({POLICY_FORMAT}): upgrade tsac_lite")
         raise PolicyFileError(f"{path}: field 'format' is {spec['format']}, where formats start at 1")
     if spec["weights"] != POLICY_WEIGHTS_FILE:
-        raise PolicyFileError(f"{path}: field 'weights' is {_short(spec['weights'])}, not {POLICY_WEIGHTS_FILE!r}")
+        raise PolicyFileError(f"{path}: field 'weights' is {quoted(spec['weights'])}, not {POLICY_WEIGHTS_FILE!r}")
     if spec["step"] < 0:
         raise PolicyFileError(f"{path}: field 'step' is {spec['step']}, where the steps trained are >= 0")
     dims = spec["dims"]
     if set(dims) != {"obs_dim", "act_dim", "num_tasks"}:
-        raise PolicyFileError(f"{path}: dims holds {_short(sorted(map(str, dims)))}, not obs_dim, act_dim and "
+        raise PolicyFileError(f"{path}: dims holds {quoted(sorted(map(str, dims)))}, not obs_dim, act_dim and "
                               "num_tasks")
     for name in ("obs_dim", "act_dim", "num_tasks"):
         value = dims[name]
         if not (type(value) is int and 0 < value <= 100_000):
-            raise PolicyFileError(f"{path}: dims.{name} is {_short(value)}, where a positive int (at most 100,000) "
+            raise PolicyFileError(f"{path}: dims.{name} is {quoted(value)}, where a positive int (at most 100,000) "
                                   "belongs")
     if len(spec["task_names"]) != dims["num_tasks"]:
         raise PolicyFileError(f"{path} names {len(spec['task_names'])} tasks, its dims.num_tasks is "
@@ -225,7 +225,7 @@ def _read_weights(path: Path, spec_name: str, algo: str, expected: dict[str, tor
     """The tensors of ``path``, once its header declares exactly the names, shapes and dtypes of ``expected`` (meta
     tensors) and the file is exactly as long as the header says; only then are the numbers read."""
     try:
-        with _open_regular(path) as (f, size):
+        with open_regular(path) as (f, size):
             if size > POLICY_WEIGHTS_LIMIT:
                 raise PolicyFileError(f"{path} is {size:,} bytes, more than the {POLICY_WEIGHTS_LIMIT:,} a policy may "
                                       "be")
@@ -248,7 +248,7 @@ def _read_weights(path: Path, spec_name: str, algo: str, expected: dict[str, tor
     try:
         return load_safetensors(data)
     except SafetensorError as err:
-        raise PolicyFileError(f"{path} is not a whole safetensors file: {_short(str(err), 200, raw=True)}") from None
+        raise PolicyFileError(f"{path} is not a whole safetensors file: {quoted(str(err), 200, raw=True)}") from None
 
 
 def _safetensors_header(f, size: int, path: Path) -> tuple[dict, int]:
@@ -282,7 +282,7 @@ def _header_problems(header: dict, expected: dict[str, torch.Tensor], algo: str)
     for name in sorted(set(header) - set(expected)):
         entry = header[name]
         shape = entry.get("shape") if isinstance(entry, dict) else None
-        problems.append(f"tensor {_short(name)} (shape {_short(shape)}) belongs to no network of the {algo} policy "
+        problems.append(f"tensor {quoted(name)} (shape {quoted(shape)}) belongs to no network of the {algo} policy "
                         "its config describes")
     for name in sorted(set(expected) & set(header)):
         want, entry = expected[name], header[name]
@@ -291,14 +291,14 @@ def _header_problems(header: dict, expected: dict[str, torch.Tensor], algo: str)
             continue
         shape, dtype, offsets = entry["shape"], _SAFETENSORS_DTYPES.get(entry["dtype"]), entry["data_offsets"]
         if shape != list(want.shape):
-            problems.append(f"tensor {name!r} has shape {_short(shape)}, the config's network needs "
+            problems.append(f"tensor {name!r} has shape {quoted(shape)}, the config's network needs "
                             f"{list(want.shape)}")
         elif dtype != want.dtype:
-            problems.append(f"tensor {name!r} is {dtype or _short(entry['dtype'])}, the config's network holds "
+            problems.append(f"tensor {name!r} is {dtype or quoted(entry['dtype'])}, the config's network holds "
                             f"{want.dtype}")
         elif not (isinstance(offsets, list) and len(offsets) == 2 and all(type(o) is int for o in offsets)
                   and 0 <= offsets[0] and offsets[1] - offsets[0] == want.numel() * want.element_size()):
-            problems.append(f"tensor {name!r} declares the bytes {_short(offsets)}, not the "
+            problems.append(f"tensor {name!r} declares the bytes {quoted(offsets)}, not the "
                             f"{want.numel() * want.element_size():,} its shape needs")
         else:
             end = max(end, offsets[1])
@@ -310,7 +310,7 @@ def load_trained(run_dir: str | Path, device: str | None = None):
     :class:`~tsac_lite.run.training.LoadedRun`), or in an exported run, which has no checkpoint, the final policy the
     export holds (a :class:`LoadedPolicy`). Both give ``agent``, ``config``, ``task_names`` and ``step``. ``device``:
     where to build it (None: a checkpoint on the device its run trained on, an exported policy on the CPU)."""
-    from tsac_lite.run.checkpoint import CHECKPOINT_FILE, CONFIG_FILE, PREVIOUS_CHECKPOINT_FILE
+    from tsac_lite.run.checkpoint import CHECKPOINT_FILE, PREVIOUS_CHECKPOINT_FILE
     from tsac_lite.run.training import load_run
 
     run_dir = Path(run_dir)

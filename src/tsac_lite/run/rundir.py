@@ -3,21 +3,19 @@
 A run directory holds
 
 * ``config.json``: the run's :class:`~tsac_lite.run.config.TrainConfig`;
-* ``metrics.csv``: one row per evaluation (:class:`~tsac_lite.run.checkpoint.MetricsLog`);
+* ``metrics.csv``: one row per evaluation (:class:`~tsac_lite.run.metrics.MetricsLog`);
 * ``checkpoint.pt`` and ``checkpoint.prev.pt``: the last two checkpoints (``tsac_lite.run.checkpoint``);
 * ``failure.json``: written when the run diverged (``tsac_lite.run.faults``), with the resumes made since;
-* ``provenance.json``: for a study's runs, every session that trained it (commit, machine, package versions, steps);
-* ``tensorboard/``: the metrics as TensorBoard scalars, when asked for.
+* ``robust_score.json``: a final policy's robust scores, when asked for (``tsac_lite.run.evaluation``);
+* ``tensorboard/``: the metrics as TensorBoard scalars, when asked for;
+* in a study's runs, ``provenance.json``: every session that trained it (``tsac_lite.experiments.sessions``).
+
+A :class:`RunDir` reads ``config.json`` once, at its first use, and derives what it says from that reading.
 """
 
 from __future__ import annotations
 
-import contextlib
-import functools
-import hashlib
-import os
-import platform
-import subprocess
+import copy
 import sys
 from pathlib import Path
 from typing import Any
@@ -25,22 +23,13 @@ from typing import Any
 from tqdm.auto import tqdm
 
 from tsac_lite.run import config as config_lib
-from tsac_lite.run.checkpoint import (
-    CHECKPOINT_FILE,
-    CONFIG_FILE,
-    METRICS_FILE,
-    CheckpointError,
-    MetricsLog,
-    _short,
-    find_checkpoint,
-    load_json,
-    save_checkpoint,
-    save_json,
-)
+from tsac_lite.run.checkpoint import CHECKPOINT_FILE, CheckpointError, find_checkpoint, save_checkpoint
 from tsac_lite.run.config import ConfigError, TrainConfig
 from tsac_lite.run.faults import FAILURE_FILE, RECOVERY_FIELDS, utc_now
+from tsac_lite.run.files import load_json, quoted, save_json
+from tsac_lite.run.metrics import METRICS_FILE, MetricsLog
 
-PROVENANCE_FILE = "provenance.json"
+CONFIG_FILE = "config.json"
 ROBUST_SCORE_FILE = "robust_score.json"
 """A final policy's robust scores (``evaluate --robust --save``, :mod:`tsac_lite.run.evaluation`), beside it."""
 TENSORBOARD_DIR = "tensorboard"
@@ -51,6 +40,7 @@ class RunDir:
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
+        self._saved: TrainConfig | None = None  # config.json as read at the first config(); None until then
 
     def __repr__(self) -> str:
         return f"RunDir({str(self.path)!r})"
@@ -65,15 +55,19 @@ class RunDir:
         return (self.path / CONFIG_FILE).exists()
 
     def config(self) -> TrainConfig:
-        """The config the run was saved with (a FileNotFoundError naming the file if there is none)."""
-        path = self.path / CONFIG_FILE
-        if not path.exists():
-            raise FileNotFoundError(f"{path} does not exist: {self.path} holds no run")
-        return config_lib.from_dict(TrainConfig, load_json(path))
+        """The config the run was saved with (a FileNotFoundError naming the file if there is none): config.json is
+        read at the first call, and each call returns a copy of its own, which the caller may change."""
+        if self._saved is None:
+            path = self.path / CONFIG_FILE
+            if not path.exists():
+                raise FileNotFoundError(f"{path} does not exist: {self.path} holds no run")
+            self._saved = config_lib.from_dict(TrainConfig, load_json(path))
+        return copy.deepcopy(self._saved)
 
     def write_config(self, cfg: TrainConfig) -> None:
         self.path.mkdir(parents=True, exist_ok=True)
         save_json(self.path / CONFIG_FILE, config_lib.to_dict(cfg))
+        self._saved = None  # the next config() reads the file just written
 
     def diverged(self) -> bool:
         """Whether the run stopped on a divergence (it has a failure.json)."""
@@ -101,29 +95,6 @@ class RunDir:
             raise ConfigError(f"cannot resume {self.path} with a different config ({allowed}): " + "; ".join(refused))
         return recovery
 
-    def state(self, cfg: TrainConfig) -> str:
-        """'complete', 'partial' (resumable) or 'new' for ``cfg``; a ConfigError if the folder holds another run.
-
-        Complete means evaluated to ``cfg.steps`` and, for a run whose sessions provenance.json records, with its last
-        session finished: the final evaluation row is written before the final checkpoint, so a process killed
-        between the two leaves a run that is resumed (from its last checkpoint), not one taken as done without its
-        final state."""
-        if not self.holds_run():
-            return "new"
-        refused, _ = self.differences(cfg)
-        if refused:
-            raise ConfigError(f"{self.path} holds a run with another config than the study asks for: "
-                              f"{'; '.join(refused)}")
-        return "complete" if self.finished(cfg.steps) else "partial"
-
-    def finished(self, steps: int) -> bool:
-        """Whether the run here is done training to ``steps``: evaluated to them and, where provenance.json records
-        its sessions, with its last session finished (:meth:`state`'s rule for 'complete')."""
-        if self.trained_steps() < steps:
-            return False
-        sessions = self.sessions()
-        return not sessions or "finished" in sessions[-1]
-
     def start(self, cfg: TrainConfig | None, resume: bool) -> tuple[TrainConfig, dict | None]:
         """Ready the folder for training: write config.json for a new run, or check ``cfg`` against the saved one and
         load the last checkpoint for a resume. Returns the config in force and the checkpoint (None if there is
@@ -149,7 +120,8 @@ class RunDir:
                 save_json(self.path / FAILURE_FILE, failure)
                 saved = cfg
             saved.steps = cfg.steps
-        saved.validate()
+        if saved is not cfg:  # cfg itself is validated above
+            saved.validate()
         ckpt, ckpt_path, notes = self.last_checkpoint()
         for note in notes:
             tqdm.write(f"{note}; resuming from {ckpt_path.name} (step {ckpt['step']:,}) instead", file=sys.stderr)
@@ -192,16 +164,6 @@ class RunDir:
     def save_checkpoint(self, state: dict) -> None:
         save_checkpoint(self.path / CHECKPOINT_FILE, state)
 
-    # -- provenance --------------------------------------------------------------------------------------------------
-
-    def sessions(self) -> list[dict]:
-        """The sessions provenance.json records, oldest first (none for a run trained outside a study)."""
-        path = self.path / PROVENANCE_FILE
-        return load_json(path)["sessions"] if path.exists() else []
-
-    def record_session(self, sessions: list[dict]) -> None:
-        save_json(self.path / PROVENANCE_FILE, {"sessions": sessions})
-
 
 _BUFFER_ARRAYS = {"obs": ("obs_dim",), "action": ("act_dim",), "reward": (), "sparse_reward": (),
                   "next_obs": ("obs_dim",), "terminal": ()}
@@ -230,17 +192,17 @@ def check_checkpoint(state: dict, cfg: TrainConfig, path: Path) -> None:
 
     step = state.get("step")
     if not (plain_int(step) and step >= 0):
-        raise refuse(f"its step is {_short(step)}, not a count of steps >= 0")
+        raise refuse(f"its step is {quoted(step)}, not a count of steps >= 0")
     names = envs.task_names(cfg.benchmark)
     if state.get("task_names") != names:
-        raise refuse(f"its task names are {_short(state.get('task_names'))}, {cfg.benchmark}'s are {_short(names)}")
+        raise refuse(f"its task names are {quoted(state.get('task_names'))}, {cfg.benchmark}'s are {quoted(names)}")
     dims = state.get("dims")
     if not (isinstance(dims, dict) and set(dims) == {"obs_dim", "act_dim", "num_tasks"}
             and all(plain_int(v) and 0 < v <= 100_000 for v in dims.values()) and dims["num_tasks"] == len(names)):
-        raise refuse(f"its dims are {_short(dims, 200)}, not positive obs_dim, act_dim and num_tasks = {len(names)}")
+        raise refuse(f"its dims are {quoted(dims, 200)}, not positive obs_dim, act_dim and num_tasks = {len(names)}")
     wall_time = state.get("wall_time")
     if not (type(wall_time) in (int, float) and np.isfinite(wall_time) and wall_time >= 0):
-        raise refuse(f"its wall_time is {_short(wall_time)}, not a number of seconds")
+        raise refuse(f"its wall_time is {quoted(wall_time)}, not a number of seconds")
     agent_state = state.get("agent")
     if not (isinstance(agent_state, dict) and isinstance(agent_state.get("modules"), dict)
             and isinstance(agent_state.get("optimizers"), dict)):
@@ -249,7 +211,7 @@ def check_checkpoint(state: dict, cfg: TrainConfig, path: Path) -> None:
         agent = make_agent(dataclasses.replace(cfg, device="meta"), **dims)
     expected, modules = agent.state_dict(), agent_state["modules"]
     problems = [f"tensor {name!r} is missing" for name in sorted(set(expected) - set(modules))]
-    problems += [f"tensor {_short(name)} belongs to no network of the config"
+    problems += [f"tensor {quoted(name)} belongs to no network of the config"
                  for name in sorted(set(modules) - set(expected))]
     for name in sorted(set(expected) & set(modules)):
         want, got = expected[name], modules[name]
@@ -260,7 +222,7 @@ def check_checkpoint(state: dict, cfg: TrainConfig, path: Path) -> None:
                             f"{want.dtype} of shape {list(want.shape)}")
     optimizers = agent_state["optimizers"]
     if set(optimizers) != set(agent.optimizers):
-        problems.append(f"its optimizers are {_short(sorted(map(str, optimizers)))}, the agent's are "
+        problems.append(f"its optimizers are {quoted(sorted(map(str, optimizers)))}, the agent's are "
                         f"{sorted(agent.optimizers)}")
     else:
         for key, optimizer in agent.optimizers.items():
@@ -273,11 +235,11 @@ def check_checkpoint(state: dict, cfg: TrainConfig, path: Path) -> None:
         raise refuse("its replay buffer does not hold the buffer's arrays, pos, size and capacity_per_task")
     size, pos = buffer["size"], buffer["pos"]
     if buffer["capacity_per_task"] != capacity:
-        raise refuse(f"its replay buffer holds {_short(buffer['capacity_per_task'])} slots per task, the config's "
+        raise refuse(f"its replay buffer holds {quoted(buffer['capacity_per_task'])} slots per task, the config's "
                      f"{capacity} (buffer_capacity {cfg.buffer_capacity} over {len(names)} tasks)")
     if not (plain_int(size) and plain_int(pos) and 0 <= size <= capacity and 0 <= pos < capacity
             and (size == capacity or pos == size)):
-        raise refuse(f"its replay buffer's size {_short(size)} and position {_short(pos)} do not fit its "
+        raise refuse(f"its replay buffer's size {quoted(size)} and position {quoted(pos)} do not fit its "
                      f"{capacity} slots per task")
     for name, trailing in _BUFFER_ARRAYS.items():
         array, shape = buffer[name], (len(names), size, *(dims[d] for d in trailing))
@@ -314,57 +276,10 @@ def _optimizer_problems(key: str, saved: Any, optimizer) -> list[str]:
     problems = []
     for index, moments in saved["state"].items():
         if index not in params or not isinstance(moments, dict):
-            problems.append(f"optimizer {key!r} keeps a state for {_short(index)}, a parameter it does not have")
+            problems.append(f"optimizer {key!r} keeps a state for {quoted(index)}, a parameter it does not have")
             continue
         for name, value in moments.items():
             if isinstance(value, torch.Tensor) and value.dim() > 0 and value.shape != params[index].shape:
-                problems.append(f"optimizer {key!r}'s {_short(name, raw=True)} of parameter {index} has shape "
+                problems.append(f"optimizer {key!r}'s {quoted(name, raw=True)} of parameter {index} has shape "
                                 f"{list(value.shape)}, the parameter {list(params[index].shape)}")
     return problems
-
-
-def provenance() -> dict[str, Any]:
-    """Where a run is made: the commit of the source tree the package runs from (and whether it had changes), the
-    machine and the package versions. Without a git checkout the commit is None.
-
-    The commit is read once per process (:func:`source_state`), so every run a long-lived study worker trains names
-    the code that worker imported, not a later state of the tree it runs from."""
-    from importlib import metadata
-
-    packages = {}
-    for name in ("tsac_lite", "torch", "metaworld", "mujoco", "gymnasium", "numpy"):
-        with contextlib.suppress(metadata.PackageNotFoundError):
-            packages[name] = metadata.version(name)
-    return {**source_state(), "host": platform.node(),
-            "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {_cpu_model()}",
-            "python": platform.python_version(), "packages": packages}
-
-
-@functools.cache
-def source_state() -> dict[str, Any]:
-    """``commit`` (HEAD of the git checkout the package runs from, or None), ``dirty`` (tracked files changed) and,
-    for a dirty tree, ``diff_sha256`` (the SHA-256 of ``git diff HEAD``, so the changes a run trained with can be
-    told apart), read at this process's first call; a study's workers call it as they start."""
-    source = Path(__file__).resolve().parent
-
-    def git(*args: str) -> str | None:
-        try:
-            result = subprocess.run(["git", *args], cwd=source, capture_output=True, text=True, timeout=10)
-        except (OSError, subprocess.SubprocessError):
-            return None
-        return result.stdout.strip() if result.returncode == 0 else None
-
-    status = git("status", "--porcelain", "--untracked-files=no")
-    state = {"commit": git("rev-parse", "HEAD"), "dirty": bool(status) if status is not None else None}
-    if state["dirty"]:
-        diff = git("diff", "HEAD")
-        state["diff_sha256"] = hashlib.sha256(diff.encode()).hexdigest() if diff is not None else None
-    return state
-
-
-def _cpu_model() -> str:
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    return platform.processor() or "unknown CPU"

@@ -31,8 +31,9 @@ from tqdm.auto import tqdm
 from tsac_lite.run import threads
 from tsac_lite.run.agents import make_agent
 from tsac_lite.run.checkpoint import CHECKPOINT_FILE
-from tsac_lite.run.config import EVAL_SEED_OFFSET, ConfigError, TrainConfig, check_device
-from tsac_lite.run.envs import MultiTaskEnv, RunningRewardNormalizer
+from tsac_lite.run.config import ConfigError, TrainConfig, check_device
+from tsac_lite.run.envs import RunningRewardNormalizer
+from tsac_lite.run.evaluation import evaluate_run, evaluation_env, training_env
 from tsac_lite.run.faults import DivergenceCheck, StopRequest, TrainingStopped
 from tsac_lite.run.replay import ReplayBuffer
 from tsac_lite.run.rundir import TENSORBOARD_DIR, RunDir
@@ -58,93 +59,6 @@ class RunningMeans:
 
     def load_state_dict(self, state: dict) -> None:
         self.sums, self.counts = dict(state["sums"]), dict(state["counts"])
-
-
-def evaluate(agent, env: MultiTaskEnv, episodes: int) -> dict[str, np.ndarray]:
-    """Meta-World's protocol: ``episodes`` episodes per task with the deterministic policy.
-
-    Returns per-task arrays: ``success`` (fraction of episodes with success at any step) and ``return`` (mean
-    undiscounted dense return). ``env`` should terminate on success, as Meta-World's evaluation does.
-    """
-    n = env.num_tasks
-    finished = np.zeros(n, dtype=int)
-    solved = np.zeros(n)
-    returns = np.zeros(n)
-    ep_success = np.zeros(n, dtype=bool)
-    ep_return = np.zeros(n)
-    obs = env.reset()
-    while (finished < episodes).any():
-        step = env.step(agent.act(obs, deterministic=True))
-        ep_success |= step.sparse_reward > 0
-        ep_return += step.reward
-        count = step.done & (finished < episodes)
-        solved += count * ep_success
-        returns += count * ep_return
-        finished += count
-        obs = step.obs
-        if step.done.any():
-            ep_success[step.done] = False
-            ep_return[step.done] = 0.0
-            obs = env.reset(step.done)
-    return {"success": solved / episodes, "return": returns / episodes}
-
-
-class _Deterministic:
-    """A deterministic policy behind the ``act`` that :func:`evaluate` calls."""
-
-    def __init__(self, policy):
-        self.policy = policy
-
-    def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
-        return self.policy(obs)
-
-
-def evaluate_run(cfg: TrainConfig, agent, env: MultiTaskEnv) -> dict[str, np.ndarray]:
-    """:func:`evaluate` of the agent, and of each of its ``evaluation_policies`` on the same episodes (the envs'
-    random state is replayed for each) as ``success_<name>``. The env's random state after the call is that of the
-    agent's evaluation alone, so later evaluations do not depend on the extra ones."""
-    extras = agent.evaluation_policies()
-    before = env.rng_state() if extras else None
-    evaluation = evaluate(agent, env, cfg.eval_episodes)
-    if extras:
-        after = env.rng_state()
-        for name, policy in extras.items():
-            env.set_rng_state(before)
-            evaluation[f"success_{name}"] = evaluate(_Deterministic(policy), env, cfg.eval_episodes)["success"]
-        env.set_rng_state(after)
-    return evaluation
-
-
-def env_options(cfg: TrainConfig) -> dict:
-    """The MultiTaskEnv options of the benchmark setting of ``cfg`` (episode length, rewards, goals, success test)."""
-    return dict(max_episode_steps=cfg.max_episode_steps, reward_version=cfg.reward_version,
-                vector_strategy=cfg.vector_strategy, goals=cfg.goals, success=cfg.success, observation=cfg.observation)
-
-
-def training_env(cfg: TrainConfig) -> MultiTaskEnv:
-    """The env a run of ``cfg`` trains in (seeded with its seed: under fixed goals, its goals)."""
-    return MultiTaskEnv(cfg.benchmark, cfg.seed, **env_options(cfg))
-
-
-def evaluation_env(cfg: TrainConfig, train_env: MultiTaskEnv) -> MultiTaskEnv:
-    """The env a run of ``cfg`` is evaluated in: its own seed, ending episodes on success, and under fixed goals the
-    goals of ``train_env``, the ones it trains on."""
-    env = MultiTaskEnv(cfg.benchmark, cfg.seed + EVAL_SEED_OFFSET, terminate_on_success=True, **env_options(cfg))
-    if cfg.goals == "fixed":
-        try:
-            env.set_goals(train_env.fixed_goals())
-        except BaseException:
-            env.close()
-            raise
-    return env
-
-
-def evaluate_policy(cfg: TrainConfig, agent) -> dict[str, np.ndarray]:
-    """:func:`evaluate` ``agent`` (e.g. a published policy, :func:`tsac_lite.run.policy.load_policy`) as a run of
-    ``cfg`` evaluates it, in fresh envs: under fixed goals an evaluation is deterministic, so a run's final policy
-    gives the per-task success and return of its last evaluation again."""
-    with training_env(cfg) as train_env, evaluation_env(cfg, train_env) as env:
-        return evaluate(agent, env, cfg.eval_episodes)
 
 
 def seed_everything(seed: int) -> np.random.Generator:

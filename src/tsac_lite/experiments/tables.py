@@ -1,0 +1,364 @@
+"""Tables of results as rows of dicts, and their text: the paper's published numbers (Tables I-III) with our cells
+beside them, Table I's MT10 cells at CPU scale and what they say about its ordering, a study's variants side by side,
+the MT-SAC gap study against its baseline, and :func:`format_table`, which prints any of them.
+
+A cell is read from curves over seeds (:mod:`tsac_lite.experiments.study_curves`) with the statistics of
+:mod:`tsac_lite.experiments.statistics`: smoothed curves at the paper's checkpoints, or, for Table I at CPU scale, the
+single evaluation at 150k beside the mean of the last evaluations up to there.
+"""
+
+from __future__ import annotations
+
+import csv
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from tsac_lite.experiments.layout import study_runs
+from tsac_lite.experiments.statistics import (
+    Summary,
+    at_step,
+    best,
+    mean_and_stderr,
+    probability_of_improvement,
+    smooth,
+    task_success,
+)
+from tsac_lite.experiments.study_curves import Curves, rows_at, shared_steps
+from tsac_lite.run.metrics import METRICS_FILE, load_metrics
+
+PAPER_RESULTS = Path(str(resources.files("tsac_lite") / "data" / "paper_results.csv"))
+"""The paper's published numbers, shipped with the package."""
+CHECKPOINT_STEPS = {"150k": 150_000, "0.8M": 800_000, "1M": 1_000_000}
+"""The paper's table columns, in steps per task ("best" is the fourth)."""
+
+
+def paper_results(path: str | Path = PAPER_RESULTS) -> list[dict[str, str]]:
+    """The published numbers of Tables I-III, one dict per cell (see tsac_lite/data/paper_results.csv)."""
+    with Path(path).open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def table(curves: dict[tuple[str, str], Curves], checkpoints=("150k", "0.8M", "1M", "best"),
+          window: int = 5) -> list[dict]:
+    """One row per (method, benchmark, checkpoint): the mean and standard error over seeds of the smoothed success.
+
+    A checkpoint is a paper column name, a step count, or ``"final"`` (the last evaluation every seed has).
+    Checkpoints past a group's last evaluation get ``mean = stderr = nan`` and ``reached = False``.
+    """
+    rows = []
+    for c in curves.values():
+        smoothed = smooth(c.success, window)
+        for checkpoint in checkpoints:
+            if checkpoint == "best":
+                s, reached = best(c.steps, smoothed), True
+            else:
+                step = int(c.steps[-1]) if checkpoint == "final" else CHECKPOINT_STEPS.get(checkpoint, checkpoint)
+                reached = int(step) <= int(c.steps[-1])
+                s = at_step(c.steps, smoothed, int(step)) if reached else Summary(np.nan, np.nan, int(c.steps[-1]))
+            rows.append({"method": c.label, "benchmark": c.benchmark, "checkpoint": str(checkpoint), "mean": s.mean,
+                         "stderr": s.stderr, "step": s.step, "seeds": len(c.seeds), "reached": reached})
+    return rows
+
+
+def beside_paper(curves: dict[tuple[str, str], Curves], table_id: str, window: int = 5,
+                 path: str | Path = PAPER_RESULTS) -> list[dict]:
+    """The paper's Table ``table_id`` (I, II or III) cell by cell, with our number for the same cell where we have it.
+
+    Our cell is the same method on the same benchmark, read from the smoothed curves as :func:`table` reads them,
+    and only where our runs reached the table's horizon (its last checkpoint: 150k for Table I, 1M for Tables II and
+    III) and were evaluated exactly at the cell's checkpoint; "best" is the best of the curve up to that horizon, so
+    neither a shorter run nor the later part of a longer one fills a cell. A cell we have no number for has
+    ``ours_mean = nan`` and ``ours_missing`` says why: "not run" (no runs of the method on the benchmark), "not
+    reached" (runs shorter than the table's horizon), "not evaluated at <checkpoint>" (no evaluation at that exact
+    step), "no value up to <horizon>" (a "best" with no evaluation, or only NaN, up to the horizon), "NaN" (the
+    smoothed success is NaN there); it is "" where the cell is filled. ``ours_step`` is the evaluation our number was
+    read at.
+    """
+    published = [r for r in paper_results(path) if r["table"] == table_id]
+    if not published:
+        raise ValueError(f"table {table_id!r} is not in {path}; tables are "
+                         f"{sorted({r['table'] for r in paper_results(path)})}")
+    horizon = max(CHECKPOINT_STEPS[r["checkpoint"]] for r in published if r["checkpoint"] in CHECKPOINT_STEPS)
+    by_label = {(c.paper_method, c.benchmark): c for c in curves.values() if c.paper_method is not None}
+    rows = []
+    for p in published:
+        c = by_label.get((p["method"], p["benchmark"]))
+        mine, seeds = Summary(np.nan, np.nan, 0), 0
+        missing = "not run" if c is None else "not reached" if int(c.steps[-1]) < horizon else ""
+        if not missing:
+            smoothed = smooth(c.success, window)
+            if p["checkpoint"] == "best":
+                upto = int(np.searchsorted(c.steps, horizon, side="right"))
+                if upto:
+                    mine = best(c.steps[:upto], smoothed[:, :upto])
+            elif CHECKPOINT_STEPS[p["checkpoint"]] in c.steps:
+                mine = at_step(c.steps, smoothed, CHECKPOINT_STEPS[p["checkpoint"]])
+            else:
+                missing = f"not evaluated at {p['checkpoint']}"
+            seeds = len(c.seeds) if not np.isnan(mine.mean) else 0
+            if not missing and np.isnan(mine.mean):
+                missing = f"no value up to {horizon:,}" if p["checkpoint"] == "best" else "NaN"
+        rows.append({"method": p["method"], "benchmark": p["benchmark"], "checkpoint": p["checkpoint"],
+                     "paper_mean": float(p["mean"]), "paper_stderr": float(p["stderr"]),
+                     "ours_mean": mine.mean, "ours_stderr": mine.stderr, "ours_seeds": seeds,
+                     "ours_step": mine.step, "ours_missing": missing})
+    return rows
+
+
+DIAGNOSTICS = ("eval_success_sp", "delta_det_abs", "clip_saturation", "hinge_active", "acp_entropy", "alpha_acp",
+               "lambda")
+"""TSAC's diagnostics that :func:`variant_table` reports at the last evaluation (docs/metrics.md)."""
+
+
+def variant_table(folder: str | Path, steps: int, diagnostics: tuple[str, ...] = DIAGNOSTICS) -> list[dict]:
+    """One row per (method, benchmark) of a study folder: over the runs that reached ``steps``, the mean and
+    standard error over seeds of each run's best evaluation success, of its success at the last evaluation
+    (unsmoothed) and of its mean success over the evaluations of the last third of the horizon ('late': steadier
+    than the other two when evaluations are all-or-nothing, as on one task with a fixed goal; also per seed,
+    ``late_by_seed``, for comparisons seed by seed: under fixed goals a seed draws the same goal for every method), the
+    first evaluated step at which the seed mean, over the evaluations every seed has, reached 0.8 (NaN if never), and
+    each diagnostic's seed mean at the last evaluation (NaN where a method does not log it). Runs short of ``steps``
+    are left out and counted; with one seed the standard errors are NaN."""
+    groups: dict[tuple[str, str], list[dict[str, np.ndarray]]] = {}
+    seeds: dict[tuple[str, str], list[int]] = {}
+    short: dict[tuple[str, str], int] = {}
+    for run in sorted(study_runs(folder, METRICS_FILE), key=lambda r: r.seed):
+        m = load_metrics(run.path)
+        key = (run.method, run.benchmark)
+        if m["env_steps"][-1] >= steps:
+            groups.setdefault(key, []).append(m)
+            seeds.setdefault(key, []).append(run.seed)
+        else:
+            short[key] = short.get(key, 0) + 1
+    rows = []
+    for (method, benchmark) in sorted(set(groups) | set(short)):
+        runs = groups.get((method, benchmark), [])
+        row: dict = {"method": method, "benchmark": benchmark, "seeds": len(runs),
+                     "short_runs": short.get((method, benchmark), 0)}
+        cut = [m["env_steps"] <= steps for m in runs]
+        best_values = np.array([m["eval_success"][c].max() for m, c in zip(runs, cut)])[:, None]  # (seeds, 1)
+        final_values = np.array([m["eval_success"][c][-1] for m, c in zip(runs, cut)])[:, None]
+        late = [c & (m["env_steps"] > steps * 2 / 3) for m, c in zip(runs, cut)]
+        late_values = np.array([m["eval_success"][k].mean() for m, k in zip(runs, late)])[:, None]
+        row["late_by_seed"] = dict(zip(seeds.get((method, benchmark), []), late_values[:, 0].tolist()))
+        for name, values in (("best", best_values), ("final", final_values), ("late", late_values)):
+            mean, stderr = mean_and_stderr(values) if runs else (np.array([np.nan]), np.array([np.nan]))
+            row[f"{name}_mean"] = float(mean[0])
+            row[f"{name}_stderr"] = float(stderr[0]) if len(runs) > 1 else np.nan  # one seed: no error to give
+        first = np.nan
+        if runs:  # the seed mean on the evaluations up to ``steps`` that every seed has
+            common = shared_steps(m["env_steps"][c] for m, c in zip(runs, cut))
+            curve = np.mean([m["eval_success"][rows_at(m["env_steps"], common)] for m in runs], axis=0)
+            reached = np.flatnonzero(curve >= 0.8 - 1e-9)  # success rates are multiples of 1/episodes
+            first = int(common[reached[0]]) if reached.size else np.nan
+        row["first_0.8"] = first
+        for name in diagnostics:
+            values = [m[name][c][-1] for m, c in zip(runs, cut) if name in m]
+            row[name] = float(np.mean(values)) if values else np.nan
+        rows.append(row)
+    return rows
+
+
+GAP_WINDOW = (45_000, 60_000)
+"""The evaluations the MT-SAC gap study is read on: from 45k to 60k steps per task, its horizon's last quarter."""
+
+
+def gap_reading(folder: str | Path, baseline: str | Path, baseline_method: str = "mtsac",
+                window: tuple[int, int] = GAP_WINDOW, benchmark: str = "MT10") -> list[dict]:
+    """The MT-SAC gap study read against its baseline: one row per variant of ``folder`` (and one for the baseline,
+    ``baseline_method`` of the study in ``baseline``, read on its own first evaluations), each seed scored by its mean
+    success over the evaluations in ``window`` (both ends included), with the mean and standard error over the seeds
+    that reached the window's end. A variant ``explains`` the gap when it lowers MT-SAC there by more than the two
+    standard errors combined (``baseline - variant > se_baseline + se_variant``); a variant with fewer than two seeds
+    there, or none, explains nothing yet (None)."""
+    low, high = window
+
+    def scores(study: Path, method: str) -> dict[int, float]:
+        out = {}
+        for run in study_runs(study, METRICS_FILE):
+            if run.method == method and run.benchmark == benchmark:
+                m = load_metrics(run.path)
+                if len(m["env_steps"]) and m["env_steps"][-1] >= high:
+                    inside = (m["env_steps"] >= low) & (m["env_steps"] <= high)
+                    out[run.seed] = float(m["eval_success"][inside].mean())
+        return dict(sorted(out.items()))
+
+    def row(method: str, by_seed: dict[int, float]) -> dict:
+        values = np.array(list(by_seed.values()))
+        mean = float(values.mean()) if len(values) else np.nan
+        stderr = float(values.std(ddof=1) / np.sqrt(len(values))) if len(values) > 1 else np.nan
+        return {"method": method, "seeds": len(values), "by_seed": by_seed, "mean": mean, "stderr": stderr}
+
+    base = row(f"baseline ({baseline_method})", scores(Path(baseline), baseline_method))
+    rows = [{**base, "difference": 0.0, "explains": None}]
+    variants = sorted({r.method for r in study_runs(folder, METRICS_FILE) if r.benchmark == benchmark})
+    for method in variants:
+        r = row(method, scores(Path(folder), method))
+        difference = base["mean"] - r["mean"]
+        ready = r["seeds"] >= 2 and base["seeds"] >= 2
+        r.update(difference=difference,
+                 explains=bool(difference > base["stderr"] + r["stderr"]) if ready else None)
+        rows.append(r)
+    return rows
+
+
+def format_table(rows: list[dict], columns: dict[str, str], *, markdown: bool = False, digits: int = 3) -> str:
+    """A plain-text table of ``rows`` with ``columns`` ({key: header}); ``x_mean`` with ``x_stderr`` prints as
+    'mean ± se' under the header given for ``x_mean`` (the mean alone where the stderr is NaN: one seed), and NaN
+    (not run, or not reached) as '—'. ``markdown`` writes a Markdown table instead; ``digits`` after the point."""
+    def cell(row: dict, key: str) -> str:
+        value = row[key]
+        if key.endswith("_mean") or key == "mean":
+            err = row[key.removesuffix("mean") + "stderr"]
+            if np.isnan(value):
+                return "—"
+            return f"{value:.{digits}f}" if np.isnan(err) else f"{value:.{digits}f} ± {err:.{digits}f}"
+        if isinstance(value, float):
+            return "—" if np.isnan(value) else f"{value:.{digits}f}"
+        return f"{value:,}" if isinstance(value, int) and not isinstance(value, bool) else str(value)
+
+    body = [[cell(r, k) for k in columns] for r in rows]
+    if markdown:
+        lines = ["| " + " | ".join(columns.values()) + " |", "|" + "---|" * len(columns)]
+        return "\n".join(lines + ["| " + " | ".join(b) + " |" for b in body])
+    widths = [max(len(h), *(len(b[i]) for b in body)) if body else len(h) for i, h in enumerate(columns.values())]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(columns.values(), widths))]
+    lines.append("  ".join("-" * w for w in widths))
+    lines += ["  ".join(c.ljust(w) for c, w in zip(b, widths)) for b in body]
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Table I's MT10 cells from a study at CPU scale, as far as it has come, and what they say about the paper's claim.
+
+TABLE1_PAPER_METHODS = ("TSAC", "CARE", "MT-SAC", "Soft-Mod", "PCGrad")
+"""Table I's MT10 rows by their paper names (as in paper_results.csv): TSAC, then the baselines it is judged against."""
+
+
+def table1_paper_cells(benchmark: str = "MT10", path: str | Path = PAPER_RESULTS) -> dict[str, dict[str, str]]:
+    """The paper's Table I rows at 150k on ``benchmark``, by method name."""
+    return {r["method"]: r for r in paper_results(path)
+            if r["table"] == "I" and r["checkpoint"] == "150k" and r["benchmark"] == benchmark}
+
+
+def table1_cells(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10", last: int = 5,
+                 planned: int | None = None, path: str | Path = PAPER_RESULTS) -> list[dict]:
+    """One row per Table I method and per other group of runs on ``benchmark``: the paper's cell (150k) beside ours.
+
+    Ours, each as mean and standard error over seeds (no error for one seed): the success of the single evaluation at
+    150k (nan until the group is there), and the mean of the success over the ``last`` evaluations up to 150k (or up
+    to the last evaluation every seed has, while the runs are short of it); ``step`` is where the latter ends. The
+    paper reads its cells off smoothed curves without saying how; a trailing mean over ``last`` evaluations is such a
+    reading, and the single evaluation shows how much one evaluation moves it. ``seeds_of`` says how many seeds the
+    row holds of the ``planned`` ones. Read a study still growing with ``load_curves(folder, reached=150_000)``, so
+    the rows hold the seeds at 150k. A Table I method without runs gets a row with the paper's numbers alone; groups
+    that stand for no paper method (MT-SAC with the one-hot id, a variant) get no paper numbers.
+    """
+    horizon = CHECKPOINT_STEPS["150k"]
+    published = {(method, benchmark): r for method, r in table1_paper_cells(benchmark, path).items()}
+    of = f" of {planned}" if planned is not None else ""
+    rows = []
+    for c in curves.values():
+        if c.benchmark != benchmark:
+            continue
+        paper = published.get((c.paper_method, benchmark))
+        reached = horizon in c.steps
+        at = at_step(c.steps, c.success, horizon) if reached else Summary(np.nan, np.nan, 0)
+        end = int(np.searchsorted(c.steps, horizon, side="right"))
+        tail = c.success[:, max(0, end - last):end].mean(axis=1)
+        tail_mean, tail_stderr = mean_and_stderr(tail[:, None])
+        rows.append({"method": c.label, "paper_method": c.paper_method, "seeds": len(c.seeds),
+                     "seeds_of": f"{len(c.seeds)}{of}", "step": int(c.steps[end - 1]), "reached": reached,
+                     "paper_mean": float(paper["mean"]) if paper else np.nan,
+                     "paper_stderr": float(paper["stderr"]) if paper else np.nan,
+                     "at_150k_mean": at.mean, "at_150k_stderr": at.stderr,
+                     "last_mean": float(tail_mean[0]), "last_stderr": float(tail_stderr[0])})
+    present = {r["paper_method"] for r in rows}
+    for method in TABLE1_PAPER_METHODS:
+        if method not in present and (method, benchmark) in published:
+            paper = published[method, benchmark]
+            rows.append({"method": method, "paper_method": method, "seeds": 0, "seeds_of": f"0{of}", "step": 0,
+                         "reached": False, "paper_mean": float(paper["mean"]), "paper_stderr": float(paper["stderr"]),
+                         "at_150k_mean": np.nan, "at_150k_stderr": np.nan, "last_mean": np.nan,
+                         "last_stderr": np.nan})
+    order = {m: i for i, m in enumerate(TABLE1_PAPER_METHODS)}
+    return sorted(rows, key=lambda r: (order.get(r["paper_method"], len(order)), r["method"]))
+
+
+def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10", reps: int = 10_000,
+                   planned: int | None = None, last: int = 5, path: str | Path = PAPER_RESULTS) -> dict:
+    """Whether our runs bear out Table I's ordering at 150k steps per task (TSAC above every baseline), in one line.
+
+    The scores are the cells' own: each seed's per-task success averaged over the ``last`` evaluations up to 150k,
+    as in :func:`table1_cells`' ``last`` column. The test is P(TSAC > baseline) over tasks
+    (:func:`~tsac_lite.experiments.statistics.probability_of_improvement`) with its 95% interval from a bootstrap over
+    whole seeds: a baseline is beaten where the interval lies above 0.5 and beats TSAC where it lies below.
+
+    TSAC is judged against every baseline of :data:`TABLE1_PAPER_METHODS` that has its ``planned`` seeds (and at least
+    two, for an interval) evaluated at 150k: ``judged``. The Table I methods short of that are ``waiting``; while
+    some baselines are, the text starts by saying that the verdict covers the judged baselines only and names the
+    waiting ones. Over the judged baselines: "confirms": every one beaten; "contradicts": one beats TSAC; "partly
+    confirms": some beaten, not all; otherwise the intervals span 0.5 and the runs "neither confirm nor contradict"
+    it. It judges the ordering only, at CPU scale; the text gives each judged method's mean beside the paper's cell,
+    so that a level far from the paper's shows too.
+
+    The outcome is "not yet", with nothing judged, while TSAC or every baseline is short of its planned seeds at 150k,
+    or while TSAC's seeds at 150k and the judged baselines' differ (under fixed goals a seed draws the tasks' goals,
+    so the same seeds must be compared); pass curves read with ``load_curves(folder, reached=150_000)``. A group of a
+    Table I method trained past 150k without an evaluation there is an error: its cell cannot be read.
+
+    Returns ``outcome``, ``text``, ``comparisons`` (one probability of improvement per judged baseline), ``judged``
+    and ``waiting`` (paper method names, in Table I's order).
+    """
+    horizon = CHECKPOINT_STEPS["150k"]
+    needed = max(2, planned or 0)
+    groups = {c.paper_method: c for c in curves.values() if c.benchmark == benchmark and c.paper_method}
+    for m, c in groups.items():
+        if m in TABLE1_PAPER_METHODS and c.steps[-1] >= horizon and horizon not in c.steps:
+            raise ValueError(f"{c.label} on {benchmark} is evaluated to {int(c.steps[-1]):,} steps but not at "
+                             f"{horizon:,}: Table I's cell needs the evaluation at 150k")
+    at_horizon = {m: groups[m].seeds if m in groups and horizon in groups[m].steps else []
+                  for m in TABLE1_PAPER_METHODS}
+    waiting = [m for m, seeds in at_horizon.items() if len(seeds) < needed]
+    judged = [m for m in TABLE1_PAPER_METHODS[1:] if m not in waiting]
+    # Curves hold the steps all their seeds have: in a group of several seeds read short of 150k, a seed at 150k is
+    # hidden by a shorter one, and only curves read with reached= count it.
+    cut = [f"{m}'s {len(groups[m].seeds)} seeds to {int(groups[m].steps[-1]):,}" for m in TABLE1_PAPER_METHODS
+           if m in groups and len(groups[m].seeds) > 1 and groups[m].steps[-1] < horizon]
+    hidden = (f" (these curves hold {', '.join(cut)} steps, the steps all of a group's seeds have: a seed at "
+              "150k is counted in curves read with load_curves(folder, reached=150_000))") if cut else ""
+    if "TSAC" in waiting or not judged:
+        counts = "; ".join(f"{m} {len(seeds)} of {needed}" for m, seeds in at_horizon.items())
+        return {"outcome": "not yet", "comparisons": [], "judged": [], "waiting": waiting,
+                "text": f"not yet: seeds at 150k steps per task: {counts}; nothing to state about Table I{hidden}"}
+    compared = ["TSAC", *judged]
+    if len({tuple(sorted(at_horizon[m])) for m in compared}) > 1:
+        listed = "; ".join(f"{m} {sorted(at_horizon[m])}" for m in compared)
+        return {"outcome": "not yet", "comparisons": [], "judged": [], "waiting": waiting,
+                "text": f"not yet: the methods' seeds at 150k differ ({listed}); the same seeds must be compared"}
+    tsac = groups["TSAC"]
+    comparisons = [probability_of_improvement(tsac, groups[m], step=horizon, reps=reps, last=last) for m in judged]
+    beaten = [p["low"] > 0.5 for p in comparisons]
+    beats_tsac = [p["high"] < 0.5 for p in comparisons]
+    if all(beaten):
+        outcome = "confirms"
+    elif any(beats_tsac):
+        outcome = "contradicts"
+    elif any(beaten):
+        outcome = "partly confirms"
+    else:
+        outcome = "neither confirms nor contradicts"
+    paper = {m: float(r["mean"]) for m, r in table1_paper_cells(benchmark, path).items()}
+    mean = {m: float(task_success(groups[m], horizon, last).mean()) for m in compared}
+    means = ", ".join(f"{m} {mean[m]:.2f} (paper {paper[m]:.3f})" if m in paper else f"{m} {mean[m]:.2f}"
+                      for m in sorted(compared, key=lambda m: -mean[m]))
+    detail = "; ".join(f"P(TSAC > {p['y']}) = {p['value']:.2f} [{p['low']:.2f}, {p['high']:.2f}]" for p in comparisons)
+    baselines = judged[0] if len(judged) == 1 else f"{', '.join(judged[:-1])} and {judged[-1]}"
+    scope = f"on {baselines} only ({', '.join(waiting)} not yet at 150k): " if waiting else ""
+    seeds = len(tsac.seeds)
+    return {"outcome": outcome, "comparisons": comparisons, "judged": judged, "waiting": waiting,
+            "text": f"{scope}{outcome} Table I's ordering (TSAC above {baselines}) at 150k steps per task, at CPU "
+                    f"scale: mean success over the last {last} evaluations {means}; {detail} (95% bootstrap intervals "
+                    f"over seeds, {seeds} a side){hidden}"}

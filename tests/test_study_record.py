@@ -1,0 +1,34 @@
+"""What a study folder records of its runs: where each planned run stands, and how each training session ended."""
+
+import json
+
+from study_folders import write_run
+
+from tsac_lite.experiments import sessions, study_record
+from tsac_lite.experiments import study as study_lib
+from tsac_lite.run.config import to_dict
+
+
+def test_progress_and_provenance_tell_finished_stopped_and_cut_off_sessions_apart(tmp_path):
+    """A run evaluated to its horizon whose last session never finished (killed between its last row and its final
+    checkpoint) is resumed, so it is partial, as the study's run_state has it; a session stopped on request says
+    so."""
+    study = study_lib.Study("p", {"mtsac": {"algo": "mtsac"}}, ["reach-v3"], [1, 2, 3, 4, 5], 3_000)
+    (tmp_path / study_lib.STUDY_FILE).write_text(json.dumps(study.to_dict()))
+    specs = {spec.seed: spec for spec in study_lib.plan(study)}
+    session = {"commit": "abc", "machine": "m", "started": "t0"}
+    ends = {1: {"finished": "t1", "to_step": 3_000}, 2: {}, 3: {"stopped": "t3", "to_step": 2_000}, 4: None}
+    for seed, end in ends.items():
+        steps = [1_500] if seed == 3 else [1_500, 3_000]
+        write_run(tmp_path, "reach-v3", "mtsac", seed, steps, [(0.5, 0.5)] * len(steps))
+        (tmp_path / specs[seed].path / "config.json").write_text(json.dumps(to_dict(specs[seed].config)))
+        if end is not None:  # seed 4 was trained outside a study: no sessions on record
+            sessions.write_sessions(tmp_path / specs[seed].path, [{**session, **end}])
+    progress = {r["run"]: r["state"] for r in study_record.progress_table(tmp_path)}
+    assert list(progress.values()) == ["complete", "partial", "partial", "complete", "not started"]
+    for spec in specs.values():
+        state = study_lib.run_state(tmp_path / spec.path, spec.config)
+        assert progress[str(spec.path)] == {"new": "not started"}.get(state, state)
+    ended = {r["run"]: r["finished"] for r in study_record.provenance_table(tmp_path)}
+    assert ended == {"reach-v3/mtsac/seed1": "t1", "reach-v3/mtsac/seed2": "running or killed",
+                     "reach-v3/mtsac/seed3": "stopped at step 2,000, t3", "reach-v3/mtsac/seed4": ""}
