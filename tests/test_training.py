@@ -11,7 +11,7 @@ from tsac_lite import cli
 from tsac_lite.run import checkpoint as ckpt_lib
 from tsac_lite.run import evaluation, training
 from tsac_lite.run import metrics as metrics_lib
-from tsac_lite.run.config import ConfigError
+from tsac_lite.run.config import ConfigError, TrainConfig
 from tsac_lite.run.envs import Step
 from tsac_lite.run.evaluation import evaluate
 from tsac_lite.run.training import train
@@ -324,3 +324,24 @@ def test_cli_help_prints_a_docstring_as_prose(capsys, monkeypatch):
     lines = [line.strip(" │") for line in capsys.readouterr().out.splitlines()]
     assert "--width INT  Hidden width ('wide' means 256, 'narrow' (the default) 64), per layer." in lines
     assert "A second paragraph. (default: 1)" in lines
+
+
+def test_train_or_resume_validates_each_config_once(tmp_path, tiny, monkeypatch):
+    """A start validates the config it is given once, whether it trains anew or resumes (and on a resume the saved
+    config once as well), however many layers it passes through."""
+    validated = []
+    real = TrainConfig.validate
+
+    def counting(self):
+        validated.append(id(self))
+        return real(self)
+
+    monkeypatch.setattr(TrainConfig, "validate", counting)
+    cfg = tiny(steps=40, warmup_steps=20, eval_every=20, checkpoint_every=20)
+    training.train_or_resume(cfg, tmp_path / "r", progress=False)
+    assert validated.count(id(cfg)) == 1
+    validated.clear()
+    longer = tiny(steps=60, warmup_steps=20, eval_every=20, checkpoint_every=20)
+    training.train_or_resume(longer, tmp_path / "r", progress=False)
+    assert validated.count(id(longer)) == 1
+    assert len(validated) == len(set(validated)) == 2  # the given config and the saved one, once each

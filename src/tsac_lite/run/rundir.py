@@ -95,14 +95,17 @@ class RunDir:
             raise ConfigError(f"cannot resume {self.path} with a different config ({allowed}): " + "; ".join(refused))
         return recovery
 
-    def start(self, cfg: TrainConfig | None, resume: bool) -> tuple[TrainConfig, dict | None]:
+    def start(self, cfg: TrainConfig | None, resume: bool, *, validated: bool = False
+              ) -> tuple[TrainConfig, dict | None]:
         """Ready the folder for training: write config.json for a new run, or check ``cfg`` against the saved one and
         load the last checkpoint for a resume. Returns the config in force and the checkpoint (None if there is
-        none). ``cfg=None`` resumes with the saved config."""
+        none). ``cfg=None`` resumes with the saved config. ``cfg`` is validated unless the caller says it has done so
+        (``validated``)."""
         if not resume:
             if cfg is None:
                 raise ValueError("a new run needs a config")
-            cfg.validate()
+            if not validated:
+                cfg.validate()
             if self.holds_run():
                 raise FileExistsError(f"{self.path} already holds a run; resume it (--resume {self.path}) or choose "
                                       "another --out")
@@ -112,7 +115,8 @@ class RunDir:
             raise FileNotFoundError(f"cannot resume: {self.path / CONFIG_FILE} does not exist")
         saved = self.config()
         if cfg is not None:
-            cfg.validate()  # an invalid value is named as such, before it is compared with the saved one
+            if not validated:  # an invalid value is named as such, before it is compared with the saved one
+                cfg.validate()
             recovery = self.check_resume(cfg)
             if recovery:
                 failure = load_json(self.path / FAILURE_FILE)

@@ -82,10 +82,18 @@ def train(cfg: TrainConfig | None, out: str | Path, *, resume: bool = False, pro
     ``torch_threads`` pins this session's thread count where the config leaves it free (``cfg.torch_threads = 0``),
     as a study's worker does with its share of the cores; it is not part of the run's config.
     """
-    out = Path(out)
+    return _train(RunDir(out), cfg, resume=resume, progress=progress, stop_file=stop_file, tensorboard=tensorboard,
+                  torch_threads=torch_threads)
+
+
+def _train(run_dir: RunDir, cfg: TrainConfig | None, *, resume: bool = False, validated: bool = False,
+           progress: bool = True, stop_file: str | Path | None = None, tensorboard: bool = False,
+           torch_threads: int | None = None) -> Path:
+    """:func:`train` into ``run_dir``; ``validated`` says that the caller has validated ``cfg`` already."""
+    out = run_dir.path
     if tensorboard:
         _tensorboard_writer_class()  # a missing package fails here, before anything is written
-    cfg, ckpt = RunDir(out).start(cfg, resume)
+    cfg, ckpt = run_dir.start(cfg, resume, validated=validated)
     with threads.training_slot(cfg.torch_threads or torch_threads or 0) as slot, Run(cfg, out) as run:
         run.threads = slot
         if ckpt is not None:
@@ -113,11 +121,11 @@ def train_or_resume(cfg: TrainConfig, out: str | Path, *, fresh: bool = True, **
     cfg.validate()  # an invalid config is an error, never a reason to delete a run
     run_dir = RunDir(out)
     if not run_dir.holds_run():
-        return train(cfg, out, **kwargs)
+        return _train(run_dir, cfg, validated=True, **kwargs)
     refused, _ = run_dir.differences(cfg)
     saved_steps = run_dir.config().steps
     if not refused and cfg.steps >= saved_steps:
-        return train(cfg, out, resume=True, **kwargs)
+        return _train(run_dir, cfg, resume=True, validated=True, **kwargs)
     if not refused:
         raise ConfigError(f"{out} holds this run set to train for steps={saved_steps:,}, more than "
                           f"steps={cfg.steps:,}; it is kept: choose another folder for the shorter run, or delete this "
@@ -126,7 +134,7 @@ def train_or_resume(cfg: TrainConfig, out: str | Path, *, fresh: bool = True, **
         raise ConfigError(f"{out} holds a run with another config ({'; '.join(refused)}); "
                           "pass fresh=True to train it anew, or choose another folder")
     shutil.rmtree(out)
-    return train(cfg, out, **kwargs)
+    return _train(RunDir(out), cfg, validated=True, **kwargs)
 
 
 def tensorboard_tag(column: str) -> str:
