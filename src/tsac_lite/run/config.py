@@ -124,7 +124,7 @@ class TrainConfig:
         check_types(self)
         check_one_of("algo", self.algo, sorted(ALGORITHMS))
         try:
-            envs.task_names(self.benchmark)
+            n_tasks = len(envs.task_names(self.benchmark))
         except ValueError as err:
             raise ConfigError(f"benchmark: {err}") from None
         for name in ("steps", "batch_size_per_task", "buffer_capacity", "max_episode_steps", "eval_every",
@@ -152,7 +152,6 @@ class TrainConfig:
                               f"(steps = {self.steps}), or no update would ever happen")
         if not (isinstance(self.utd_ratio, (int, float)) and math.isfinite(self.utd_ratio) and self.utd_ratio > 0):
             raise ConfigError(f"utd_ratio: {self.utd_ratio!r} must be a positive number")
-        n_tasks = len(envs.task_names(self.benchmark))
         if self.buffer_capacity < n_tasks:
             raise ConfigError(f"buffer_capacity: {self.buffer_capacity} is below one transition per task "
                               f"({n_tasks} tasks)")
