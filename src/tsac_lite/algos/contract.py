@@ -171,8 +171,8 @@ class Agent(nn.Module):
         """Register Adam on ``params`` as ``self.optimizers[name]``. A ``clipped`` optimiser's steps clip the global
         gradient norm at ``sac.grad_clip`` (networks); temperatures register with ``clipped=False``.
 
-        Adam runs torch's fused kernel: one pass over all parameters of a group, 6x faster than the per-tensor loop
-        on the CPU for these networks (``benchmarks/throughput.py``)."""
+        Adam runs torch's fused kernel: one pass over all parameters of a group, where the per-tensor loop makes one
+        per tensor (the two are timed in ``docs/benchmarks.md``)."""
         self.optimizers[name] = torch.optim.Adam(params, lr=lr, eps=self.cfg.adam_eps,
                                                  fused=self.device.type in ("cpu", "cuda"))
         self._grad_clips[name] = self.cfg.grad_clip if clipped else None

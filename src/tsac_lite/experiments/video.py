@@ -1,9 +1,9 @@
 """Offscreen rollout videos: film a policy on every task of a benchmark and write an mp4 grid with mediapy.
 
 Rendering uses ``MUJOCO_GL`` (``egl`` by default; set it before MuJoCo first renders) with Meta-World's shadows
-and multisampling turned off, about 8x faster in software rendering (environment.md). Importing the package points
-mediapy at imageio-ffmpeg's ffmpeg binary (:func:`tsac_lite.use_bundled_ffmpeg`), so ``mediapy.read_video`` and
-``mediapy.write_video`` work without an ffmpeg on ``PATH``.
+and multisampling turned off, which software rendering draws several times faster (environment.md). Importing the
+package points mediapy at imageio-ffmpeg's ffmpeg binary (:func:`tsac_lite.use_bundled_ffmpeg`), so
+``mediapy.read_video`` and ``mediapy.write_video`` work without an ffmpeg on ``PATH``.
 """
 
 from __future__ import annotations

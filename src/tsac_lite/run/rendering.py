@@ -43,7 +43,8 @@ def gl_context_class() -> type:
 
 
 def use_fast_software_rendering(model: mujoco.MjModel) -> None:
-    """Turn off the shadows and multisampling Meta-World's scenes ask for (8-9x faster in software rendering)."""
+    """Turn off the shadows and multisampling Meta-World's scenes ask for: software rendering draws several times
+    faster without them (environment.md)."""
     quality = model.vis.quality
     quality.shadowsize = 0
     quality.offsamples = 0
