@@ -50,7 +50,7 @@ setup: system-deps $(STAMP)
 # The suite runs in TEST_WORKERS processes (pytest-xdist), one per core up to four; TEST_WORKERS=0 runs it in this one.
 TEST_WORKERS ?= $(shell n=$$(nproc 2>/dev/null || echo 1); [ $$n -gt 4 ] && n=4; echo $$n)
 test: setup
-	$(BIN)/python -m pytest -q --durations=25 -n $(TEST_WORKERS)
+	$(BIN)/python -m pytest -q --durations=25 -n $(TEST_WORKERS) --dist worksteal
 
 # JupyterLab on the notebooks, in the project's environment. As root (most containers) it adds --allow-root, which
 # jupyter otherwise demands. LAB_ARGS go to jupyter, e.g. LAB_ARGS='--ip=0.0.0.0 --no-browser' to reach it from

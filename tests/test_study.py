@@ -505,7 +505,27 @@ def test_provenance_of_a_dirty_tree_names_a_hash_of_its_diff(monkeypatch):
                      "diff_sha256": hashlib.sha256(out["diff"].strip().encode()).hexdigest()}
 
 
-def test_committed_final_policies_give_their_runs_last_evaluation_again():
+def _first_seed_policies() -> list[Path]:
+    """The folder of the first seed's final policy of each method that a committed study exported (the lowest seed,
+    in path order)."""
+    from tsac_lite.run.policy import POLICY_WEIGHTS_FILE
+
+    first = {}
+    for path in sorted((Path(__file__).parents[1] / "data/results").glob(f"*/*/*/seed*/{POLICY_WEIGHTS_FILE}")):
+        first.setdefault(path.parents[1], path.parent)
+    return list(first.values())
+
+
+FIRST_SEED_POLICIES = _first_seed_policies()
+
+
+def test_the_table1_study_exported_final_policies():
+    assert any("table1-mt10-cpu" in str(p) for p in FIRST_SEED_POLICIES)  # the Table I study's finished runs
+
+
+@pytest.mark.parametrize("folder", FIRST_SEED_POLICIES,
+                         ids=[str(p.relative_to(p.parents[3])) for p in FIRST_SEED_POLICIES])
+def test_committed_final_policies_give_their_runs_last_evaluation_again(folder):
     """The first seed's final policy of each method a committed study exported, evaluated as its run evaluates it
     (fixed goals, deterministic policy: the same episodes), solves the tasks and earns the return that the run's last
     evaluation records: the committed weights are the ones that made the committed numbers. Exactly so on the kind of
@@ -515,25 +535,18 @@ def test_committed_final_policies_give_their_runs_last_evaluation_again():
     from tsac_lite.run.evaluation import evaluate_policy
     from tsac_lite.run.metrics import load_metrics
     from tsac_lite.run.origin import provenance
-    from tsac_lite.run.policy import POLICY_WEIGHTS_FILE, load_policy
+    from tsac_lite.run.policy import load_policy
 
     here = provenance()["machine"] if not this_machine()["isa_settings"] else None
-
-    exported = sorted((Path(__file__).parents[1] / "data/results").glob(f"*/*/*/seed*/{POLICY_WEIGHTS_FILE}"))
-    assert any("table1-mt10-cpu" in str(p) for p in exported)  # the Table I study's finished runs
-    first = {}
-    for path in exported:
-        first.setdefault(path.parents[1], path.parent)  # one seed per method: the lowest, in path order
-    for folder in first.values():
-        policy = load_policy(folder)
-        metrics = load_metrics(folder)
-        assert policy.step == policy.config.steps == int(metrics["env_steps"][-1]), folder
-        assert policy.config.goals == "fixed" and policy.config.eval_episodes == 1, folder
-        evaluation = evaluate_policy(policy.config, policy.agent)
-        recorded = np.array([metrics[f"eval_success/{t}"][-1] for t in policy.task_names])
-        if read_sessions(folder)[-1]["machine"] == here:
-            np.testing.assert_array_equal(evaluation["success"], recorded, err_msg=str(folder))
-            assert evaluation["return"].mean() == pytest.approx(metrics["eval_return"][-1], rel=1e-9), folder
-        else:
-            assert (evaluation["success"] != recorded).sum() <= 1, (folder, evaluation["success"], recorded)
-            assert evaluation["return"].mean() == pytest.approx(metrics["eval_return"][-1], rel=0.1), folder
+    policy = load_policy(folder)
+    metrics = load_metrics(folder)
+    assert policy.step == policy.config.steps == int(metrics["env_steps"][-1]), folder
+    assert policy.config.goals == "fixed" and policy.config.eval_episodes == 1, folder
+    evaluation = evaluate_policy(policy.config, policy.agent)
+    recorded = np.array([metrics[f"eval_success/{t}"][-1] for t in policy.task_names])
+    if read_sessions(folder)[-1]["machine"] == here:
+        np.testing.assert_array_equal(evaluation["success"], recorded, err_msg=str(folder))
+        assert evaluation["return"].mean() == pytest.approx(metrics["eval_return"][-1], rel=1e-9), folder
+    else:
+        assert (evaluation["success"] != recorded).sum() <= 1, (folder, evaluation["success"], recorded)
+        assert evaluation["return"].mean() == pytest.approx(metrics["eval_return"][-1], rel=0.1), folder
