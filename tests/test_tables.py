@@ -295,3 +295,52 @@ def test_the_gap_reading_scores_each_seed_on_its_window_and_names_the_variants_t
     assert (rows["same"]["mean"], rows["same"]["stderr"], rows["same"]["explains"]) == (0.75, 0.25, False)
     assert rows["one"]["seeds"] == 1 and rows["one"]["explains"] is None
     assert rows["short"]["seeds"] == 0 and rows["short"]["explains"] is None and np.isnan(rows["short"]["mean"])
+
+
+def test_fig6_groups_take_sp_dominated_from_the_table1_study_and_the_others_from_the_fig6_study(tmp_path):
+    done = [145_000, 150_000]
+    _table1_runs(tmp_path / "table1", done, tsac=(1, 0), care=(0, 0))
+    _table1_runs(tmp_path / "fig6", done, softclip=(0, 1), equal=(0, 0))
+    groups = study_curves.fig6_groups(tmp_path / "table1", tmp_path / "fig6")
+    assert list(groups) == ["sp_dominated", "equal", "softclip"]  # Fig. 6's order; acp_dominated has no runs
+    assert groups["sp_dominated"].label == "sp_dominated" and groups["sp_dominated"].paper_method is None
+    np.testing.assert_array_equal(groups["sp_dominated"].per_task[0, -1], [1, 0])
+    np.testing.assert_array_equal(groups["softclip"].per_task[0, -1], [0, 1])
+    assert list(study_curves.fig6_groups(tmp_path / "table1", tmp_path / "none")) == ["sp_dominated"]
+
+
+@pytest.mark.parametrize("sp, acp, equal, softclip, expected", [
+    ((1, 1), (0, 0), (0, 0), (0, 0), "confirms"),
+    ((1, 1), (1, 1), (0, 0), (0, 0), "partly confirms"),
+    ((0, 0), (0, 0), (1, 1), (0, 0), "contradicts"),  # equal above the paper's choice
+    ((0.5, 0.5), (0.5, 0.5), (0.5, 0.5), (0.5, 0.5), "neither confirms nor contradicts"),
+])
+def test_fig6_outcome_judges_sp_dominated_against_each_other_function(tmp_path, sp, acp, equal, softclip, expected):
+    done = [145_000, 150_000]
+    _table1_runs(tmp_path / "table1", done, tsac=sp)
+    _table1_runs(tmp_path / "fig6", done, acp_dominated=acp, equal=equal, softclip=softclip)
+    groups = study_curves.fig6_groups(tmp_path / "table1", tmp_path / "fig6", reached=150_000)
+    outcome = tables.fig6_outcome(groups, planned=3, reps=200)
+    assert outcome["outcome"] == expected, outcome["text"]
+    assert (outcome["judged"], outcome["waiting"]) == (["acp_dominated", "equal", "softclip"], [])
+    assert outcome["text"].startswith(f"{expected} Fig. 6's ordering (sp_dominated above acp_dominated, equal and "
+                                      "softclip) at 150k"), outcome["text"]
+    assert f"equal {np.mean(equal):.2f}" in outcome["text"]
+
+
+def test_fig6_outcome_waits_for_the_fig6_runs_and_names_those_short(tmp_path):
+    done = [145_000, 150_000]
+    _table1_runs(tmp_path / "table1", done, tsac=(1, 1))
+    alone = tables.fig6_outcome(study_curves.fig6_groups(tmp_path / "table1", tmp_path / "fig6"), planned=3, reps=50)
+    assert (alone["outcome"], alone["judged"]) == ("not yet", [])
+    assert alone["waiting"] == ["acp_dominated", "equal", "softclip"]
+    assert alone["text"] == ("not yet: seeds at 150k steps per task: sp_dominated 3 of 3; acp_dominated 0 of 3; "
+                             "equal 0 of 3; softclip 0 of 3; nothing to state about Fig. 6")
+    _table1_runs(tmp_path / "fig6", done, equal=(0, 0))
+    _table1_runs(tmp_path / "fig6", [85_000, 90_000], acp_dominated=(0, 0))
+    partial = tables.fig6_outcome(study_curves.fig6_groups(tmp_path / "table1", tmp_path / "fig6",
+                                                           reached=150_000), planned=3, reps=200)
+    assert (partial["outcome"], partial["judged"]) == ("confirms", ["equal"])
+    assert partial["waiting"] == ["acp_dominated", "softclip"]
+    assert partial["text"].startswith("on equal only (acp_dominated, softclip not yet at 150k): confirms Fig. 6's "
+                                      "ordering (sp_dominated above equal)"), partial["text"]

@@ -85,12 +85,9 @@ def table1_curves(root: Path = RESULTS) -> plt.Figure:
 
 def fig6_curves(root: Path = RESULTS) -> plt.Figure:
     """Fig. 6 at CPU scale: TSAC (on CARE) with each editing function; sp_dominated is the Table I study's TSAC."""
-    tsac = study_curves.load_curves(root / TABLE1_STUDY, furthest=True)["tsac", "MT10"]
-    groups = {"sp_dominated": dataclasses.replace(tsac, method="sp_dominated")}
-    if (root / FIG6_STUDY).exists():
-        groups.update({m: c for (m, _), c in study_curves.load_curves(root / FIG6_STUDY, furthest=True).items()})
+    groups = study_curves.fig6_groups(root / TABLE1_STUDY, root / FIG6_STUDY, furthest=True)
     fig, ax = plt.subplots(figsize=(7.5, 4.2), constrained_layout=True)
-    for name in ("sp_dominated", "acp_dominated", "equal", "softclip"):
+    for name in study_curves.FIG6_EDITINGS:
         if name in groups:
             _band(ax, groups[name], name, _planned(FIG6_STUDY))
         else:

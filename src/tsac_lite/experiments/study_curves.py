@@ -9,7 +9,7 @@ run's ``config.json``; :func:`load_curves` reads the groups of seeds, :func:`run
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -98,6 +98,27 @@ def load_curves(folder: str | Path, reached: int | None = None, furthest: bool =
         if runs:
             out[key] = _curves(folder, key, runs)
     return out
+
+
+FIG6_EDITINGS = ("sp_dominated", "acp_dominated", "equal", "softclip")
+"""The editing functions of the paper's Fig. 6 (Eq. 10), its own choice first."""
+
+
+def fig6_groups(table1: str | Path, fig6: str | Path, benchmark: str = "MT10", reached: int | None = None,
+                furthest: bool = False) -> dict[str, Curves]:
+    """Fig. 6 at CPU scale on ``benchmark``, by editing function in :data:`FIG6_EDITINGS`' order: ``sp_dominated`` is
+    the Table I study's TSAC (TSAC on CARE with the paper's editing function, in the folder ``table1``), the others the
+    runs of the Fig. 6 study (folder ``fig6``: the same settings, another editing function each). A function without
+    runs, or a folder that does not exist, is left out; ``reached`` and ``furthest`` are :func:`load_curves`'."""
+    groups = {}
+    if Path(table1).exists():
+        tsac = load_curves(table1, reached=reached, furthest=furthest).get(("tsac", benchmark))
+        if tsac is not None:
+            groups["sp_dominated"] = replace(tsac, method="sp_dominated")
+    if Path(fig6).exists():
+        groups.update({m: c for (m, b), c in load_curves(fig6, reached=reached, furthest=furthest).items()
+                       if b == benchmark and m in FIG6_EDITINGS})
+    return {name: groups[name] for name in FIG6_EDITINGS if name in groups}
 
 
 def load_robust_curves(folder: str | Path, score: str = "perturbed") -> dict[tuple[str, str], Curves]:

@@ -25,7 +25,7 @@ from tsac_lite.experiments.statistics import (
     smooth,
     task_success,
 )
-from tsac_lite.experiments.study_curves import Curves, rows_at, shared_steps
+from tsac_lite.experiments.study_curves import FIG6_EDITINGS, Curves, rows_at, shared_steps
 from tsac_lite.run.metrics import METRICS_FILE, load_metrics
 
 PAPER_RESULTS = Path(str(resources.files("tsac_lite") / "data" / "paper_results.csv"))
@@ -313,52 +313,115 @@ def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10
     and ``waiting`` (paper method names, in Table I's order).
     """
     horizon = CHECKPOINT_STEPS["150k"]
-    needed = max(2, planned or 0)
     groups = {c.paper_method: c for c in curves.values() if c.benchmark == benchmark and c.paper_method}
     for m, c in groups.items():
         if m in TABLE1_PAPER_METHODS and c.steps[-1] >= horizon and horizon not in c.steps:
             raise ValueError(f"{c.label} on {benchmark} is evaluated to {int(c.steps[-1]):,} steps but not at "
                              f"{horizon:,}: Table I's cell needs the evaluation at 150k")
-    at_horizon = {m: groups[m].seeds if m in groups and horizon in groups[m].steps else []
-                  for m in TABLE1_PAPER_METHODS}
-    waiting = [m for m, seeds in at_horizon.items() if len(seeds) < needed]
-    judged = [m for m in TABLE1_PAPER_METHODS[1:] if m not in waiting]
-    # Curves hold the steps all their seeds have: in a group of several seeds read short of 150k, a seed at 150k is
-    # hidden by a shorter one, and only curves read with reached= count it.
-    cut = [f"{m}'s {len(groups[m].seeds)} seeds to {int(groups[m].steps[-1]):,}" for m in TABLE1_PAPER_METHODS
-           if m in groups and len(groups[m].seeds) > 1 and groups[m].steps[-1] < horizon]
-    hidden = (f" (these curves hold {', '.join(cut)} steps, the steps all of a group's seeds have: a seed at "
-              "150k is counted in curves read with load_curves(folder, reached=150_000))") if cut else ""
-    if "TSAC" in waiting or not judged:
-        counts = "; ".join(f"{m} {len(seeds)} of {needed}" for m, seeds in at_horizon.items())
-        return {"outcome": "not yet", "comparisons": [], "judged": [], "waiting": waiting,
-                "text": f"not yet: seeds at 150k steps per task: {counts}; nothing to state about Table I{hidden}"}
+    verdict = ordering_outcome({m: groups.get(m) for m in TABLE1_PAPER_METHODS}, horizon, planned, reps, last)
+    if not verdict["comparisons"]:
+        text = verdict["text"]
+        if verdict["short"]:
+            text += f"; nothing to state about Table I{verdict['hidden']}"
+        return {**verdict, "text": text}
+    judged, waiting, outcome = verdict["judged"], verdict["waiting"], verdict["outcome"]
     compared = ["TSAC", *judged]
-    if len({tuple(sorted(at_horizon[m])) for m in compared}) > 1:
-        listed = "; ".join(f"{m} {sorted(at_horizon[m])}" for m in compared)
-        return {"outcome": "not yet", "comparisons": [], "judged": [], "waiting": waiting,
-                "text": f"not yet: the methods' seeds at 150k differ ({listed}); the same seeds must be compared"}
-    tsac = groups["TSAC"]
-    comparisons = [probability_of_improvement(tsac, groups[m], step=horizon, reps=reps, last=last) for m in judged]
+    paper = {m: float(r["mean"]) for m, r in table1_paper_cells(benchmark, path).items()}
+    mean = {m: float(task_success(groups[m], horizon, last).mean()) for m in compared}
+    means = ", ".join(f"{m} {mean[m]:.2f} (paper {paper[m]:.3f})" if m in paper else f"{m} {mean[m]:.2f}"
+                      for m in sorted(compared, key=lambda m: -mean[m]))
+    detail = "; ".join(f"P(TSAC > {p['y']}) = {p['value']:.2f} [{p['low']:.2f}, {p['high']:.2f}]"
+                       for p in verdict["comparisons"])
+    baselines = _listed(judged)
+    scope = f"on {baselines} only ({', '.join(waiting)} not yet at 150k): " if waiting else ""
+    seeds = len(groups["TSAC"].seeds)
+    return {**verdict,
+            "text": f"{scope}{outcome} Table I's ordering (TSAC above {baselines}) at 150k steps per task, at CPU "
+                    f"scale: mean success over the last {last} evaluations {means}; {detail} (95% bootstrap intervals "
+                    f"over seeds, {seeds} a side){verdict['hidden']}"}
+
+
+def fig6_outcome(groups: dict[str, Curves], reps: int = 10_000, planned: int | None = None, last: int = 5) -> dict:
+    """Whether our runs bear out Fig. 6's ordering at 150k steps per task (``sp_dominated`` above ``acp_dominated``,
+    ``equal`` and ``softclip``), in one line, by the rule of :func:`ordering_outcome` on the curves of
+    :func:`~tsac_lite.experiments.study_curves.fig6_groups` (read with ``reached=150_000``). The paper draws Fig. 6
+    over 1M steps and states no horizon for its ordering; 150k is the Table I runs' horizon, which the
+    ``sp_dominated`` curves are. The text gives each function's mean, so that "equal barely learns", the paper's
+    other reading of Fig. 6, shows too."""
+    horizon = CHECKPOINT_STEPS["150k"]
+    verdict = ordering_outcome({name: groups.get(name) for name in FIG6_EDITINGS}, horizon, planned, reps, last)
+    if not verdict["comparisons"]:
+        text = verdict["text"]
+        if verdict["short"]:
+            text += f"; nothing to state about Fig. 6{verdict['hidden']}"
+        return {**verdict, "text": text}
+    judged, waiting = verdict["judged"], verdict["waiting"]
+    compared = [FIG6_EDITINGS[0], *judged]
+    mean = {m: float(task_success(groups[m], horizon, last).mean()) for m in compared}
+    means = ", ".join(f"{m} {mean[m]:.2f}" for m in sorted(compared, key=lambda m: -mean[m]))
+    detail = "; ".join(f"P(sp_dominated > {p['y']}) = {p['value']:.2f} [{p['low']:.2f}, {p['high']:.2f}]"
+                       for p in verdict["comparisons"])
+    scope = f"on {_listed(judged)} only ({', '.join(waiting)} not yet at 150k): " if waiting else ""
+    return {**verdict,
+            "text": f"{scope}{verdict['outcome']} Fig. 6's ordering (sp_dominated above {_listed(judged)}) at 150k "
+                    f"steps per task, at CPU scale: mean success over the last {last} evaluations {means}; {detail} "
+                    f"(95% bootstrap intervals over seeds, {len(groups[FIG6_EDITINGS[0]].seeds)} a side)"
+                    f"{verdict['hidden']}"}
+
+
+def _listed(names: list[str]) -> str:
+    return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} and {names[-1]}"
+
+
+def ordering_outcome(groups: dict[str, Curves | None], step: int, planned: int | None = None, reps: int = 10_000,
+                     last: int = 5) -> dict:
+    """Whether the first of ``groups`` (name -> curves, None for a group without runs) is above each of the others at
+    ``step``: the rule of Table I's verdict (:func:`table1_outcome`) and Fig. 6's (:func:`fig6_outcome`).
+
+    Each seed's score is its per-task success averaged over the ``last`` evaluations up to ``step``; the test is
+    P(first > other) over tasks with its 95% interval from a bootstrap over whole seeds
+    (:func:`~tsac_lite.experiments.statistics.probability_of_improvement`). A group is ``waiting`` while it has fewer
+    than its ``planned`` seeds (and at least two, for an interval) evaluated at ``step``; the others are ``judged``.
+    Over the judged: "confirms" where every one is beaten (the interval above 0.5), "contradicts" where one beats the
+    first (below 0.5), "partly confirms" where some are beaten, otherwise "neither confirms nor contradicts". The
+    outcome is "not yet", with nothing judged, while the first group or every other is waiting, or while their seeds
+    at ``step`` differ (under fixed goals a seed draws the tasks' goals, so the same seeds must be compared).
+
+    Returns ``outcome``, ``comparisons`` (one per judged group), ``judged``, ``waiting``, ``text`` (the reason, for
+    "not yet"), ``short`` (whether that reason is groups short of their seeds) and ``hidden`` (a note where curves
+    read short of ``step`` hide a seed that has reached it).
+    """
+    names = list(groups)
+    needed = max(2, planned or 0)
+    at_step = {m: c.seeds if c is not None and step in c.steps else [] for m, c in groups.items()}
+    waiting = [m for m, seeds in at_step.items() if len(seeds) < needed]
+    judged = [m for m in names[1:] if m not in waiting]
+    # Curves hold the steps all their seeds have: in a group of several seeds read short of the step, a seed there is
+    # hidden by a shorter one, and only curves read with reached= count it.
+    cut = [f"{m}'s {len(c.seeds)} seeds to {int(c.steps[-1]):,}" for m, c in groups.items()
+           if c is not None and len(c.seeds) > 1 and c.steps[-1] < step]
+    hidden = (f" (these curves hold {', '.join(cut)} steps, the steps all of a group's seeds have: a seed at "
+              f"{step // 1000}k is counted in curves read with load_curves(folder, reached={step:_}))") if cut else ""
+    result = {"outcome": "not yet", "comparisons": [], "judged": [], "waiting": waiting, "hidden": hidden,
+              "short": False}
+    if names[0] in waiting or not judged:
+        counts = "; ".join(f"{m} {len(seeds)} of {needed}" for m, seeds in at_step.items())
+        return {**result, "short": True, "text": f"not yet: seeds at {step // 1000}k steps per task: {counts}"}
+    compared = [names[0], *judged]
+    if len({tuple(sorted(at_step[m])) for m in compared}) > 1:
+        listed = "; ".join(f"{m} {sorted(at_step[m])}" for m in compared)
+        return {**result, "text": f"not yet: the methods' seeds at {step // 1000}k differ ({listed}); the same seeds "
+                                  "must be compared"}
+    comparisons = [probability_of_improvement(groups[names[0]], groups[m], step=step, reps=reps, last=last)
+                   for m in judged]
     beaten = [p["low"] > 0.5 for p in comparisons]
-    beats_tsac = [p["high"] < 0.5 for p in comparisons]
+    beats_first = [p["high"] < 0.5 for p in comparisons]
     if all(beaten):
         outcome = "confirms"
-    elif any(beats_tsac):
+    elif any(beats_first):
         outcome = "contradicts"
     elif any(beaten):
         outcome = "partly confirms"
     else:
         outcome = "neither confirms nor contradicts"
-    paper = {m: float(r["mean"]) for m, r in table1_paper_cells(benchmark, path).items()}
-    mean = {m: float(task_success(groups[m], horizon, last).mean()) for m in compared}
-    means = ", ".join(f"{m} {mean[m]:.2f} (paper {paper[m]:.3f})" if m in paper else f"{m} {mean[m]:.2f}"
-                      for m in sorted(compared, key=lambda m: -mean[m]))
-    detail = "; ".join(f"P(TSAC > {p['y']}) = {p['value']:.2f} [{p['low']:.2f}, {p['high']:.2f}]" for p in comparisons)
-    baselines = judged[0] if len(judged) == 1 else f"{', '.join(judged[:-1])} and {judged[-1]}"
-    scope = f"on {baselines} only ({', '.join(waiting)} not yet at 150k): " if waiting else ""
-    seeds = len(tsac.seeds)
-    return {"outcome": outcome, "comparisons": comparisons, "judged": judged, "waiting": waiting,
-            "text": f"{scope}{outcome} Table I's ordering (TSAC above {baselines}) at 150k steps per task, at CPU "
-                    f"scale: mean success over the last {last} evaluations {means}; {detail} (95% bootstrap intervals "
-                    f"over seeds, {seeds} a side){hidden}"}
+    return {**result, "outcome": outcome, "comparisons": comparisons, "judged": judged, "text": ""}
