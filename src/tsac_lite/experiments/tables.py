@@ -318,12 +318,10 @@ def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10
         if m in TABLE1_PAPER_METHODS and c.steps[-1] >= horizon and horizon not in c.steps:
             raise ValueError(f"{c.label} on {benchmark} is evaluated to {int(c.steps[-1]):,} steps but not at "
                              f"{horizon:,}: Table I's cell needs the evaluation at 150k")
-    verdict = ordering_outcome({m: groups.get(m) for m in TABLE1_PAPER_METHODS}, horizon, planned, reps, last)
+    verdict = ordering_outcome({m: groups.get(m) for m in TABLE1_PAPER_METHODS}, horizon, "Table I", planned,
+                               reps, last)
     if not verdict["comparisons"]:
-        text = verdict["text"]
-        if verdict["short"]:
-            text += f"; nothing to state about Table I{verdict['hidden']}"
-        return {**verdict, "text": text}
+        return verdict
     judged, waiting, outcome = verdict["judged"], verdict["waiting"], verdict["outcome"]
     compared = ["TSAC", *judged]
     paper = {m: float(r["mean"]) for m, r in table1_paper_cells(benchmark, path).items()}
@@ -349,12 +347,10 @@ def fig6_outcome(groups: dict[str, Curves], reps: int = 10_000, planned: int | N
     ``sp_dominated`` curves are. The text gives each function's mean, so that "equal barely learns", the paper's
     other reading of Fig. 6, shows too."""
     horizon = CHECKPOINT_STEPS["150k"]
-    verdict = ordering_outcome({name: groups.get(name) for name in FIG6_EDITINGS}, horizon, planned, reps, last)
+    verdict = ordering_outcome({name: groups.get(name) for name in FIG6_EDITINGS}, horizon, "Fig. 6", planned,
+                               reps, last)
     if not verdict["comparisons"]:
-        text = verdict["text"]
-        if verdict["short"]:
-            text += f"; nothing to state about Fig. 6{verdict['hidden']}"
-        return {**verdict, "text": text}
+        return verdict
     judged, waiting = verdict["judged"], verdict["waiting"]
     compared = [FIG6_EDITINGS[0], *judged]
     mean = {m: float(task_success(groups[m], horizon, last).mean()) for m in compared}
@@ -373,8 +369,8 @@ def _listed(names: list[str]) -> str:
     return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} and {names[-1]}"
 
 
-def ordering_outcome(groups: dict[str, Curves | None], step: int, planned: int | None = None, reps: int = 10_000,
-                     last: int = 5) -> dict:
+def ordering_outcome(groups: dict[str, Curves | None], step: int, what: str, planned: int | None = None,
+                     reps: int = 10_000, last: int = 5) -> dict:
     """Whether the first of ``groups`` (name -> curves, None for a group without runs) is above each of the others at
     ``step``: the rule of Table I's verdict (:func:`table1_outcome`) and Fig. 6's (:func:`fig6_outcome`).
 
@@ -387,9 +383,9 @@ def ordering_outcome(groups: dict[str, Curves | None], step: int, planned: int |
     outcome is "not yet", with nothing judged, while the first group or every other is waiting, or while their seeds
     at ``step`` differ (under fixed goals a seed draws the tasks' goals, so the same seeds must be compared).
 
-    Returns ``outcome``, ``comparisons`` (one per judged group), ``judged``, ``waiting``, ``text`` (the reason, for
-    "not yet"), ``short`` (whether that reason is groups short of their seeds) and ``hidden`` (a note where curves
-    read short of ``step`` hide a seed that has reached it).
+    Returns ``outcome``, ``comparisons`` (one per judged group), ``judged``, ``waiting``, ``text`` (for "not yet" its
+    reason, which names ``what`` the ordering is of) and ``hidden`` (a note where curves read short of ``step`` hide a
+    seed that has reached it).
     """
     names = list(groups)
     needed = max(2, planned or 0)
@@ -402,11 +398,11 @@ def ordering_outcome(groups: dict[str, Curves | None], step: int, planned: int |
            if c is not None and len(c.seeds) > 1 and c.steps[-1] < step]
     hidden = (f" (these curves hold {', '.join(cut)} steps, the steps all of a group's seeds have: a seed at "
               f"{step // 1000}k is counted in curves read with load_curves(folder, reached={step:_}))") if cut else ""
-    result = {"outcome": "not yet", "comparisons": [], "judged": [], "waiting": waiting, "hidden": hidden,
-              "short": False}
+    result = {"outcome": "not yet", "comparisons": [], "judged": [], "waiting": waiting, "hidden": hidden}
     if names[0] in waiting or not judged:
         counts = "; ".join(f"{m} {len(seeds)} of {needed}" for m, seeds in at_step.items())
-        return {**result, "short": True, "text": f"not yet: seeds at {step // 1000}k steps per task: {counts}"}
+        return {**result, "text": f"not yet: seeds at {step // 1000}k steps per task: {counts}; nothing to state "
+                                  f"about {what}{hidden}"}
     compared = [names[0], *judged]
     if len({tuple(sorted(at_step[m])) for m in compared}) > 1:
         listed = "; ".join(f"{m} {sorted(at_step[m])}" for m in compared)
