@@ -247,6 +247,7 @@ def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
             "task, at CPU scale: mean success over the last 5 evaluations TSAC 1.00 (paper 0.390), CARE 0.50 (paper "
             "0.260), Soft-Mod 0.50 (paper 0.180), PCGrad 0.50 (paper 0.276), MT-SAC 0.00 (paper 0.198)") in text
     assert "P(TSAC > CARE) at step 150,000" in text and "P(TSAC > MT-SAC with one-hot task id) at step 150,000" in text
+    assert "critic-loss spikes (over 100x the run's median): none" in text  # none in these runs' metrics
     assert "step 150,000: solved" in text and (tmp_path / "out" / "table1_tsac.mp4").exists()
     assert "P(TSAC > CARE) at step 150,000, last 5, seeds [1, 2, 3]" in text  # paired by seed
     # Soft Modularization and PCGrad: rows of their own beside their paper cells, and a probability each.

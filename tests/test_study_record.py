@@ -7,6 +7,7 @@ from study_folders import write_run
 from tsac_lite.experiments import sessions, study_record
 from tsac_lite.experiments import study as study_lib
 from tsac_lite.run.config import to_dict
+from tsac_lite.run.metrics import MetricsLog
 
 
 def test_progress_and_provenance_tell_finished_stopped_and_cut_off_sessions_apart(tmp_path):
@@ -32,3 +33,24 @@ def test_progress_and_provenance_tell_finished_stopped_and_cut_off_sessions_apar
     ended = {r["run"]: r["finished"] for r in study_record.provenance_table(tmp_path)}
     assert ended == {"reach-v3/mtsac/seed1": "t1", "reach-v3/mtsac/seed2": "running or killed",
                      "reach-v3/mtsac/seed3": "stopped at step 2,000, t3", "reach-v3/mtsac/seed4": ""}
+
+
+def test_loss_spikes_are_the_stretches_far_above_a_runs_median_critic_loss(tmp_path):
+    loss = [20.0, 22.0, 9_000.0, 2.0e6, 30.0, 21.0, 25_000.0, 24.0, float("nan")]
+    log = MetricsLog(tmp_path / "MT10" / "care" / "seed1" / "metrics.csv")
+    log.path.parent.mkdir(parents=True)
+    for k, value in enumerate(loss, start=1):
+        log.append({"env_steps": 3_000 * k, "eval_success": 0.0, "critic_loss": value})
+    quiet = MetricsLog(tmp_path / "MT10" / "tsac" / "seed1" / "metrics.csv")
+    quiet.path.parent.mkdir(parents=True)
+    for k in range(1, 5):
+        quiet.append({"env_steps": 3_000 * k, "eval_success": 0.0, "critic_loss": 20.0 + k})
+    # the median of the finite losses is 27: the spikes are the rows above 2,700
+    assert study_record.loss_spikes(tmp_path) == [
+        {"method": "care", "benchmark": "MT10", "seed": 1, "from": 9_000, "to": 12_000, "peak": 2.0e6,
+         "peak_at": 12_000},
+        {"method": "care", "benchmark": "MT10", "seed": 1, "from": 21_000, "to": 21_000, "peak": 25_000.0,
+         "peak_at": 21_000}]
+    assert study_record.loss_spikes(tmp_path, factor=1e4) == [
+        {"method": "care", "benchmark": "MT10", "seed": 1, "from": 12_000, "to": 12_000, "peak": 2.0e6,
+         "peak_at": 12_000}]

@@ -98,3 +98,37 @@ def progress_table(folder: str | Path, last: int = 5, study: Study | None = None
                      "last": float(success[-last:].mean()) if len(success) else np.nan,
                      "sessions": len(sessions), "commit": _commit(sessions[-1]) if sessions else ""})
     return rows
+
+
+LOSS_SPIKE_FACTOR = 100.0
+"""How far above a run's median critic loss an evaluation row's mean must lie to count as a spike."""
+
+
+def loss_spikes(folder: str | Path, factor: float = LOSS_SPIKE_FACTOR, column: str = "critic_loss") -> list[dict]:
+    """The stretches of each run's training in which its critic loss left its usual level, so that a cell read from
+    the run can say so: consecutive evaluation rows whose ``column`` (the mean since the previous row) is more than
+    ``factor`` times the run's median. Such a run came close to diverging and recovered; one that diverged stops, with
+    ``failure.json`` (``docs/reliability.md``). One row per stretch: method, benchmark, seed, the first and last step
+    of the stretch, and its peak with the step of the peak."""
+    stretches = []
+    for run in study_runs(folder, holding=METRICS_FILE):
+        metrics = load_metrics(run.path)
+        if column not in metrics:
+            continue
+        loss, steps = metrics[column], metrics["env_steps"]
+        finite = np.isfinite(loss)
+        if not finite.any():
+            continue
+        high = finite & (loss > factor * np.median(loss[finite]))
+        for start, end in _runs_of_true(high):
+            peak = start + int(np.argmax(loss[start:end]))
+            stretches.append({"method": run.method, "benchmark": run.benchmark, "seed": run.seed,
+                              "from": int(steps[start]), "to": int(steps[end - 1]), "peak": float(loss[peak]),
+                              "peak_at": int(steps[peak])})
+    return stretches
+
+
+def _runs_of_true(flags: np.ndarray) -> list[tuple[int, int]]:
+    """``(start, end)`` of each run of consecutive True values in ``flags``, end exclusive."""
+    edges = np.diff(np.concatenate([[0], flags.astype(int), [0]]))
+    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist()))
