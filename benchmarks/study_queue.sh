@@ -63,7 +63,8 @@ step() {  # one step of a lane: a study and its flags, from its pinned checkout,
     cp -r "$REPO/data/results/$study" "$ROOT/$study.filling"
     # A snapshot holds no checkpoints: a run it has not finished trains again from step 0, in a folder of its own.
     # Which runs are finished is read with this checkout's package (the rule of experiments.sessions.finished), as the
-    # status and export commands read a study: a pinned checkout may predate that module.
+    # status and export commands read a study: a pinned checkout may lack that module.
+    [ -x "$REPO/.venv/bin/python" ] || make -C "$REPO" setup >> "$ROOT/code/checkout.setup.log" 2>&1
     (cd "$REPO" && .venv/bin/python -c '
 import shutil, sys
 from pathlib import Path

@@ -30,7 +30,9 @@ from tsac_lite.run.rundir import RunDir
 from tsac_lite.run.training import train
 
 FORMAT3_RUN = Path(__file__).resolve().parent / "data" / "format3-run"
-LOOP = Path(__file__).resolve().parents[1] / "src" / "tsac_lite" / "run" / "training.py"
+LOOP = [Path(__file__).resolve().parents[1] / "src" / "tsac_lite" / "run" / name
+        for name in ("training.py", "evaluation.py")]
+"""The training loop and the evaluation it calls: neither names an algorithm."""
 
 
 def _agent(algo: str, **overrides) -> Agent:
@@ -154,8 +156,9 @@ def test_an_update_clips_every_network_step_and_no_temperature_step(algo, monkey
         assert after == pytest.approx(clip, rel=1e-3)
 
 
-def test_the_loop_names_no_algorithm():
-    tree = ast.parse(LOOP.read_text())
+@pytest.mark.parametrize("path", LOOP, ids=[p.name for p in LOOP])
+def test_the_loop_names_no_algorithm(path):
+    tree = ast.parse(path.read_text())
     names = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
     names |= {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}
     strings = {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant) and isinstance(n.value, str)}

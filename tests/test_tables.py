@@ -190,7 +190,7 @@ def test_table1_outcome_judges_the_baselines_at_150k_and_names_those_waiting(tmp
     assert (unread["outcome"], unread["judged"], unread["waiting"]) == ("confirms", ["CARE", "MT-SAC"],
                                                                         ["Soft-Mod", "PCGrad"])
     assert "PCGrad's 3 seeds to 90,000 steps" in unread["text"]
-    # PCGrad gets to 150k on TSAC's seeds, level with TSAC: it joins the verdict, which is no longer a confirmation.
+    # PCGrad gets to 150k on TSAC's seeds, level with TSAC: it joins the verdict, which is then not a confirmation.
     _table1_runs(tmp_path / "later", done, tsac=(1, 1), care=(0, 0), mtsac=(0, 0), pcgrad=(1, 1))
     _table1_runs(tmp_path / "later", done, seeds=(1,), softmod=(1, 1))
     later = tables.table1_outcome(study_curves.load_curves(tmp_path / "later"), planned=3, reps=200)
@@ -344,3 +344,11 @@ def test_fig6_outcome_waits_for_the_fig6_runs_and_names_those_short(tmp_path):
     assert partial["waiting"] == ["acp_dominated", "softclip"]
     assert partial["text"].startswith("on equal only (acp_dominated, softclip not yet at 150k): confirms Fig. 6's "
                                       "ordering (sp_dominated above equal)"), partial["text"]
+
+
+def test_fig6_outcome_refuses_a_function_trained_past_150k_without_an_evaluation_there(tmp_path):
+    _table1_runs(tmp_path / "table1", [145_000, 150_000], tsac=(1, 1))
+    _table1_runs(tmp_path / "fig6", [148_000, 151_000], equal=(0, 0))
+    groups = study_curves.fig6_groups(tmp_path / "table1", tmp_path / "fig6")
+    with pytest.raises(ValueError, match="equal on MT10 is evaluated to 151,000 steps but not at 150,000: Fig. 6"):
+        tables.fig6_outcome(groups, planned=3, reps=50)

@@ -1,5 +1,5 @@
 """The algorithms a run can train, one entry each, with the agent class that implements it: what the run's config,
-the agent factory, results and the benchmarks read."""
+the agent factory, the curves of a study and the benchmarks read."""
 
 from __future__ import annotations
 

@@ -3,7 +3,8 @@ evaluation steps every seed has, and the labels that name each group of runs.
 
 A study folder (or its export in ``data/results/``) holds ``<benchmark>/<method>/seed<k>/metrics.csv`` beside each
 run's ``config.json``; :func:`load_curves` reads the groups of seeds, :func:`run_curves` each run on its own and
-:func:`load_robust_curves` the robust scores of the final policies.
+:func:`load_robust_curves` the robust scores of the final policies, and :func:`fig6_groups` Fig. 6's editing
+functions from the Table I and Fig. 6 studies.
 """
 
 from __future__ import annotations

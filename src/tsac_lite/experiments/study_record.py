@@ -1,5 +1,6 @@
 """What a study folder (or its export) records of its runs beside their scores: the study it holds, how its settings
-differ from the paper's, where each planned run stands, and which sessions on which machines trained each run.
+differ from the paper's, where each planned run stands, which sessions on which machines trained each run, and where a
+run's critic loss left its usual level.
 """
 
 from __future__ import annotations

@@ -1,6 +1,7 @@
 """Tables of results as rows of dicts, and their text: the paper's published numbers (Tables I-III) with our cells
-beside them, Table I's MT10 cells at CPU scale and what they say about its ordering, a study's variants side by side,
-the MT-SAC gap study against its baseline, and :func:`format_table`, which prints any of them.
+beside them, Table I's MT10 cells at CPU scale and what they say about its ordering, Fig. 6's ordering of the editing
+functions by the same rule, a study's variants side by side, the MT-SAC gap study against its baseline, and
+:func:`format_table`, which prints any of them.
 
 A cell is read from curves over seeds (:mod:`tsac_lite.experiments.study_curves`) with the statistics of
 :mod:`tsac_lite.experiments.statistics`: smoothed curves at the paper's checkpoints, or, for Table I at CPU scale, the
@@ -314,10 +315,6 @@ def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10
     """
     horizon = CHECKPOINT_STEPS["150k"]
     groups = {c.paper_method: c for c in curves.values() if c.benchmark == benchmark and c.paper_method}
-    for m, c in groups.items():
-        if m in TABLE1_PAPER_METHODS and c.steps[-1] >= horizon and horizon not in c.steps:
-            raise ValueError(f"{c.label} on {benchmark} is evaluated to {int(c.steps[-1]):,} steps but not at "
-                             f"{horizon:,}: Table I's cell needs the evaluation at 150k")
     verdict = ordering_outcome({m: groups.get(m) for m in TABLE1_PAPER_METHODS}, horizon, "Table I", planned,
                                reps, last)
     if not verdict["comparisons"]:
@@ -381,7 +378,8 @@ def ordering_outcome(groups: dict[str, Curves | None], step: int, what: str, pla
     Over the judged: "confirms" where every one is beaten (the interval above 0.5), "contradicts" where one beats the
     first (below 0.5), "partly confirms" where some are beaten, otherwise "neither confirms nor contradicts". The
     outcome is "not yet", with nothing judged, while the first group or every other is waiting, or while their seeds
-    at ``step`` differ (under fixed goals a seed draws the tasks' goals, so the same seeds must be compared).
+    at ``step`` differ (under fixed goals a seed draws the tasks' goals, so the same seeds must be compared). A group
+    evaluated past ``step`` without an evaluation there is a ValueError: its score at ``step`` cannot be read.
 
     Returns ``outcome``, ``comparisons`` (one per judged group), ``judged``, ``waiting``, ``text`` (for "not yet" its
     reason, which names ``what`` the ordering is of) and ``hidden`` (a note where curves read short of ``step`` hide a
@@ -389,8 +387,12 @@ def ordering_outcome(groups: dict[str, Curves | None], step: int, what: str, pla
     """
     names = list(groups)
     needed = max(2, planned or 0)
-    at_step = {m: c.seeds if c is not None and step in c.steps else [] for m, c in groups.items()}
-    waiting = [m for m, seeds in at_step.items() if len(seeds) < needed]
+    for c in groups.values():
+        if c is not None and c.steps[-1] >= step and step not in c.steps:
+            raise ValueError(f"{c.label} on {c.benchmark} is evaluated to {int(c.steps[-1]):,} steps but not at "
+                             f"{step:,}: {what}'s reading needs the evaluation at {step // 1000}k")
+    seeds_at = {m: c.seeds if c is not None and step in c.steps else [] for m, c in groups.items()}
+    waiting = [m for m, seeds in seeds_at.items() if len(seeds) < needed]
     judged = [m for m in names[1:] if m not in waiting]
     # Curves hold the steps all their seeds have: in a group of several seeds read short of the step, a seed there is
     # hidden by a shorter one, and only curves read with reached= count it.
@@ -400,12 +402,12 @@ def ordering_outcome(groups: dict[str, Curves | None], step: int, what: str, pla
               f"{step // 1000}k is counted in curves read with load_curves(folder, reached={step:_}))") if cut else ""
     result = {"outcome": "not yet", "comparisons": [], "judged": [], "waiting": waiting, "hidden": hidden}
     if names[0] in waiting or not judged:
-        counts = "; ".join(f"{m} {len(seeds)} of {needed}" for m, seeds in at_step.items())
+        counts = "; ".join(f"{m} {len(seeds)} of {needed}" for m, seeds in seeds_at.items())
         return {**result, "text": f"not yet: seeds at {step // 1000}k steps per task: {counts}; nothing to state "
                                   f"about {what}{hidden}"}
     compared = [names[0], *judged]
-    if len({tuple(sorted(at_step[m])) for m in compared}) > 1:
-        listed = "; ".join(f"{m} {sorted(at_step[m])}" for m in compared)
+    if len({tuple(sorted(seeds_at[m])) for m in compared}) > 1:
+        listed = "; ".join(f"{m} {sorted(seeds_at[m])}" for m in compared)
         return {**result, "text": f"not yet: the methods' seeds at {step // 1000}k differ ({listed}); the same seeds "
                                   "must be compared"}
     comparisons = [probability_of_improvement(groups[names[0]], groups[m], step=step, reps=reps, last=last)

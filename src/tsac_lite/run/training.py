@@ -10,7 +10,8 @@ never stopped (on the CPU, with the same config).
 
 Faults: SIGINT or SIGTERM (or a stop file) stops a run at the next episode boundary with a checkpoint
 (:class:`TrainingStopped`); a loss, Q or parameter that is no longer finite stops it with the last good checkpoint kept
-and ``failure.json`` written (:class:`TrainingDiverged`); damaged or unwritable files are ``checkpoint``'s errors.
+and ``failure.json`` written (:class:`TrainingDiverged`); a damaged or unwritable file raises the errors of
+``tsac_lite.run.files``, ``metrics`` and ``checkpoint``.
 """
 
 from __future__ import annotations
