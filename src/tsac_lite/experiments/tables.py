@@ -315,25 +315,9 @@ def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10
     """
     horizon = CHECKPOINT_STEPS["150k"]
     groups = {c.paper_method: c for c in curves.values() if c.benchmark == benchmark and c.paper_method}
-    verdict = ordering_outcome({m: groups.get(m) for m in TABLE1_PAPER_METHODS}, horizon, "Table I", planned,
-                               reps, last)
-    if not verdict["comparisons"]:
-        return verdict
-    judged, waiting, outcome = verdict["judged"], verdict["waiting"], verdict["outcome"]
-    compared = ["TSAC", *judged]
     paper = {m: float(r["mean"]) for m, r in table1_paper_cells(benchmark, path).items()}
-    mean = {m: float(task_success(groups[m], horizon, last).mean()) for m in compared}
-    means = ", ".join(f"{m} {mean[m]:.2f} (paper {paper[m]:.3f})" if m in paper else f"{m} {mean[m]:.2f}"
-                      for m in sorted(compared, key=lambda m: -mean[m]))
-    detail = "; ".join(f"P(TSAC > {p['y']}) = {p['value']:.2f} [{p['low']:.2f}, {p['high']:.2f}]"
-                       for p in verdict["comparisons"])
-    baselines = _listed(judged)
-    scope = f"on {baselines} only ({', '.join(waiting)} not yet at 150k): " if waiting else ""
-    seeds = len(groups["TSAC"].seeds)
-    return {**verdict,
-            "text": f"{scope}{outcome} Table I's ordering (TSAC above {baselines}) at 150k steps per task, at CPU "
-                    f"scale: mean success over the last {last} evaluations {means}; {detail} (95% bootstrap intervals "
-                    f"over seeds, {seeds} a side){verdict['hidden']}"}
+    return ordering_outcome({m: groups.get(m) for m in TABLE1_PAPER_METHODS}, horizon, "Table I", planned, reps, last,
+                            paper=paper)
 
 
 def fig6_outcome(groups: dict[str, Curves], reps: int = 10_000, planned: int | None = None, last: int = 5) -> dict:
@@ -344,22 +328,8 @@ def fig6_outcome(groups: dict[str, Curves], reps: int = 10_000, planned: int | N
     ``sp_dominated`` curves are. The text gives each function's mean, so that "equal barely learns", the paper's
     other reading of Fig. 6, shows too."""
     horizon = CHECKPOINT_STEPS["150k"]
-    verdict = ordering_outcome({name: groups.get(name) for name in FIG6_EDITINGS}, horizon, "Fig. 6", planned,
-                               reps, last)
-    if not verdict["comparisons"]:
-        return verdict
-    judged, waiting = verdict["judged"], verdict["waiting"]
-    compared = [FIG6_EDITINGS[0], *judged]
-    mean = {m: float(task_success(groups[m], horizon, last).mean()) for m in compared}
-    means = ", ".join(f"{m} {mean[m]:.2f}" for m in sorted(compared, key=lambda m: -mean[m]))
-    detail = "; ".join(f"P(sp_dominated > {p['y']}) = {p['value']:.2f} [{p['low']:.2f}, {p['high']:.2f}]"
-                       for p in verdict["comparisons"])
-    scope = f"on {_listed(judged)} only ({', '.join(waiting)} not yet at 150k): " if waiting else ""
-    return {**verdict,
-            "text": f"{scope}{verdict['outcome']} Fig. 6's ordering (sp_dominated above {_listed(judged)}) at 150k "
-                    f"steps per task, at CPU scale: mean success over the last {last} evaluations {means}; {detail} "
-                    f"(95% bootstrap intervals over seeds, {len(groups[FIG6_EDITINGS[0]].seeds)} a side)"
-                    f"{verdict['hidden']}"}
+    return ordering_outcome({name: groups.get(name) for name in FIG6_EDITINGS}, horizon, "Fig. 6", planned, reps,
+                            last)
 
 
 def _listed(names: list[str]) -> str:
@@ -367,7 +337,7 @@ def _listed(names: list[str]) -> str:
 
 
 def ordering_outcome(groups: dict[str, Curves | None], step: int, what: str, planned: int | None = None,
-                     reps: int = 10_000, last: int = 5) -> dict:
+                     reps: int = 10_000, last: int = 5, paper: dict[str, float] | None = None) -> dict:
     """Whether the first of ``groups`` (name -> curves, None for a group without runs) is above each of the others at
     ``step``: the rule of Table I's verdict (:func:`table1_outcome`) and Fig. 6's (:func:`fig6_outcome`).
 
@@ -381,9 +351,11 @@ def ordering_outcome(groups: dict[str, Curves | None], step: int, what: str, pla
     at ``step`` differ (under fixed goals a seed draws the tasks' goals, so the same seeds must be compared). A group
     evaluated past ``step`` without an evaluation there is a ValueError: its score at ``step`` cannot be read.
 
-    Returns ``outcome``, ``comparisons`` (one per judged group), ``judged``, ``waiting``, ``text`` (for "not yet" its
-    reason, which names ``what`` the ordering is of) and ``hidden`` (a note where curves read short of ``step`` hide a
-    seed that has reached it).
+    Returns ``outcome``, ``comparisons`` (one per judged group), ``judged``, ``waiting``, ``text`` and ``hidden`` (a
+    note where curves read short of ``step`` hide a seed that has reached it). The text names ``what`` the ordering
+    is of; for "not yet" it gives the reason, otherwise the verdict with each compared group's mean (beside its
+    ``paper`` cell where given) and each P(first > other) with its interval, and, while some groups are waiting, it
+    starts by saying that the verdict covers the judged ones only.
     """
     names = list(groups)
     needed = max(2, planned or 0)
@@ -422,4 +394,15 @@ def ordering_outcome(groups: dict[str, Curves | None], step: int, what: str, pla
         outcome = "partly confirms"
     else:
         outcome = "neither confirms nor contradicts"
-    return {**result, "outcome": outcome, "comparisons": comparisons, "judged": judged, "text": ""}
+    paper = paper or {}
+    mean = {m: float(task_success(groups[m], step, last).mean()) for m in compared}
+    means = ", ".join(f"{m} {mean[m]:.2f} (paper {paper[m]:.3f})" if m in paper else f"{m} {mean[m]:.2f}"
+                      for m in sorted(compared, key=lambda m: -mean[m]))
+    detail = "; ".join(f"P({names[0]} > {p['y']}) = {p['value']:.2f} [{p['low']:.2f}, {p['high']:.2f}]"
+                       for p in comparisons)
+    others = _listed(judged)
+    scope = f"on {others} only ({', '.join(waiting)} not yet at {step // 1000}k): " if waiting else ""
+    text = (f"{scope}{outcome} {what}'s ordering ({names[0]} above {others}) at {step // 1000}k steps per task, at CPU "
+            f"scale: mean success over the last {last} evaluations {means}; {detail} (95% bootstrap intervals over "
+            f"seeds, {len(groups[names[0]].seeds)} a side){hidden}")
+    return {**result, "outcome": outcome, "comparisons": comparisons, "judged": judged, "text": text}
