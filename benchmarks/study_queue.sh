@@ -95,25 +95,76 @@ lane() {  # the steps of one lane, one after another, until the queue is stopped
   done
 }
 
+open_runs() {  # "<not started> <begun, not complete>" over the studies named in phase text $1
+  local study names=()
+  for study in "${STUDIES[@]}"; do
+    [[ " $1 " == *" $study "* ]] && names+=("$study")
+  done
+  (cd "$REPO" && .venv/bin/python -c '
+import sys
+from pathlib import Path
+from tsac_lite.experiments.catalogue import load_study
+from tsac_lite.experiments.study import status
+root, names = Path(sys.argv[1]), sys.argv[2:]
+states = [state for name in names if (root / name).is_dir()
+          for _, state, _ in status(load_study(name), root / name)]
+print(states.count("new"), states.count("partial"))
+' "$ROOT" "${names[@]}")
+}
+
+any_alive() {  # whether any of the processes $@ still runs
+  local pid
+  for pid in "$@"; do kill -0 "$pid" 2>/dev/null && return 0; done
+  return 1
+}
+
+workers_of() {  # the workers a phase's text $1 asks for, summed over its steps
+  local n=0 w
+  for w in $(grep -o -- '--workers [0-9]*' <<< "$1" | cut -d' ' -f2); do n=$((n + w)); done
+  echo "$n"
+}
+
+# A phase's last lane starts before the phase ahead of it has ended, as soon as that phase has no run left to start
+# and leaves a worker idle: a study's last run would otherwise train alone on one core for hours.
 run_queue() {
-  local phase lanes part pids threads
-  for phase in "${PHASES[@]}"; do
+  local idx phase lanes part pids threads next early="" nxt nxt_lanes counts
+  for idx in "${!PHASES[@]}"; do
     [ -e "$ROOT/queue.stopping" ] && break
+    phase=${PHASES[$idx]}
     IFS='|' read -ra lanes <<< "$phase"
     threads=""
     [ "${#lanes[@]}" -gt 1 ] && threads=1  # lanes side by side: one thread each, sleeping while they wait
     pids=()
+    if [ -n "$early" ]; then  # this phase's last lane runs already
+      pids+=("$early")
+      unset 'lanes[-1]'
+      early=""
+    fi
     for part in "${lanes[@]}"; do
       lane "$threads" "$part" &
       pids+=($!)
     done
+    nxt=${PHASES[$((idx + 1))]:-}
+    IFS='|' read -ra nxt_lanes <<< "$nxt"
+    while [ "${#nxt_lanes[@]}" -gt 1 ] && [ -z "$early" ] && any_alive "${pids[@]}"; do
+      sleep 300
+      [ -e "$ROOT/queue.stopping" ] && break
+      counts=$(open_runs "$phase") || continue
+      if [ "${counts% *}" -eq 0 ] && [ "${counts#* }" -lt "$(workers_of "$phase")" ]; then
+        log "phase $((idx + 1)) has no run left to start and an idle worker: starting${nxt_lanes[-1]} now"
+        lane 1 "${nxt_lanes[-1]}" &
+        early=$!
+      fi
+    done
     wait "${pids[@]}" || true
   done
+  [ -z "$early" ] || wait "$early" || true
   log "queue ended"
 }
 
 running() { [ -s "$ROOT/queue.pid" ] && kill -0 "$(cat "$ROOT/queue.pid")" 2>/dev/null; }
 
+main() {
 case "${1:-}" in
   start)
     mkdir -p "$ROOT"
@@ -153,3 +204,7 @@ case "${1:-}" in
     exit 2
     ;;
 esac
+}
+
+# One line, read whole before it runs: an edit to this file never reaches a queue that is running.
+main "$@"; exit $?
