@@ -147,8 +147,12 @@ run_queue() {
     nxt=${PHASES[$((idx + 1))]:-}
     IFS='|' read -ra nxt_lanes <<< "$nxt"
     while [ "${#nxt_lanes[@]}" -gt 1 ] && [ -z "$early" ] && any_alive "${pids[@]}"; do
-      sleep 300
+      for _ in $(seq 60); do  # five minutes, ended early by a stop or by the phase's end
+        sleep 5
+        [ -e "$ROOT/queue.stopping" ] || ! any_alive "${pids[@]}" && break
+      done
       [ -e "$ROOT/queue.stopping" ] && break
+      any_alive "${pids[@]}" || break
       counts=$(open_runs "$phase") || continue
       if [ "${counts% *}" -eq 0 ] && [ "${counts#* }" -lt "$(workers_of "$phase")" ]; then
         log "phase $((idx + 1)) has no run left to start and an idle worker: starting${nxt_lanes[-1]} now"
@@ -168,6 +172,10 @@ main() {
 case "${1:-}" in
   start)
     mkdir -p "$ROOT"
+    if running && [ -e "$ROOT/queue.stopping" ]; then  # a queue asked to stop: let it end first
+      echo "waiting for the queue being stopped (pid $(cat "$ROOT/queue.pid")) to end"
+      for _ in $(seq 120); do running || break; sleep 5; done
+    fi
     if running; then echo "the queue runs already (pid $(cat "$ROOT/queue.pid"))"; exit 0; fi
     rm -f "$ROOT/queue.stopping"
     for s in "${STUDIES[@]}"; do pin "$s" > /dev/null; done
