@@ -265,6 +265,8 @@ def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
     # 6.2 onwards: one reference table of the paper's cells, ours beside them where they exist.
     assert "0.390 ± 0.115  0.400 ± 0.100" in text  # Table I, TSAC on MT10: the paper's cell, then ours
     assert "mtsac-gap-mt10" in text  # 6.3 reads the MT-SAC gap study, or says it is not there yet
+    # ... and the Table I study at mtrl's evaluation cadence, which these runs (147k and 150k only) do not have
+    assert "table1 cannot be read at mtrl's cadence: CARE: no evaluation at steps [30000, 60000" in text
     assert "tsac.acp_init_temperature: 0.05 -> None" not in text.split("other differences from the paper")[1].split(
         "TSAC settings the paper gives no value for")[0]  # the package's choice is not listed as the paper's
     assert "P(TSAC (MT-SAC trunk) > MT-SAC with one-hot task id) at step 20,000" in text

@@ -352,3 +352,26 @@ def test_fig6_outcome_refuses_a_function_trained_past_150k_without_an_evaluation
     groups = study_curves.fig6_groups(tmp_path / "table1", tmp_path / "fig6")
     with pytest.raises(ValueError, match="equal on MT10 is evaluated to 151,000 steps but not at 150,000: Fig. 6"):
         tables.fig6_outcome(groups, planned=3, reps=50)
+
+
+def test_cadence_cells_read_only_the_evaluations_at_mtrls_cadence(tmp_path):
+    assert tables.MTRL_EVAL_EVERY == 30_000  # 150-step episodes, eval_freq 10,000: lcm(150, 10,000)
+    steps = [15_000 * k for k in range(1, 11)]  # 15k ... 150k
+    at_30k = {1: [(0, 0), (1, 0), (0, 1), (1, 1), (1, 1)], 2: [(0, 0), (0, 0), (1, 0), (0, 1), (1, 1)]}
+    for seed, success in at_30k.items():
+        # every evaluation between two multiples of 30k solves both tasks: the reading must skip it
+        write_run(tmp_path, "MT10", "care", seed, steps, [s for pair in zip([(1, 1)] * 5, success) for s in pair])
+    rows = {r["window"]: r for r in tables.cadence_cells(study_curves.load_curves(tmp_path))}
+    assert [rows[k]["from_step"] for k in range(1, 6)] == [150_000, 120_000, 90_000, 60_000, 30_000]
+    # k = 1: both seeds 1 at 150k. k = 2: seed 1 (1 + 1) / 2, seed 2 (0.5 + 1) / 2 -> 0.875 +- 0.125.
+    # k = 5: seed 1 (0 + .5 + .5 + 1 + 1) / 5 = 0.6, seed 2 (0 + 0 + .5 + .5 + 1) / 5 = 0.4 -> 0.5 +- 0.1.
+    assert (rows[1]["mean"], rows[1]["stderr"]) == (1.0, 0.0)
+    assert rows[2]["mean"] == pytest.approx(0.875) and rows[2]["stderr"] == pytest.approx(0.125)
+    assert rows[5]["mean"] == pytest.approx(0.5) and rows[5]["stderr"] == pytest.approx(0.1)
+    assert rows[5]["paper_mean"] == 0.26 and rows[5]["seeds"] == 2
+    with pytest.raises(ValueError, match=r"no evaluation at steps \[4000, 8000"):
+        tables.cadence_cells(study_curves.load_curves(tmp_path), every=4_000)
+    with pytest.raises(ValueError, match="window 6: from 1 to 5 evaluations"):
+        tables.cadence_cells(study_curves.load_curves(tmp_path), windows=(6,))
+    with pytest.raises(ValueError, match="every=0"):
+        tables.cadence_cells(study_curves.load_curves(tmp_path), every=0)

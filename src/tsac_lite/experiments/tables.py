@@ -1,7 +1,8 @@
 """Tables of results as rows of dicts, and their text: the paper's published numbers (Tables I-III) with our cells
 beside them, Table I's MT10 cells at CPU scale and what they say about its ordering, Fig. 6's ordering of the editing
-functions by the same rule, a study's variants side by side, the MT-SAC gap study against its baseline, and
-:func:`format_table`, which prints any of them.
+functions by the same rule, a study's variants side by side, the MT-SAC gap study against its baseline, Table I's cells
+as mtrl's evaluation cadence would read them (:func:`cadence_cells`), and :func:`format_table`, which prints any of
+them.
 
 A cell is read from curves over seeds (:mod:`tsac_lite.experiments.study_curves`) with the statistics of
 :mod:`tsac_lite.experiments.statistics`: smoothed curves at the paper's checkpoints, or, for Table I at CPU scale, the
@@ -11,6 +12,7 @@ single evaluation at 150k beside the mean of the last evaluations up to there.
 from __future__ import annotations
 
 import csv
+import math
 from importlib import resources
 from pathlib import Path
 
@@ -202,6 +204,47 @@ def gap_reading(folder: str | Path, baseline: str | Path, baseline_method: str =
         r.update(difference=difference,
                  explains=bool(difference > base["stderr"] + r["stderr"]) if ready else None)
         rows.append(r)
+    return rows
+
+
+MTRL_EVAL_FREQ = 10_000
+"""mtrl's ``experiment.eval_freq`` for Meta-World (``config/experiment/metaworld.yaml``), in steps per task."""
+MTRL_EVAL_EVERY = math.lcm(150, MTRL_EVAL_FREQ)
+"""Where mtrl evaluates with 150-step episodes: its ``multitask.Experiment.run`` tests ``step % eval_freq == 0``
+only inside ``step % max_episode_steps == 0``, so an evaluation falls every lcm(150, 10,000) = 30,000 steps per task
+(and at step 0)."""
+
+
+def cadence_cells(curves: dict[tuple[str, str], Curves], every: int = MTRL_EVAL_EVERY,
+                  windows: tuple[int, ...] = (1, 2, 3, 4, 5), benchmark: str = "MT10",
+                  path: str | Path = PAPER_RESULTS) -> list[dict]:
+    """Table I's cells as a run evaluated only every ``every`` steps would read them: for each group that reached
+    150k on ``benchmark`` and each ``k`` in ``windows``, the mean over seeds (and its standard error) of each seed's
+    mean success over the last ``k`` of those evaluations up to 150k, beside the paper's cell. ``from_step`` is the
+    first evaluation in the window. A ValueError names the steps a group was not evaluated at."""
+    horizon = CHECKPOINT_STEPS["150k"]
+    if not (isinstance(every, int) and 1 <= every <= horizon):
+        raise ValueError(f"every={every!r}: give a whole number of steps from 1 to {horizon:,}")
+    wanted = np.arange(every, horizon + 1, every)
+    for k in windows:
+        if not (isinstance(k, int) and 1 <= k <= len(wanted)):
+            raise ValueError(f"window {k!r}: from 1 to {len(wanted)} evaluations of every {every:,} steps")
+    published = table1_paper_cells(benchmark, path)
+    rows = []
+    for c in curves.values():
+        if c.benchmark != benchmark or horizon not in c.steps:
+            continue
+        missing = sorted(set(wanted.tolist()) - set(c.steps.tolist()))
+        if missing:
+            raise ValueError(f"{c.label}: no evaluation at steps {missing} (every {every:,} asked)")
+        at = c.success[:, rows_at(c.steps, wanted)]
+        paper = published.get(c.paper_method)
+        for k in windows:
+            mean, stderr = mean_and_stderr(at[:, -k:].mean(axis=1)[:, None])
+            rows.append({"method": c.label, "paper_method": c.paper_method, "seeds": len(c.seeds), "window": k,
+                         "from_step": int(wanted[-k]), "mean": float(mean[0]), "stderr": float(stderr[0]),
+                         "paper_mean": float(paper["mean"]) if paper else np.nan,
+                         "paper_stderr": float(paper["stderr"]) if paper else np.nan})
     return rows
 
 
