@@ -96,6 +96,8 @@ lane() {  # the steps of one lane, one after another, until the queue is stopped
 }
 
 open_runs() {  # "<not started> <begun, not complete>" over the studies named in phase text $1
+  # A study is read from its folder's study.json (what its pinned code trains), or from the catalogue while it has no
+  # folder yet, whose runs then all count as not started.
   local study names=()
   for study in "${STUDIES[@]}"; do
     [[ " $1 " == *" $study "* ]] && names+=("$study")
@@ -104,10 +106,13 @@ open_runs() {  # "<not started> <begun, not complete>" over the studies named in
 import sys
 from pathlib import Path
 from tsac_lite.experiments.catalogue import load_study
-from tsac_lite.experiments.study import status
+from tsac_lite.experiments.study import STUDY_FILE, status
+from tsac_lite.experiments.study_record import read_study
 root, names = Path(sys.argv[1]), sys.argv[2:]
-states = [state for name in names if (root / name).is_dir()
-          for _, state, _ in status(load_study(name), root / name)]
+states = []
+for name in names:
+    study = read_study(root / name) if (root / name / STUDY_FILE).exists() else load_study(name)
+    states += [state for _, state, _ in status(study, root / name)]
 print(states.count("new"), states.count("partial"))
 ' "$ROOT" "${names[@]}")
 }
@@ -125,9 +130,11 @@ workers_of() {  # the workers a phase's text $1 asks for, summed over its steps
 }
 
 # A phase's last lane starts before the phase ahead of it has ended, as soon as that phase has no run left to start
-# and leaves a worker idle: a study's last run would otherwise train alone on one core for hours.
+# and leaves a worker idle: a study's last run would otherwise train alone on one core for hours. The test counts the
+# runs of every study the phase names and the workers of all its steps, which is right for a phase of one step (as
+# the gap study's is); a phase of several steps in turn would need the step that is running.
 run_queue() {
-  local idx phase lanes part pids threads next early="" nxt nxt_lanes counts
+  local idx phase lanes part pids threads early="" nxt nxt_lanes counts
   for idx in "${!PHASES[@]}"; do
     [ -e "$ROOT/queue.stopping" ] && break
     phase=${PHASES[$idx]}
@@ -175,6 +182,10 @@ case "${1:-}" in
     if running && [ -e "$ROOT/queue.stopping" ]; then  # a queue asked to stop: let it end first
       echo "waiting for the queue being stopped (pid $(cat "$ROOT/queue.pid")) to end"
       for _ in $(seq 120); do running || break; sleep 5; done
+    fi
+    if running && [ -e "$ROOT/queue.stopping" ]; then
+      echo "the queue (pid $(cat "$ROOT/queue.pid")) is still stopping; start it again once 'status' says it ended" >&2
+      exit 1
     fi
     if running; then echo "the queue runs already (pid $(cat "$ROOT/queue.pid"))"; exit 0; fi
     rm -f "$ROOT/queue.stopping"
