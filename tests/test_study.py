@@ -523,16 +523,29 @@ def test_the_table1_study_exported_final_policies():
     assert any("table1-mt10-cpu" in str(p) for p in FIRST_SEED_POLICIES)  # the Table I study's finished runs
 
 
+@pytest.fixture(scope="module")
+def evaluation_envs():
+    """The evaluation envs of the policy checks in this pytest process, one per benchmark, seed and env options, each
+    built as its run built it (``evaluation.evaluation_env``, with the training env's fixed goals). Building an MT10
+    pair of envs is most of a check (Meta-World draws every task's goals when it builds one); under fixed goals an
+    evaluation episode is the same whatever the env ran before (``test_mtrl_setting``), as in the run, whose one
+    evaluation env served all its evaluations."""
+    envs = {}
+    yield envs
+    for env in envs.values():
+        env.close()
+
+
 @pytest.mark.parametrize("folder", FIRST_SEED_POLICIES,
                          ids=[str(p.relative_to(p.parents[3])) for p in FIRST_SEED_POLICIES])
-def test_committed_final_policies_give_their_runs_last_evaluation_again(folder):
+def test_committed_final_policies_give_their_runs_last_evaluation_again(folder, evaluation_envs):
     """The first seed's final policy of each method a committed study exported, evaluated as its run evaluates it
     (fixed goals, deterministic policy: the same episodes), solves the tasks and earns the return that the run's last
     evaluation records: the committed weights are the ones that made the committed numbers. Exactly so on the kind of
     machine that trained the run (and with no setting that changes the instructions its kernels use, such as
     ``ATEN_CPU_CAPABILITY``); on another CPU, floating-point differences may tip one borderline task and move the
     return a little, and no more."""
-    from tsac_lite.run.evaluation import evaluate_policy
+    from tsac_lite.run.evaluation import env_options, evaluate, evaluation_env, training_env
     from tsac_lite.run.metrics import load_metrics
     from tsac_lite.run.origin import provenance
     from tsac_lite.run.policy import load_policy
@@ -542,7 +555,12 @@ def test_committed_final_policies_give_their_runs_last_evaluation_again(folder):
     metrics = load_metrics(folder)
     assert policy.step == policy.config.steps == int(metrics["env_steps"][-1]), folder
     assert policy.config.goals == "fixed" and policy.config.eval_episodes == 1, folder
-    evaluation = evaluate_policy(policy.config, policy.agent)
+    cfg = policy.config
+    key = (cfg.benchmark, cfg.seed, json.dumps(env_options(cfg), sort_keys=True))
+    if key not in evaluation_envs:
+        with training_env(cfg) as train_env:
+            evaluation_envs[key] = evaluation_env(cfg, train_env)
+    evaluation = evaluate(policy.agent, evaluation_envs[key], cfg.eval_episodes)
     recorded = np.array([metrics[f"eval_success/{t}"][-1] for t in policy.task_names])
     if read_sessions(folder)[-1]["machine"] == here:
         np.testing.assert_array_equal(evaluation["success"], recorded, err_msg=str(folder))
