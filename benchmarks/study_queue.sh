@@ -16,6 +16,8 @@ set -euo pipefail
 
 ROOT=${TSAC_STUDIES:-$HOME/tsac-studies}
 REPO=$(cd "$(dirname "$0")/.." && pwd)
+CHECK_EVERY=${TSAC_QUEUE_CHECK_EVERY:-300}  # seconds between two looks at whether a phase leaves a worker idle
+POLL=${TSAC_QUEUE_POLL:-5}                  # seconds between two looks at a stop or a phase's end
 
 # The queue, in order. Phases run one after another. A phase's lanes (separated by ' | ') run side by side, and a
 # lane's steps (separated by ' ; ') one after another. A step is a study name and its `study` flags.
@@ -154,8 +156,8 @@ run_queue() {
     nxt=${PHASES[$((idx + 1))]:-}
     IFS='|' read -ra nxt_lanes <<< "$nxt"
     while [ "${#nxt_lanes[@]}" -gt 1 ] && [ -z "$early" ] && any_alive "${pids[@]}"; do
-      for _ in $(seq 60); do  # five minutes, ended early by a stop or by the phase's end
-        sleep 5
+      for _ in $(seq "$((CHECK_EVERY / POLL))"); do  # ended early by a stop or by the phase's end
+        sleep "$POLL"
         [ -e "$ROOT/queue.stopping" ] || ! any_alive "${pids[@]}" && break
       done
       [ -e "$ROOT/queue.stopping" ] && break
