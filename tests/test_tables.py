@@ -293,6 +293,8 @@ def test_the_gap_reading_scores_each_seed_on_its_window_and_names_the_variants_t
     assert (b["seeds"], b["mean"], b["stderr"], b["by_seed"]) == (2, 0.875, 0.125, {1: 1.0, 2: 0.75})
     assert (rows["low"]["mean"], rows["low"]["stderr"], rows["low"]["explains"]) == (0.125, 0.125, True)
     assert (rows["same"]["mean"], rows["same"]["stderr"], rows["same"]["explains"]) == (0.75, 0.25, False)
+    assert rows["low"]["ratio"] == pytest.approx(1 / 7) and rows["same"]["ratio"] == pytest.approx(6 / 7)
+    assert b["ratio"] == 1.0
     assert rows["one"]["seeds"] == 1 and rows["one"]["explains"] is None
     assert rows["short"]["seeds"] == 0 and rows["short"]["explains"] is None and np.isnan(rows["short"]["mean"])
 

@@ -173,9 +173,10 @@ def gap_reading(folder: str | Path, baseline: str | Path, baseline_method: str =
     """The MT-SAC gap study read against its baseline: one row per variant of ``folder`` (and one for the baseline,
     ``baseline_method`` of the study in ``baseline``, read on its own first evaluations), each seed scored by its mean
     success over the evaluations in ``window`` (both ends included), with the mean and standard error over the seeds
-    that reached the window's end. A variant ``explains`` the gap when it lowers MT-SAC there by more than the two
+    that reached the window's end. A variant ``explains`` the gap only if it lowers MT-SAC there by more than the two
     standard errors combined (``baseline - variant > se_baseline + se_variant``); a variant with fewer than two seeds
-    there, or none, explains nothing yet (None)."""
+    there, or none, explains nothing yet (None). That test is necessary, not enough: ``ratio`` (variant / baseline)
+    says how much of the gap a variant could account for, beside our MT-SAC's 2.5 times its paper cell."""
     low, high = window
 
     def scores(study: Path, method: str) -> dict[int, float]:
@@ -195,13 +196,13 @@ def gap_reading(folder: str | Path, baseline: str | Path, baseline_method: str =
         return {"method": method, "seeds": len(values), "by_seed": by_seed, "mean": mean, "stderr": stderr}
 
     base = row(f"baseline ({baseline_method})", scores(Path(baseline), baseline_method))
-    rows = [{**base, "difference": 0.0, "explains": None}]
+    rows = [{**base, "difference": 0.0, "ratio": 1.0, "explains": None}]
     variants = sorted({r.method for r in study_runs(folder, METRICS_FILE) if r.benchmark == benchmark})
     for method in variants:
         r = row(method, scores(Path(folder), method))
         difference = base["mean"] - r["mean"]
         ready = r["seeds"] >= 2 and base["seeds"] >= 2
-        r.update(difference=difference,
+        r.update(difference=difference, ratio=r["mean"] / base["mean"] if base["mean"] > 0 else np.nan,
                  explains=bool(difference > base["stderr"] + r["stderr"]) if ready else None)
         rows.append(r)
     return rows
