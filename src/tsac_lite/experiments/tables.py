@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tsac_lite.experiments.catalogue import MTRL_BENCHMARK
 from tsac_lite.experiments.layout import study_runs
 from tsac_lite.experiments.statistics import (
     Summary,
@@ -210,10 +211,10 @@ def gap_reading(folder: str | Path, baseline: str | Path, baseline_method: str =
 
 MTRL_EVAL_FREQ = 10_000
 """mtrl's ``experiment.eval_freq`` for Meta-World (``config/experiment/metaworld.yaml``), in steps per task."""
-MTRL_EVAL_EVERY = math.lcm(150, MTRL_EVAL_FREQ)
-"""Where mtrl evaluates with 150-step episodes: its ``multitask.Experiment.run`` tests ``step % eval_freq == 0``
-only inside ``step % max_episode_steps == 0``, so an evaluation falls every lcm(150, 10,000) = 30,000 steps per task
-(and at step 0)."""
+MTRL_EVAL_EVERY = math.lcm(MTRL_BENCHMARK["max_episode_steps"], MTRL_EVAL_FREQ)
+"""Where mtrl evaluates with its 150-step episodes (``catalogue.MTRL_BENCHMARK``): its ``multitask.Experiment.run``
+tests ``step % eval_freq == 0`` only inside ``step % max_episode_steps == 0``, so an evaluation falls every
+lcm(150, 10,000) = 30,000 steps per task (and at step 0)."""
 
 
 def cadence_cells(curves: dict[tuple[str, str], Curves], every: int = MTRL_EVAL_EVERY,
