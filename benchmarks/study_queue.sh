@@ -21,11 +21,14 @@ POLL=${TSAC_QUEUE_POLL:-5}                  # seconds between two looks at a sto
 
 # The queue, in order. Phases run one after another. A phase's lanes (separated by ' | ') run side by side, and a
 # lane's steps (separated by ' ; ') one after another. A step is a study name and its `study` flags.
+# Table I again under V2 rewards (the gap study's one change that lowers MT-SAC by about its gap) follows the gap
+# study with both workers: one study trains in a folder at a time (its study.lock), so it cannot be split in two lanes.
 PHASES=(
   "mtsac-gap-mt10 --workers 2"
+  "table1-v2-mt10-cpu --workers 2"
   "table1-mt10-cpu --workers 1 --methods softmod pcgrad ; table1-mt10-cpu --workers 1 | fig6-mt10-cpu --workers 1"
 )
-STUDIES=(mtsac-gap-mt10 table1-mt10-cpu fig6-mt10-cpu)
+STUDIES=(mtsac-gap-mt10 table1-v2-mt10-cpu table1-mt10-cpu fig6-mt10-cpu)
 
 log() { echo "$(date -u +%FT%TZ) $*"; }
 
@@ -131,10 +134,11 @@ workers_of() {  # the workers a phase's text $1 asks for, summed over its steps
   echo "$n"
 }
 
-# A phase's last lane starts before the phase ahead of it has ended, as soon as that phase has no run left to start
-# and leaves a worker idle: a study's last run would otherwise train alone on one core for hours. The test counts the
-# runs of every study the phase names and the workers of all its steps, which is right for a phase of one step (as
-# the gap study's is); a phase of several steps in turn would need the step that is running.
+# A phase's last lane, where it has several, starts before the phase ahead of it has ended, as soon as that phase has
+# no run left to start and leaves a worker idle: a study's last run would otherwise train alone on one core for hours.
+# (A phase of one lane waits: its study would start with a single worker and keep it.) The test counts the runs of
+# every study the phase names and the workers of all its steps, which is right for a phase of one step (as the first
+# two are); a phase of several steps in turn would need the step that is running.
 run_queue() {
   local idx phase lanes part pids threads early="" nxt nxt_lanes counts
   for idx in "${!PHASES[@]}"; do

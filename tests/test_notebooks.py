@@ -170,9 +170,15 @@ def test_quoted_code_is_the_librarys():
     assert quoted >= 3  # CARE, Soft Modularization, PCGrad
 
 
-def _table1_study(folder):
-    """A Table I study folder as the study writes it, at 150k: TSAC solves both tasks, CARE one, MT-SAC none, and
-    the first TSAC seed's final policy exported (an untrained agent's weights: the video is what is checked)."""
+TABLE1_SUCCESS = {"tsac": (1.0, 1.0), "care": (1.0, 0.0), "mtsac": (0.0, 0.0), "mtsac-one-hot": (0.0, 1.0),
+                  "softmod": (0.0, 1.0), "pcgrad": (1.0, 0.0)}
+"""Each method's success on reach-v3 and push-v3 in the synthetic Table I study."""
+
+
+def _table1_study(folder, name="table1-mt10-cpu", success=TABLE1_SUCCESS):
+    """A Table I study folder as the study writes it, at 150k: by default TSAC solves both tasks, CARE one, MT-SAC
+    none, and the first TSAC seed's final policy exported (an untrained agent's weights: the video is what is
+    checked)."""
     import json
 
     from tsac_lite.experiments import study as study_lib
@@ -183,12 +189,11 @@ def _table1_study(folder):
     from tsac_lite.run.policy import save_policy
 
     folder.mkdir(parents=True)
-    (folder / study_lib.STUDY_FILE).write_text(json.dumps(STUDIES["table1-mt10-cpu"].to_dict()))
-    specs = {(s.method, s.seed): s for s in study_lib.plan(STUDIES["table1-mt10-cpu"])}
+    (folder / study_lib.STUDY_FILE).write_text(json.dumps(STUDIES[name].to_dict()))
+    specs = {(s.method, s.seed): s for s in study_lib.plan(STUDIES[name])}
     tasks = ("reach-v3", "push-v3")
     for (method, _), spec in specs.items():
-        per_task = {"tsac": (1.0, 1.0), "care": (1.0, 0.0), "mtsac": (0.0, 0.0), "mtsac-one-hot": (0.0, 1.0),
-                    "softmod": (0.0, 1.0), "pcgrad": (1.0, 0.0)}[method]
+        per_task = success[method]
         run = folder / spec.path
         log = MetricsLog(run / "metrics.csv")
         log.path.parent.mkdir(parents=True)
@@ -209,8 +214,7 @@ def _robust_scores(folder):
 
     perturbed = {"tsac": (0.9, 0.8), "care": (0.8, 0.0), "mtsac": (0.0, 0.0), "mtsac-one-hot": (0.0, 0.9),
                  "softmod": (0.0, 0.7), "pcgrad": (0.6, 0.0)}
-    protocol = {"tsac": (1.0, 1.0), "care": (1.0, 0.0), "mtsac": (0.0, 0.0), "mtsac-one-hot": (0.0, 1.0),
-                "softmod": (0.0, 1.0), "pcgrad": (1.0, 0.0)}
+    protocol = TABLE1_SUCCESS
     for method in perturbed:
         for seed in (1, 2, 3):
             scores = {name: dict(zip(("reach-v3", "push-v3"), values[method]))
@@ -230,9 +234,13 @@ def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
             log.append({"env_steps": step, "eval_success": success, "eval_success/reach-v3": success})
     _table1_study(tmp_path / "table1")
     _robust_scores(tmp_path / "table1")
+    # Under V2 rewards: TSAC solves one task of two, CARE and MT-SAC none.
+    _table1_study(tmp_path / "table1-v2", "table1-v2-mt10-cpu", {"tsac": (1.0, 0.0), "care": (0.0, 0.0),
+                                                                  "mtsac": (0.0, 0.0)})
     name = "06_results.ipynb"
     params = dict(TINY[name], runs_dir=str(paper_horizon), table1_dir=str(tmp_path / "table1"), window=1,
-                  out_dir=str(tmp_path / "out"), committed_dir=COMMITTED)  # results_dir: the committed one
+                  table1_v2_dir=str(tmp_path / "table1-v2"), out_dir=str(tmp_path / "out"),
+                  committed_dir=COMMITTED)  # results_dir: the committed one
     papermill.execute_notebook(str(NOTEBOOKS / name), str(tmp_path / name), parameters=params, cwd=str(tmp_path),
                                progress_bar=False, kernel_name="python3")
     text = "".join(o.get("text", "") for c in nbformat.read(tmp_path / name, as_version=4).cells
@@ -267,6 +275,12 @@ def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
     assert "mtsac-gap-mt10" in text  # 6.3 reads the MT-SAC gap study, or says it is not there yet
     # ... and the Table I study at mtrl's evaluation cadence, which these runs (147k and 150k only) do not have
     assert "table1 cannot be read at mtrl's cadence: CARE: no evaluation at steps [30000, 60000" in text
+    # ... and Table I again under V2 rewards: each cell in both settings beside the paper's, and its outcome line.
+    assert re.search(r"^TSAC +0\.390 ± 0\.115 +1\.000 ± 0\.000 +0\.500 ± 0\.000 +0\.500 +3 of 3", text, re.M)
+    assert re.search(r"^CARE +0\.260 ± 0\.062 +0\.500 ± 0\.000 +0\.000 ± 0\.000 +0\.000 +3 of 3", text, re.M)
+    assert re.search(r"^MT10/care/seed3 +complete +150,000", text.split("table1-v2-mt10-cpu: ")[1], re.M)
+    assert ("outcome under V2 rewards: confirms Table I's ordering (TSAC above CARE and MT-SAC) at 150k steps per "
+            "task, at CPU scale: mean success over the last 5 evaluations TSAC 0.50 (paper 0.390), CARE 0.00") in text
     assert "tsac.acp_init_temperature: 0.05 -> None" not in text.split("other differences from the paper")[1].split(
         "TSAC settings the paper gives no value for")[0]  # the package's choice is not listed as the paper's
     assert "P(TSAC (MT-SAC trunk) > MT-SAC with one-hot task id) at step 20,000" in text

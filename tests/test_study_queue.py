@@ -42,27 +42,31 @@ def _queue(tmp_path: Path, durations: dict[str, float], open_runs: str, check_ev
     return [line.split(" ", 1)[1] for line in done.stdout.splitlines()]
 
 
-def test_the_next_phases_last_lane_starts_on_the_worker_the_gap_study_leaves_idle(tmp_path):
-    log = _queue(tmp_path, {"mtsac-gap-mt10": 4, "table1-mt10-cpu": 1, "fig6-mt10-cpu": 1}, "0 1")
-    early = next(i for i, line in enumerate(log) if line.startswith("begin fig6-mt10-cpu"))
-    assert early < log.index("end mtsac-gap-mt10")  # Fig. 6 begins while the gap study's last run trains
-    assert "threads=1" in log[early]
-    assert log.index("begin table1-mt10-cpu threads=1") > log.index("end mtsac-gap-mt10")
-    assert [line for line in log if line.startswith("begin")] == [
-        "begin mtsac-gap-mt10 threads=default", "begin fig6-mt10-cpu threads=1", "begin table1-mt10-cpu threads=1",
-        "begin table1-mt10-cpu threads=1"]  # Fig. 6 once; Soft-Mod and PCGrad, then the one-hot runs
+GAP, V2, TABLE1, FIG6 = "mtsac-gap-mt10", "table1-v2-mt10-cpu", "table1-mt10-cpu", "fig6-mt10-cpu"
+
+
+def test_the_phases_in_order_and_the_last_lane_early_on_the_worker_left_idle(tmp_path):
+    log = _queue(tmp_path, {GAP: 3, V2: 4, TABLE1: 1, FIG6: 1}, "0 1")
+    begins = [line for line in log if line.startswith("begin")]
+    assert begins == [f"begin {GAP} threads=default", f"begin {V2} threads=default", f"begin {FIG6} threads=1",
+                      f"begin {TABLE1} threads=1", f"begin {TABLE1} threads=1"]  # Soft-Mod and PCGrad, then one-hot
+    # The V2 study, one lane of its own, waits for the gap study however idle a worker is.
+    assert log.index(f"begin {V2} threads=default") > log.index(f"end {GAP}")
+    # Fig. 6 begins while the V2 study's last run trains; Table I's new methods once the V2 study has ended.
+    assert log.index(f"begin {FIG6} threads=1") < log.index(f"end {V2}")
+    assert log.index(f"begin {TABLE1} threads=1") > log.index(f"end {V2}")
     assert log[-1] == "queue ended"
 
 
-def test_no_early_start_while_the_gap_study_has_runs_to_start_or_both_workers_busy(tmp_path):
+def test_no_early_start_while_a_phase_has_runs_to_start_or_both_workers_busy(tmp_path):
     for counts in ("1 1", "0 2"):
-        log = _queue(tmp_path, {"mtsac-gap-mt10": 3, "table1-mt10-cpu": 0, "fig6-mt10-cpu": 0}, counts)
-        assert log.index("begin fig6-mt10-cpu threads=1") > log.index("end mtsac-gap-mt10"), counts
+        log = _queue(tmp_path, {GAP: 0, V2: 3, TABLE1: 0, FIG6: 0}, counts)
+        assert log.index(f"begin {FIG6} threads=1") > log.index(f"end {V2}"), counts
 
 
 def test_a_stop_ends_the_queue_once_the_running_step_ends(tmp_path):
-    (tmp_path / "stop-during-mtsac-gap-mt10").touch()
+    (tmp_path / f"stop-during-{GAP}").touch()
     started = time.monotonic()
-    log = _queue(tmp_path, {"mtsac-gap-mt10": 2, "table1-mt10-cpu": 0, "fig6-mt10-cpu": 0}, "1 2", check_every=30)
-    assert log == ["begin mtsac-gap-mt10 threads=default", "end mtsac-gap-mt10", "queue ended"]  # no phase 2
+    log = _queue(tmp_path, {GAP: 2, V2: 0, TABLE1: 0, FIG6: 0}, "1 2", check_every=30)
+    assert log == [f"begin {GAP} threads=default", f"end {GAP}", "queue ended"]  # no later phase
     assert time.monotonic() - started < 2 + 5  # within a poll or two of the step's end, not a whole check interval

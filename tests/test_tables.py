@@ -377,3 +377,42 @@ def test_cadence_cells_read_only_the_evaluations_at_mtrls_cadence(tmp_path):
         tables.cadence_cells(study_curves.load_curves(tmp_path), windows=(6,))
     with pytest.raises(ValueError, match="every=0"):
         tables.cadence_cells(study_curves.load_curves(tmp_path), every=0)
+
+
+def test_table1_two_settings_puts_a_second_studys_cells_beside_the_first(tmp_path):
+    steps = [147_000, 150_000]
+    first, second = tmp_path / "first", tmp_path / "second"
+    for seed in (1, 2):
+        write_run(first, "MT10", "tsac", seed, steps, [(1, 0), (1, 0)])  # 0.5 on both seeds
+        write_run(first, "MT10", "mtsac", seed, steps, [(1, 1), (1, seed - 1)])  # last 2: 0.75 and 1.0
+        write_run(second, "MT10", "tsac", seed, steps, [(1, 0), (0, 0)])  # 0.25 on both seeds
+        write_run(second, "MT10", "mtsac", seed, steps, [(0, 0), (0, 0)])
+    write_run(first, "MT10", "care", 1, steps, [(0, 0), (0, 0)])  # CARE in the first study only
+    rows = tables.table1_two_settings(tables.table1_cells(study_curves.load_curves(first), last=2, planned=2),
+                                      tables.table1_cells(study_curves.load_curves(second), last=2, planned=2))
+    assert [r["method"] for r in rows] == ["TSAC", "MT-SAC"]  # the second study's methods
+    tsac, mtsac = rows
+    assert (tsac["paper_mean"], tsac["first_mean"], tsac["second_mean"]) == pytest.approx((0.39, 0.5, 0.25))
+    assert tsac["ratio"] == pytest.approx(0.5) and tsac["seeds_of"] == "2 of 2"
+    # MT-SAC: seeds at 0.75 and 1.0 in the first setting, mean 0.875, standard error 0.125; 0 in the second
+    assert (mtsac["first_mean"], mtsac["first_stderr"]) == pytest.approx((0.875, 0.125))
+    assert (mtsac["second_mean"], mtsac["ratio"]) == (0.0, 0.0)
+    # A first setting without the method, or at 0, gives no ratio.
+    swapped = tables.table1_two_settings(tables.table1_cells(study_curves.load_curves(second), last=2),
+                                         tables.table1_cells(study_curves.load_curves(first), last=2))
+    assert [r["method"] for r in swapped] == ["TSAC", "CARE", "MT-SAC"]
+    assert np.isnan(swapped[1]["first_mean"]) and np.isnan(swapped[1]["ratio"])
+    assert np.isnan(swapped[2]["ratio"]) and swapped[2]["second_mean"] == pytest.approx(0.875)
+
+
+def test_table1_outcome_over_the_methods_a_study_trains(tmp_path):
+    _table1_runs(tmp_path, [145_000, 150_000], tsac=(1, 1), care=(0, 0), mtsac=(0, 0))
+    curves = study_curves.load_curves(tmp_path)
+    outcome = tables.table1_outcome(curves, planned=3, reps=200, methods=("TSAC", "CARE", "MT-SAC"))
+    assert (outcome["outcome"], outcome["judged"], outcome["waiting"]) == ("confirms", ["CARE", "MT-SAC"], [])
+    assert outcome["text"].startswith("confirms Table I's ordering (TSAC above CARE and MT-SAC)"), outcome["text"]
+    # Over all five, Soft-Mod and PCGrad have no runs: the verdict covers the other two only, and says so.
+    assert tables.table1_outcome(curves, planned=3, reps=200)["waiting"] == ["Soft-Mod", "PCGrad"]
+    for methods in (("CARE", "TSAC"), ("TSAC", "SAC"), ()):
+        with pytest.raises(ValueError, match="TSAC first"):
+            tables.table1_outcome(curves, methods=methods)

@@ -333,8 +333,28 @@ def table1_cells(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10",
     return sorted(rows, key=lambda r: (order.get(r["paper_method"], len(order)), r["method"]))
 
 
+def table1_two_settings(first: list[dict], second: list[dict]) -> list[dict]:
+    """The ``last`` cells of two Table I studies in two settings (rows of :func:`table1_cells`), side by side, one row
+    per Table I method the second study trains: the paper's cell, the first setting's (``first_mean``), the second's
+    (``second_mean``), each with its standard error, ``ratio`` (second / first; nan where the first has no runs or
+    scores 0) and the second's ``seeds_of``. Rows without a paper method (one-hot MT-SAC, variants) are left out."""
+    earlier = {r["paper_method"]: r for r in first if r["paper_method"]}
+    rows = []
+    for r in second:
+        if not r["paper_method"] or not r["seeds"]:
+            continue
+        e = earlier.get(r["paper_method"], {})
+        before = e.get("last_mean", np.nan) if e.get("seeds") else np.nan
+        rows.append({"method": r["method"], "paper_mean": r["paper_mean"], "paper_stderr": r["paper_stderr"],
+                     "first_mean": before, "first_stderr": e.get("last_stderr", np.nan) if e.get("seeds") else np.nan,
+                     "second_mean": r["last_mean"], "second_stderr": r["last_stderr"],
+                     "ratio": r["last_mean"] / before if before else np.nan, "seeds_of": r["seeds_of"]})
+    return rows
+
+
 def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10", reps: int = 10_000,
-                   planned: int | None = None, last: int = 5, path: str | Path = PAPER_RESULTS) -> dict:
+                   planned: int | None = None, last: int = 5, path: str | Path = PAPER_RESULTS,
+                   methods: tuple[str, ...] = TABLE1_PAPER_METHODS) -> dict:
     """Whether our runs bear out Table I's ordering at 150k steps per task (TSAC above every baseline), in one line.
 
     The scores are the cells' own: each seed's per-task success averaged over the ``last`` evaluations up to 150k,
@@ -342,8 +362,9 @@ def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10
     (:func:`~tsac_lite.experiments.statistics.probability_of_improvement`) with its 95% interval from a bootstrap over
     whole seeds: a baseline is beaten where the interval lies above 0.5 and beats TSAC where it lies below.
 
-    TSAC is judged against every baseline of :data:`TABLE1_PAPER_METHODS` that has its ``planned`` seeds (and at least
-    two, for an interval) evaluated at 150k: ``judged``. The Table I methods short of that are ``waiting``; while
+    TSAC is judged against every baseline of ``methods`` (Table I's paper names, TSAC first; default all of
+    :data:`TABLE1_PAPER_METHODS`, fewer for a study that trains only some) that has its ``planned`` seeds (and at
+    least two, for an interval) evaluated at 150k: ``judged``. The Table I methods short of that are ``waiting``; while
     some baselines are, the text starts by saying that the verdict covers the judged baselines only and names the
     waiting ones. Over the judged baselines: "confirms": every one beaten; "contradicts": one beats TSAC; "partly
     confirms": some beaten, not all; otherwise the intervals span 0.5 and the runs "neither confirm nor contradict"
@@ -361,8 +382,9 @@ def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10
     horizon = CHECKPOINT_STEPS["150k"]
     groups = {c.paper_method: c for c in curves.values() if c.benchmark == benchmark and c.paper_method}
     paper = {m: float(r["mean"]) for m, r in table1_paper_cells(benchmark, path).items()}
-    return ordering_outcome({m: groups.get(m) for m in TABLE1_PAPER_METHODS}, horizon, "Table I", planned, reps, last,
-                            paper=paper)
+    if not methods or methods[0] != "TSAC" or not set(methods) <= set(TABLE1_PAPER_METHODS):
+        raise ValueError(f"methods {list(methods)}: TSAC first, then baselines of {list(TABLE1_PAPER_METHODS[1:])}")
+    return ordering_outcome({m: groups.get(m) for m in methods}, horizon, "Table I", planned, reps, last, paper=paper)
 
 
 def fig6_outcome(groups: dict[str, Curves], reps: int = 10_000, planned: int | None = None, last: int = 5) -> dict:
