@@ -21,10 +21,12 @@ POLL=${TSAC_QUEUE_POLL:-5}                  # seconds between two looks at a sto
 
 # The queue, in order. Phases run one after another. A phase's lanes (separated by ' | ') run side by side, and a
 # lane's steps (separated by ' ; ') one after another. A step is a study name and its `study` flags.
-# Table I again under V2 rewards (the gap study's one change that lowers MT-SAC by about its gap) follows the gap
-# study with both workers: one study trains in a folder at a time (its study.lock), so it cannot be split in two lanes.
+# The gap study trains its quick variants first and its slow width-batch runs last, side by side, so that no run of
+# it trains alone. Table I again under V2 rewards (the gap study's one change that lowers MT-SAC by about its gap)
+# follows with both workers: one study trains in a folder at a time (its study.lock), so it cannot be split in two
+# lanes.
 PHASES=(
-  "mtsac-gap-mt10 --workers 2"
+  "mtsac-gap-mt10 --workers 2 --methods v2-rewards v1-observation reset-next-obs ; mtsac-gap-mt10 --workers 2"
   "table1-v2-mt10-cpu --workers 2"
   "table1-mt10-cpu --workers 1 --methods softmod pcgrad ; table1-mt10-cpu --workers 1 | fig6-mt10-cpu --workers 1"
 )
@@ -128,17 +130,22 @@ any_alive() {  # whether any of the processes $@ still runs
   return 1
 }
 
-workers_of() {  # the workers a phase's text $1 asks for, summed over its steps
-  local n=0 w
-  for w in $(grep -o -- '--workers [0-9]*' <<< "$1" | cut -d' ' -f2); do n=$((n + w)); done
+workers_of() {  # the workers a phase's text $1 asks for at most at once: over its lanes, each lane's largest step
+  local n=0 lane most w lanes_of
+  IFS='|' read -ra lanes_of <<< "$1"
+  for lane in "${lanes_of[@]}"; do
+    most=0
+    for w in $(grep -o -- '--workers [0-9]*' <<< "$lane" | cut -d' ' -f2); do [ "$w" -gt "$most" ] && most=$w; done
+    n=$((n + most))
+  done
   echo "$n"
 }
 
 # A phase's last lane, where it has several, starts before the phase ahead of it has ended, as soon as that phase has
 # no run left to start and leaves a worker idle: a study's last run would otherwise train alone on one core for hours.
 # (A phase of one lane waits: its study would start with a single worker and keep it.) The test counts the runs of
-# every study the phase names and the workers of all its steps, which is right for a phase of one step (as the first
-# two are); a phase of several steps in turn would need the step that is running.
+# every study the phase names and the most workers its lanes run at once, which is right for a phase of one step (as
+# the second is); for a phase of several steps in turn it would need the step that is running.
 run_queue() {
   local idx phase lanes part pids threads early="" nxt nxt_lanes counts
   for idx in "${!PHASES[@]}"; do

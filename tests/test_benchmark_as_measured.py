@@ -288,11 +288,12 @@ def test_paper_studies_and_the_table1_study_use_mtrls_values():
                        "reset-next-obs": ["time_limit_next_obs: 'reset' -> 'final'"],
                        "width-batch": ["batch_size_per_task: 128 -> 64",
                                        "sac.hidden_sizes: (400, 400, 400) -> (256, 256, 256)"]}
-    # Table I under V2 rewards: the Table I study's TSAC, MT-SAC and CARE runs but for the rewards, seed for seed.
+    # Table I under V2 rewards: the Table I study's TSAC, MT-SAC, CARE and one-hot MT-SAC runs but for the
+    # rewards, seed for seed.
     table1_runs = {(s.method, s.seed): s.config for s in table1}
     v2 = study_lib.plan(STUDIES["table1-v2-mt10-cpu"])
-    assert sorted((s.method, s.seed) for s in v2) == sorted((m, seed) for m in ("tsac", "mtsac", "care")
-                                                             for seed in (1, 2, 3))
+    assert [(s.method, s.seed) for s in v2] == [(m, seed) for seed in (1, 2, 3)
+                                                for m in ("tsac", "mtsac", "care", "mtsac-one-hot")]
     for spec in v2:
         assert compare(spec.config, table1_runs[spec.method, spec.seed]) == ["reward_version: 'v2' -> 'v1'"]
     # The diagnosis studies stay what they trained: no burst, torch's initialisation, V1's own success, 5 episodes.

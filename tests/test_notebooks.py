@@ -234,9 +234,9 @@ def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
             log.append({"env_steps": step, "eval_success": success, "eval_success/reach-v3": success})
     _table1_study(tmp_path / "table1")
     _robust_scores(tmp_path / "table1")
-    # Under V2 rewards: TSAC solves one task of two, CARE and MT-SAC none.
+    # Under V2 rewards: TSAC and one-hot MT-SAC solve one task of two, CARE and MT-SAC none.
     _table1_study(tmp_path / "table1-v2", "table1-v2-mt10-cpu", {"tsac": (1.0, 0.0), "care": (0.0, 0.0),
-                                                                  "mtsac": (0.0, 0.0)})
+                                                                  "mtsac": (0.0, 0.0), "mtsac-one-hot": (1.0, 0.0)})
     name = "06_results.ipynb"
     params = dict(TINY[name], runs_dir=str(paper_horizon), table1_dir=str(tmp_path / "table1"), window=1,
                   table1_v2_dir=str(tmp_path / "table1-v2"), out_dir=str(tmp_path / "out"),
@@ -279,6 +279,7 @@ def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
     assert re.search(r"^TSAC +0\.390 ± 0\.115 +1\.000 ± 0\.000 +0\.500 ± 0\.000 +0\.500 +3 of 3", text, re.M)
     assert re.search(r"^CARE +0\.260 ± 0\.062 +0\.500 ± 0\.000 +0\.000 ± 0\.000 +0\.000 +3 of 3", text, re.M)
     assert re.search(r"^MT10/care/seed3 +complete +150,000", text.split("table1-v2-mt10-cpu: ")[1], re.M)
+    assert re.search(r"^MT-SAC with one-hot task id +— +0\.500 ± 0\.000 +0\.500 ± 0\.000 +1\.000 +3 of 3", text, re.M)
     assert ("outcome under V2 rewards: confirms Table I's ordering (TSAC above CARE and MT-SAC) at 150k steps per "
             "task, at CPU scale: mean success over the last 5 evaluations TSAC 0.50 (paper 0.390), CARE 0.00") in text
     assert "tsac.acp_init_temperature: 0.05 -> None" not in text.split("other differences from the paper")[1].split(

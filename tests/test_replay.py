@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -76,3 +78,30 @@ def test_an_unknown_sampling_mode_is_an_error_naming_the_valid_ones():
     _fill(buf, 2)
     with pytest.raises(ValueError, match=r"mode='Equal' is not one of \['equal', 'uniform'\]"):
         buf.sample(1, np.random.default_rng(0), mode="Equal")
+
+
+def _reward_scale_script():
+    import importlib.util
+
+    path = Path(__file__).parents[1] / "benchmarks" / "reward_scale.py"
+    spec = importlib.util.spec_from_file_location("reward_scale", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_reward_scale_reads_the_newest_stored_rewards_of_a_ring_that_wrapped(tmp_path):
+    from tsac_lite.run.checkpoint import CHECKPOINT_FILE, save_checkpoint
+
+    # Two tasks, four slots each, six rewards written: the ring wrapped, pos 2, oldest first reads slots 2, 3, 0, 1.
+    rewards = np.array([[5.0, 6.0, 3.0, 4.0], [-5.0, -6.0, -3.0, -4.0]], dtype=np.float32)
+    state = {"task_names": ["reach-v3", "push-v3"],
+             "buffer": {"reward": rewards, "size": 4, "pos": 2, "capacity_per_task": 4},
+             "reward_normalizer": {"rate": 0.001, "mean": np.array([2.0, -1.0]), "var": np.array([4.0, 0.25])}}
+    save_checkpoint(tmp_path / CHECKPOINT_FILE, state)
+    reach, push = _reward_scale_script().reward_scale(tmp_path, last=2)  # the newest two: 5 and 6, -5 and -6
+    assert (reach["task"], reach["mean"], reach["std"], reach["max"]) == ("reach-v3", 5.5, 0.5, 6.0)
+    assert (push["mean"], push["max"], push["norm_mean"], push["norm_std"]) == (-5.5, 6.0, -1.0, 0.5)
+    state["buffer"].update(size=3, pos=3)  # not yet full: slots 0-2 in order, the newest two 6 and 3
+    save_checkpoint(tmp_path / CHECKPOINT_FILE, state)
+    assert _reward_scale_script().reward_scale(tmp_path, last=2)[0]["mean"] == 4.5

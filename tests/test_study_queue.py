@@ -48,7 +48,8 @@ GAP, V2, TABLE1, FIG6 = "mtsac-gap-mt10", "table1-v2-mt10-cpu", "table1-mt10-cpu
 def test_the_phases_in_order_and_the_last_lane_early_on_the_worker_left_idle(tmp_path):
     log = _queue(tmp_path, {GAP: 3, V2: 4, TABLE1: 1, FIG6: 1}, "0 1")
     begins = [line for line in log if line.startswith("begin")]
-    assert begins == [f"begin {GAP} threads=default", f"begin {V2} threads=default", f"begin {FIG6} threads=1",
+    assert begins == [f"begin {GAP} threads=default", f"begin {GAP} threads=default",  # quick variants, width-batch
+                      f"begin {V2} threads=default", f"begin {FIG6} threads=1",
                       f"begin {TABLE1} threads=1", f"begin {TABLE1} threads=1"]  # Soft-Mod and PCGrad, then one-hot
     # The V2 study, one lane of its own, waits for the gap study however idle a worker is.
     assert log.index(f"begin {V2} threads=default") > log.index(f"end {GAP}")
@@ -70,3 +71,14 @@ def test_a_stop_ends_the_queue_once_the_running_step_ends(tmp_path):
     log = _queue(tmp_path, {GAP: 2, V2: 0, TABLE1: 0, FIG6: 0}, "1 2", check_every=30)
     assert log == [f"begin {GAP} threads=default", f"end {GAP}", "queue ended"]  # no later phase
     assert time.monotonic() - started < 2 + 5  # within a poll or two of the step's end, not a whole check interval
+
+
+def test_a_phase_asks_for_its_lanes_largest_steps_summed():
+    if shutil.which("bash") is None:
+        pytest.skip("no bash here")
+    body = SCRIPT.read_text().replace('main "$@"; exit $?', "")
+    phases = {"a --workers 2 ; a --workers 2": "2", "a --workers 1 ; b --workers 3 | c --workers 1": "4", "a": "0"}
+    for text, workers in phases.items():
+        done = subprocess.run(["bash", "-c", body + f'\nworkers_of "{text}"'], capture_output=True, text=True,
+                              timeout=30)
+        assert done.stdout.strip() == workers, (text, done.stdout, done.stderr)

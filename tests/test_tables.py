@@ -297,6 +297,13 @@ def test_the_gap_reading_scores_each_seed_on_its_window_and_names_the_variants_t
     assert b["ratio"] == 1.0
     assert rows["one"]["seeds"] == 1 and rows["one"]["explains"] is None
     assert rows["short"]["seeds"] == 0 and rows["short"]["explains"] is None and np.isnan(rows["short"]["mean"])
+    # Per task, the same seeds: the baseline reach (1 + 0.5)/2 and push 1; 'low' reach 0 and push (0 + 0.5)/2.
+    assert b["tasks"] == {"reach-v3": 0.75, "push-v3": 1.0} and rows["low"]["tasks"] == {"reach-v3": 0.0,
+                                                                                          "push-v3": 0.25}
+    by_task = tables.gap_tasks(list(rows.values()))
+    assert [r["task"] for r in by_task] == ["reach-v3", "push-v3"]
+    assert (by_task[0]["baseline (mtsac)"], by_task[0]["low"], by_task[1]["same"]) == (0.75, 0.0, 0.75)
+    assert np.isnan(by_task[0]["short"])  # no seed in the window
 
 
 def test_fig6_groups_take_sp_dominated_from_the_table1_study_and_the_others_from_the_fig6_study(tmp_path):

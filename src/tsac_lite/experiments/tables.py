@@ -177,24 +177,31 @@ def gap_reading(folder: str | Path, baseline: str | Path, baseline_method: str =
     that reached the window's end. A variant ``explains`` the gap only if it lowers MT-SAC there by more than the two
     standard errors combined (``baseline - variant > se_baseline + se_variant``); a variant with fewer than two seeds
     there, or none, explains nothing yet (None). That test is necessary, not enough: ``ratio`` (variant / baseline)
-    says how much of the gap a variant could account for, beside our MT-SAC's 2.5 times its paper cell."""
+    says how much of the gap a variant could account for, beside our MT-SAC's 2.5 times its paper cell. Each row's
+    ``tasks`` holds each task's success in the window, the mean over the same seeds (:func:`gap_tasks` tabulates
+    them: where a variant loses what it loses)."""
     low, high = window
 
-    def scores(study: Path, method: str) -> dict[int, float]:
+    def scores(study: Path, method: str) -> dict[int, tuple[float, dict[str, float]]]:
         out = {}
         for run in study_runs(study, METRICS_FILE):
             if run.method == method and run.benchmark == benchmark:
                 m = load_metrics(run.path)
                 if len(m["env_steps"]) and m["env_steps"][-1] >= high:
                     inside = (m["env_steps"] >= low) & (m["env_steps"] <= high)
-                    out[run.seed] = float(m["eval_success"][inside].mean())
+                    tasks = {k.removeprefix("eval_success/"): float(v[inside].mean()) for k, v in m.items()
+                             if k.startswith("eval_success/")}
+                    out[run.seed] = (float(m["eval_success"][inside].mean()), tasks)
         return dict(sorted(out.items()))
 
-    def row(method: str, by_seed: dict[int, float]) -> dict:
-        values = np.array(list(by_seed.values()))
+    def row(method: str, seeds: dict[int, tuple[float, dict[str, float]]]) -> dict:
+        values = np.array([overall for overall, _ in seeds.values()])
         mean = float(values.mean()) if len(values) else np.nan
         stderr = float(values.std(ddof=1) / np.sqrt(len(values))) if len(values) > 1 else np.nan
-        return {"method": method, "seeds": len(values), "by_seed": by_seed, "mean": mean, "stderr": stderr}
+        names = list(dict.fromkeys(t for _, tasks in seeds.values() for t in tasks))
+        tasks = {t: float(np.mean([tasks[t] for _, tasks in seeds.values() if t in tasks])) for t in names}
+        return {"method": method, "seeds": len(values), "by_seed": {seed: v for seed, (v, _) in seeds.items()},
+                "mean": mean, "stderr": stderr, "tasks": tasks}
 
     base = row(f"baseline ({baseline_method})", scores(Path(baseline), baseline_method))
     rows = [{**base, "difference": 0.0, "ratio": 1.0, "explains": None}]
@@ -207,6 +214,14 @@ def gap_reading(folder: str | Path, baseline: str | Path, baseline_method: str =
                  explains=bool(difference > base["stderr"] + r["stderr"]) if ready else None)
         rows.append(r)
     return rows
+
+
+def gap_tasks(rows: list[dict]) -> list[dict]:
+    """The rows of :func:`gap_reading` turned around: one row per task (in the baseline's order), one column per row
+    of theirs (its ``method``) holding that task's success in the window, mean over its seeds; nan where a row has no
+    seed there."""
+    names = list(dict.fromkeys(t for r in rows for t in r["tasks"]))
+    return [{"task": task, **{r["method"]: r["tasks"].get(task, np.nan) for r in rows}} for task in names]
 
 
 MTRL_EVAL_FREQ = 10_000
@@ -335,18 +350,19 @@ def table1_cells(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10",
 
 def table1_two_settings(first: list[dict], second: list[dict]) -> list[dict]:
     """The ``last`` cells of two Table I studies in two settings (rows of :func:`table1_cells`), side by side, one row
-    per Table I method the second study trains: the paper's cell, the first setting's (``first_mean``), the second's
-    (``second_mean``), each with its standard error, ``ratio`` (second / first; nan where the first has no runs or
-    scores 0) and the second's ``seeds_of``. Rows without a paper method (one-hot MT-SAC, variants) are left out."""
-    earlier = {r["paper_method"]: r for r in first if r["paper_method"]}
+    per group the second study has runs of, matched by label: the paper's cell (nan for a group that stands for no
+    paper method, as one-hot MT-SAC), the first setting's (``first_mean``), the second's (``second_mean``), each with
+    its standard error, ``ratio`` (second / first; nan where the first has no runs or scores 0) and the second's
+    ``seeds_of``."""
+    earlier = {r["method"]: r for r in first if r["seeds"]}
     rows = []
     for r in second:
-        if not r["paper_method"] or not r["seeds"]:
+        if not r["seeds"]:
             continue
-        e = earlier.get(r["paper_method"], {})
-        before = e.get("last_mean", np.nan) if e.get("seeds") else np.nan
+        e = earlier.get(r["method"], {})
+        before = e.get("last_mean", np.nan)
         rows.append({"method": r["method"], "paper_mean": r["paper_mean"], "paper_stderr": r["paper_stderr"],
-                     "first_mean": before, "first_stderr": e.get("last_stderr", np.nan) if e.get("seeds") else np.nan,
+                     "first_mean": before, "first_stderr": e.get("last_stderr", np.nan),
                      "second_mean": r["last_mean"], "second_stderr": r["last_stderr"],
                      "ratio": r["last_mean"] / before if before else np.nan, "seeds_of": r["seeds_of"]})
     return rows
