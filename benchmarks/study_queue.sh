@@ -21,10 +21,7 @@ POLL=${TSAC_QUEUE_POLL:-5}                  # seconds between two looks at a sto
 
 # The queue, in order. Phases run one after another. A phase's lanes (separated by ' | ') run side by side, and a
 # lane's steps (separated by ' ; ') one after another. A step is a study name and its `study` flags.
-# The gap study trains its quick variants first and its slow width-batch runs last, side by side, so that no run of
-# it trains alone. Table I again under V2 rewards (the gap study's one change that lowers MT-SAC by about its gap)
-# follows with both workers: one study trains in a folder at a time (its study.lock), so it cannot be split in two
-# lanes.
+# Why this order: docs/studies.md, "The background queue".
 PHASES=(
   "mtsac-gap-mt10 --workers 2 --methods v2-rewards v1-observation reset-next-obs ; mtsac-gap-mt10 --workers 2"
   "table1-v2-mt10-cpu --workers 2"
@@ -143,7 +140,7 @@ workers_of() {  # the workers a phase's text $1 asks for at most at once: over i
 
 # A phase's last lane, where it has several, starts before the phase ahead of it has ended, as soon as that phase has
 # no run left to start and leaves a worker idle: a study's last run would otherwise train alone on one core for hours.
-# (A phase of one lane waits: its study would start with a single worker and keep it.) The test counts the runs of
+# (A phase of one lane waits: its study is the one training in the folder, study.lock.) The test counts the runs of
 # every study the phase names and the most workers its lanes run at once, which is right for a phase of one step (as
 # the second is); for a phase of several steps in turn it would need the step that is running.
 run_queue() {

@@ -273,11 +273,13 @@ def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
     # 6.2 onwards: one reference table of the paper's cells, ours beside them where they exist.
     assert "0.390 ± 0.115  0.400 ± 0.100" in text  # Table I, TSAC on MT10: the paper's cell, then ours
     assert "mtsac-gap-mt10" in text  # 6.3 reads the MT-SAC gap study, or says it is not there yet
+    if (Path(COMMITTED) / "mtsac-gap-mt10" / "study.json").exists():  # and where each variant loses, task by task
+        assert re.search(r"^reach-v3 +\S+ +(\d\.\d\d +){4}$", text.split("each task's success")[1], re.M)
     # ... and the Table I study at mtrl's evaluation cadence, which these runs (147k and 150k only) do not have
     assert "table1 cannot be read at mtrl's cadence: CARE: no evaluation at steps [30000, 60000" in text
     # ... and Table I again under V2 rewards: each cell in both settings beside the paper's, and its outcome line.
-    assert re.search(r"^TSAC +0\.390 ± 0\.115 +1\.000 ± 0\.000 +0\.500 ± 0\.000 +0\.500 +3 of 3", text, re.M)
-    assert re.search(r"^CARE +0\.260 ± 0\.062 +0\.500 ± 0\.000 +0\.000 ± 0\.000 +0\.000 +3 of 3", text, re.M)
+    assert re.search(r"^TSAC +0\.390 ± 0\.115 +1\.000 ± 0\.000 +0\.500 ± 0\.000 +0\.500 +3 of 3 +3 of 3", text, re.M)
+    assert re.search(r"^CARE +0\.260 ± 0\.062 +0\.500 ± 0\.000 +0\.000 ± 0\.000 +0\.000 +3 of 3 +3 of 3", text, re.M)
     assert re.search(r"^MT10/care/seed3 +complete +150,000", text.split("table1-v2-mt10-cpu: ")[1], re.M)
     assert re.search(r"^MT-SAC with one-hot task id +— +0\.500 ± 0\.000 +0\.500 ± 0\.000 +1\.000 +3 of 3", text, re.M)
     assert ("outcome under V2 rewards: confirms Table I's ordering (TSAC above CARE and MT-SAC) at 150k steps per "

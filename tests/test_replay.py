@@ -80,28 +80,35 @@ def test_an_unknown_sampling_mode_is_an_error_naming_the_valid_ones():
         buf.sample(1, np.random.default_rng(0), mode="Equal")
 
 
-def _reward_scale_script():
+def test_newest_reads_a_buffers_state_oldest_first_before_and_after_the_ring_wraps():
+    from tsac_lite.run.replay import newest
+
+    buf = ReplayBuffer(num_tasks=2, obs_dim=1, act_dim=1, capacity=8)  # four slots per task
+    for k in range(1, 4):
+        buf.add(np.zeros((2, 1)), np.zeros((2, 1)), [k, -k], [0, 0], np.zeros((2, 1)), [0, 0])
+    np.testing.assert_array_equal(newest(buf.state_dict(), "reward", 2), [[2, 3], [-2, -3]])  # not yet full
+    np.testing.assert_array_equal(newest(buf.state_dict(), "reward", 10), [[1, 2, 3], [-1, -2, -3]])  # all there is
+    for k in range(4, 7):  # six written in four slots: 3, 4, 5, 6 are left, in slots 2, 3, 0, 1
+        buf.add(np.zeros((2, 1)), np.zeros((2, 1)), [k, -k], [0, 0], np.zeros((2, 1)), [0, 0])
+    np.testing.assert_array_equal(newest(buf.state_dict(), "reward", 3), [[4, 5, 6], [-4, -5, -6]])
+    np.testing.assert_array_equal(newest(buf.state_dict(), "reward", 4)[0], [3, 4, 5, 6])
+
+
+def test_reward_scale_reads_a_checkpoints_newest_stored_rewards(tmp_path):
     import importlib.util
 
-    path = Path(__file__).parents[1] / "benchmarks" / "reward_scale.py"
-    spec = importlib.util.spec_from_file_location("reward_scale", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_reward_scale_reads_the_newest_stored_rewards_of_a_ring_that_wrapped(tmp_path):
     from tsac_lite.run.checkpoint import CHECKPOINT_FILE, save_checkpoint
 
-    # Two tasks, four slots each, six rewards written: the ring wrapped, pos 2, oldest first reads slots 2, 3, 0, 1.
-    rewards = np.array([[5.0, 6.0, 3.0, 4.0], [-5.0, -6.0, -3.0, -4.0]], dtype=np.float32)
-    state = {"task_names": ["reach-v3", "push-v3"],
-             "buffer": {"reward": rewards, "size": 4, "pos": 2, "capacity_per_task": 4},
-             "reward_normalizer": {"rate": 0.001, "mean": np.array([2.0, -1.0]), "var": np.array([4.0, 0.25])}}
-    save_checkpoint(tmp_path / CHECKPOINT_FILE, state)
-    reach, push = _reward_scale_script().reward_scale(tmp_path, last=2)  # the newest two: 5 and 6, -5 and -6
-    assert (reach["task"], reach["mean"], reach["std"], reach["max"]) == ("reach-v3", 5.5, 0.5, 6.0)
-    assert (push["mean"], push["max"], push["norm_mean"], push["norm_std"]) == (-5.5, 6.0, -1.0, 0.5)
-    state["buffer"].update(size=3, pos=3)  # not yet full: slots 0-2 in order, the newest two 6 and 3
-    save_checkpoint(tmp_path / CHECKPOINT_FILE, state)
-    assert _reward_scale_script().reward_scale(tmp_path, last=2)[0]["mean"] == 4.5
+    spec = importlib.util.spec_from_file_location(
+        "reward_scale", Path(__file__).parents[1] / "benchmarks" / "reward_scale.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    buf = ReplayBuffer(num_tasks=2, obs_dim=1, act_dim=1, capacity=8)
+    for r in ([1, 7], [3, 7], [5, 7]):  # push-v3's rewards never vary
+        buf.add(np.zeros((2, 1)), np.zeros((2, 1)), r, [0, 0], np.zeros((2, 1)), [0, 0])
+    save_checkpoint(tmp_path / CHECKPOINT_FILE, {
+        "task_names": ["reach-v3", "push-v3"], "buffer": buf.state_dict(),
+        "reward_normalizer": {"rate": 0.001, "mean": np.array([2.0, -1.0]), "var": np.array([4.0, 0.25])}})
+    reach, push = script.reward_scale(tmp_path, last=2)  # the newest two: 3 and 5; 7 and 7
+    assert (reach["task"], reach["mean"], reach["std"], reach["largest"], reach["offset"]) == ("reach-v3", 4, 1, 5, 4)
+    assert (push["norm_mean"], push["norm_std"], push["read"]) == (-1.0, 0.5, 2) and np.isnan(push["offset"])

@@ -52,7 +52,7 @@ def test_the_phases_in_order_and_the_last_lane_early_on_the_worker_left_idle(tmp
                       f"begin {V2} threads=default", f"begin {FIG6} threads=1",
                       f"begin {TABLE1} threads=1", f"begin {TABLE1} threads=1"]  # Soft-Mod and PCGrad, then one-hot
     # The V2 study, one lane of its own, waits for the gap study however idle a worker is.
-    assert log.index(f"begin {V2} threads=default") > log.index(f"end {GAP}")
+    assert log.index(f"begin {V2} threads=default") > len(log) - 1 - log[::-1].index(f"end {GAP}")  # the last
     # Fig. 6 begins while the V2 study's last run trains; Table I's new methods once the V2 study has ended.
     assert log.index(f"begin {FIG6} threads=1") < log.index(f"end {V2}")
     assert log.index(f"begin {TABLE1} threads=1") > log.index(f"end {V2}")

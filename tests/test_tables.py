@@ -9,6 +9,7 @@ import pytest
 from study_folders import write_run
 
 from tsac_lite.experiments import study_curves, tables
+from tsac_lite.experiments.catalogue import STUDIES
 from tsac_lite.experiments.tables import paper_results
 from tsac_lite.run.metrics import MetricsLog
 
@@ -400,7 +401,7 @@ def test_table1_two_settings_puts_a_second_studys_cells_beside_the_first(tmp_pat
     assert [r["method"] for r in rows] == ["TSAC", "MT-SAC"]  # the second study's methods
     tsac, mtsac = rows
     assert (tsac["paper_mean"], tsac["first_mean"], tsac["second_mean"]) == pytest.approx((0.39, 0.5, 0.25))
-    assert tsac["ratio"] == pytest.approx(0.5) and tsac["seeds_of"] == "2 of 2"
+    assert tsac["ratio"] == pytest.approx(0.5) and (tsac["first_seeds_of"], tsac["seeds_of"]) == ("2 of 2", "2 of 2")
     # MT-SAC: seeds at 0.75 and 1.0 in the first setting, mean 0.875, standard error 0.125; 0 in the second
     assert (mtsac["first_mean"], mtsac["first_stderr"]) == pytest.approx((0.875, 0.125))
     assert (mtsac["second_mean"], mtsac["ratio"]) == (0.0, 0.0)
@@ -420,6 +421,8 @@ def test_table1_outcome_over_the_methods_a_study_trains(tmp_path):
     assert outcome["text"].startswith("confirms Table I's ordering (TSAC above CARE and MT-SAC)"), outcome["text"]
     # Over all five, Soft-Mod and PCGrad have no runs: the verdict covers the other two only, and says so.
     assert tables.table1_outcome(curves, planned=3, reps=200)["waiting"] == ["Soft-Mod", "PCGrad"]
-    for methods in (("CARE", "TSAC"), ("TSAC", "SAC"), ()):
+    assert tables.table1_methods(STUDIES["table1-v2-mt10-cpu"]) == ("TSAC", "CARE", "MT-SAC")  # not one-hot MT-SAC
+    assert tables.table1_methods(STUDIES["table1-mt10-cpu"]) == tables.TABLE1_PAPER_METHODS
+    for methods in (("CARE", "TSAC"), ("TSAC", "SAC"), (), ("TSAC", "MT-SAC", "CARE"), ("TSAC", "CARE", "CARE")):
         with pytest.raises(ValueError, match="TSAC first"):
             tables.table1_outcome(curves, methods=methods)

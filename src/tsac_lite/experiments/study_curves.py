@@ -54,26 +54,37 @@ class Curves:
 
     @property
     def label(self) -> str:
-        """A paper method's runs are named by the algorithm they trained ('tsac' runs are not the paper's TSAC, and
-        MT-SAC with and without the task id are told apart), and so are 'mtsac-one-hot' runs
-        (:data:`NAMED_BY_ALGORITHM`); any other method (a study's variant) by its own name."""
-        if self.method in NAMED_BY_ALGORITHM and self.algo in registry.ALGORITHMS:
-            if self.algo in MTSAC_LABELS:
-                return MTSAC_LABELS[self.algo][self.one_hot_input]
-            return registry.ALGORITHMS[self.algo].label
-        return PAPER_LABELS.get(self.method, self.method)
+        """The group's name in tables and figures: :func:`label_of` its method, algorithm and input."""
+        return label_of(self.method, self.algo, self.one_hot_input)
 
     @property
     def paper_method(self) -> str | None:
-        """The paper's method these runs stand for in its tables, or None: the paper's MT-SAC is mtrl's, without the
-        task id, so one-hot MT-SAC runs fill no paper cell; TSAC on the plain trunk is not the paper's TSAC. Runs
-        without a config.json are taken for the paper method their study names."""
-        if self.algo not in registry.ALGORITHMS:  # no config.json: the study's method name is all there is
-            return PAPER_LABELS.get(self.method)
-        label = self.label
-        if label == MTSAC_LABELS["mtsac"][False]:
-            return PAPER_LABELS["mtsac"]
-        return label if label in PAPER_LABELS.values() else None
+        """The paper's method these runs stand for in its tables, or None: :func:`paper_method_of`."""
+        return paper_method_of(self.method, self.algo, self.one_hot_input)
+
+
+def label_of(method: str, algo: str | None, one_hot_input: bool = True) -> str:
+    """A study method's label: a paper method's runs are named by the algorithm they trained ('tsac' runs are not the
+    paper's TSAC, and MT-SAC with and without the task id are told apart), and so are 'mtsac-one-hot' runs
+    (:data:`NAMED_BY_ALGORITHM`); any other method (a study's variant) by its own name. ``algo`` is None for runs
+    without a config.json."""
+    if method in NAMED_BY_ALGORITHM and algo in registry.ALGORITHMS:
+        if algo in MTSAC_LABELS:
+            return MTSAC_LABELS[algo][one_hot_input]
+        return registry.ALGORITHMS[algo].label
+    return PAPER_LABELS.get(method, method)
+
+
+def paper_method_of(method: str, algo: str | None, one_hot_input: bool = True) -> str | None:
+    """The paper's method a study method's runs stand for in its tables, or None: the paper's MT-SAC is mtrl's,
+    without the task id, so one-hot MT-SAC runs fill no paper cell; TSAC on the plain trunk is not the paper's TSAC.
+    Runs without a config.json (``algo`` None) are taken for the paper method their study names."""
+    if algo not in registry.ALGORITHMS:  # no config.json: the study's method name is all there is
+        return PAPER_LABELS.get(method)
+    label = label_of(method, algo, one_hot_input)
+    if label == MTSAC_LABELS["mtsac"][False]:
+        return PAPER_LABELS["mtsac"]
+    return label if label in PAPER_LABELS.values() else None
 
 
 def load_curves(folder: str | Path, reached: int | None = None, furthest: bool = False

@@ -29,7 +29,8 @@ from tsac_lite.experiments.statistics import (
     smooth,
     task_success,
 )
-from tsac_lite.experiments.study_curves import FIG6_EDITINGS, Curves, rows_at, shared_steps
+from tsac_lite.experiments.study import Study, plan
+from tsac_lite.experiments.study_curves import FIG6_EDITINGS, Curves, paper_method_of, rows_at, shared_steps
 from tsac_lite.run.metrics import METRICS_FILE, load_metrics
 
 PAPER_RESULTS = Path(str(resources.files("tsac_lite") / "data" / "paper_results.csv"))
@@ -198,8 +199,8 @@ def gap_reading(folder: str | Path, baseline: str | Path, baseline_method: str =
         values = np.array([overall for overall, _ in seeds.values()])
         mean = float(values.mean()) if len(values) else np.nan
         stderr = float(values.std(ddof=1) / np.sqrt(len(values))) if len(values) > 1 else np.nan
-        names = list(dict.fromkeys(t for _, tasks in seeds.values() for t in tasks))
-        tasks = {t: float(np.mean([tasks[t] for _, tasks in seeds.values() if t in tasks])) for t in names}
+        names = list(dict.fromkeys(t for _, per_task in seeds.values() for t in per_task))
+        tasks = {t: float(np.mean([per_task[t] for _, per_task in seeds.values() if t in per_task])) for t in names}
         return {"method": method, "seeds": len(values), "by_seed": {seed: v for seed, (v, _) in seeds.items()},
                 "mean": mean, "stderr": stderr, "tasks": tasks}
 
@@ -348,12 +349,20 @@ def table1_cells(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10",
     return sorted(rows, key=lambda r: (order.get(r["paper_method"], len(order)), r["method"]))
 
 
+def table1_methods(study: Study) -> tuple[str, ...]:
+    """The Table I methods (paper names, in Table I's order) that ``study`` trains runs of, as its runs' curves will
+    be labelled (:func:`~tsac_lite.experiments.study_curves.paper_method_of`): the ``methods`` of
+    :func:`table1_outcome` for a study that trains only some of them."""
+    trained = {paper_method_of(s.method, s.config.algo, s.config.one_hot_input) for s in plan(study)}
+    return tuple(m for m in TABLE1_PAPER_METHODS if m in trained)
+
+
 def table1_two_settings(first: list[dict], second: list[dict]) -> list[dict]:
     """The ``last`` cells of two Table I studies in two settings (rows of :func:`table1_cells`), side by side, one row
     per group the second study has runs of, matched by label: the paper's cell (nan for a group that stands for no
-    paper method, as one-hot MT-SAC), the first setting's (``first_mean``), the second's (``second_mean``), each with
-    its standard error, ``ratio`` (second / first; nan where the first has no runs or scores 0) and the second's
-    ``seeds_of``."""
+    paper method, as one-hot MT-SAC), the first setting's (``first_mean``, with ``first_seeds_of``), the second's
+    (``second_mean``, with ``seeds_of``), each with its standard error, and ``ratio`` (second / first; nan where the
+    first has no runs or scores 0). Where the two hold different seeds, the ratio compares different seeds."""
     earlier = {r["method"]: r for r in first if r["seeds"]}
     rows = []
     for r in second:
@@ -363,8 +372,10 @@ def table1_two_settings(first: list[dict], second: list[dict]) -> list[dict]:
         before = e.get("last_mean", np.nan)
         rows.append({"method": r["method"], "paper_mean": r["paper_mean"], "paper_stderr": r["paper_stderr"],
                      "first_mean": before, "first_stderr": e.get("last_stderr", np.nan),
+                     "first_seeds_of": e.get("seeds_of", "0"),
                      "second_mean": r["last_mean"], "second_stderr": r["last_stderr"],
-                     "ratio": r["last_mean"] / before if before else np.nan, "seeds_of": r["seeds_of"]})
+                     "ratio": np.nan if np.isnan(before) or before == 0 else r["last_mean"] / before,
+                     "seeds_of": r["seeds_of"]})
     return rows
 
 
@@ -378,8 +389,8 @@ def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10
     (:func:`~tsac_lite.experiments.statistics.probability_of_improvement`) with its 95% interval from a bootstrap over
     whole seeds: a baseline is beaten where the interval lies above 0.5 and beats TSAC where it lies below.
 
-    TSAC is judged against every baseline of ``methods`` (Table I's paper names, TSAC first; default all of
-    :data:`TABLE1_PAPER_METHODS`, fewer for a study that trains only some) that has its ``planned`` seeds (and at
+    TSAC is judged against every baseline of ``methods`` (Table I's paper names in its order, TSAC first; default all
+    of :data:`TABLE1_PAPER_METHODS`, :func:`table1_methods` for a study that trains only some) that has its ``planned`` seeds (and at
     least two, for an interval) evaluated at 150k: ``judged``. The Table I methods short of that are ``waiting``; while
     some baselines are, the text starts by saying that the verdict covers the judged baselines only and names the
     waiting ones. Over the judged baselines: "confirms": every one beaten; "contradicts": one beats TSAC; "partly
@@ -398,8 +409,9 @@ def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10
     horizon = CHECKPOINT_STEPS["150k"]
     groups = {c.paper_method: c for c in curves.values() if c.benchmark == benchmark and c.paper_method}
     paper = {m: float(r["mean"]) for m, r in table1_paper_cells(benchmark, path).items()}
-    if not methods or methods[0] != "TSAC" or not set(methods) <= set(TABLE1_PAPER_METHODS):
-        raise ValueError(f"methods {list(methods)}: TSAC first, then baselines of {list(TABLE1_PAPER_METHODS[1:])}")
+    if not methods or methods[0] != "TSAC" or list(methods) != [m for m in TABLE1_PAPER_METHODS if m in methods]:
+        raise ValueError(f"methods {list(methods)}: TSAC first, then baselines of {list(TABLE1_PAPER_METHODS[1:])} "
+                         "in that order, each once")
     return ordering_outcome({m: groups.get(m) for m in methods}, horizon, "Table I", planned, reps, last, paper=paper)
 
 

@@ -90,3 +90,11 @@ class ReplayBuffer:
         for name in _FIELDS:
             getattr(self, name)[:, : state["size"]] = state[name]
         self.pos, self.size = int(state["pos"]), int(state["size"])
+
+
+def newest(state: dict, name: str, n: int) -> np.ndarray:
+    """The newest ``n`` (at most all stored) entries of field ``name`` of each task, oldest first, from a buffer's
+    :meth:`ReplayBuffer.state_dict`: its slots in write order, which once the ring is full start at ``pos``."""
+    size, pos = int(state["size"]), int(state["pos"])
+    order = np.arange(size) if size < int(state["capacity_per_task"]) else (np.arange(size) + pos) % size
+    return np.asarray(state[name])[:, order[max(0, size - n):]]
