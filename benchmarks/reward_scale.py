@@ -61,5 +61,6 @@ def main() -> None:
               f"{np.median([r['offset'] for r in offsets]) if offsets else np.nan:.2f}; largest |mean / std| "
               + (f"{abs(far['offset']):.2f} ({far['task']})" if far else "none (no stored reward varies)") + "\n")
 
+
 if __name__ == "__main__":
     main()

@@ -389,14 +389,14 @@ def table1_outcome(curves: dict[tuple[str, str], Curves], benchmark: str = "MT10
     (:func:`~tsac_lite.experiments.statistics.probability_of_improvement`) with its 95% interval from a bootstrap over
     whole seeds: a baseline is beaten where the interval lies above 0.5 and beats TSAC where it lies below.
 
-    TSAC is judged against every baseline of ``methods`` (Table I's paper names in its order, TSAC first; default all
-    of :data:`TABLE1_PAPER_METHODS`, :func:`table1_methods` for a study that trains only some) that has its ``planned`` seeds (and at
-    least two, for an interval) evaluated at 150k: ``judged``. The Table I methods short of that are ``waiting``; while
-    some baselines are, the text starts by saying that the verdict covers the judged baselines only and names the
-    waiting ones. Over the judged baselines: "confirms": every one beaten; "contradicts": one beats TSAC; "partly
-    confirms": some beaten, not all; otherwise the intervals span 0.5 and the runs "neither confirm nor contradict"
-    it. It judges the ordering only, at CPU scale; the text gives each judged method's mean beside the paper's cell,
-    so that a level far from the paper's shows too.
+    TSAC is judged against every baseline of ``methods`` (Table I's paper names in its order, TSAC first; default
+    all of :data:`TABLE1_PAPER_METHODS`, :func:`table1_methods` for a study that trains only some) that has its
+    ``planned`` seeds (and at least two, for an interval) evaluated at 150k: ``judged``. The Table I methods short
+    of that are ``waiting``; while some baselines are, the text starts by saying that the verdict covers the judged
+    baselines only and names the waiting ones. Over the judged baselines: "confirms": every one beaten;
+    "contradicts": one beats TSAC; "partly confirms": some beaten, not all; otherwise the intervals span 0.5 and the
+    runs "neither confirm nor contradict" it. It judges the ordering only, at CPU scale; the text gives each judged
+    method's mean beside the paper's cell, so that a level far from the paper's shows too.
 
     The outcome is "not yet", with nothing judged, while TSAC or every baseline is short of its planned seeds at 150k,
     or while TSAC's seeds at 150k and the judged baselines' differ (under fixed goals a seed draws the tasks' goals,
