@@ -23,7 +23,7 @@ POLL=${TSAC_QUEUE_POLL:-5}                  # seconds between two looks at a sto
 # lane's steps (separated by ' ; ') one after another. A step is a study name and its `study` flags.
 # Why this order: docs/studies.md, "The background queue".
 PHASES=(
-  "mtsac-gap-mt10 --workers 2 --methods v2-rewards v1-observation reset-next-obs ; mtsac-gap-mt10 --workers 2"
+  "mtsac-gap-mt10 --workers 2"
   "table1-v2-mt10-cpu --workers 2"
   "table1-mt10-cpu --workers 1 --methods softmod pcgrad ; table1-mt10-cpu --workers 1 | fig6-mt10-cpu --workers 1"
 )

@@ -48,8 +48,7 @@ GAP, V2, TABLE1, FIG6 = "mtsac-gap-mt10", "table1-v2-mt10-cpu", "table1-mt10-cpu
 def test_the_phases_in_order_and_the_last_lane_early_on_the_worker_left_idle(tmp_path):
     log = _queue(tmp_path, {GAP: 3, V2: 4, TABLE1: 1, FIG6: 1}, "0 1")
     begins = [line for line in log if line.startswith("begin")]
-    assert begins == [f"begin {GAP} threads=default", f"begin {GAP} threads=default",  # quick variants, width-batch
-                      f"begin {V2} threads=default", f"begin {FIG6} threads=1",
+    assert begins == [f"begin {GAP} threads=default", f"begin {V2} threads=default", f"begin {FIG6} threads=1",
                       f"begin {TABLE1} threads=1", f"begin {TABLE1} threads=1"]  # Soft-Mod and PCGrad, then one-hot
     # The V2 study, one lane of its own, waits for the gap study however idle a worker is.
     assert log.index(f"begin {V2} threads=default") > len(log) - 1 - log[::-1].index(f"end {GAP}")  # the last
