@@ -268,10 +268,12 @@ def updates_and_acting(args: argparse.Namespace) -> None:
     n = max(3, args.updates // 3)
     for threads in (1, 2):
         torch.set_num_threads(threads)
-        batched = make_agent(TrainConfig(algo="pcgrad", pcgrad=PCGradConfig(gradient_method="batched")), 49, 4, 10)
-        print(f"  pcgrad, fp32, {threads} thread(s): one backward pass per task (the default) "
-              f"{rates['fp32', threads, 'pcgrad']:.2f} updates/s, one vmapped pass "
-              f"{rate(batched.update, n, batch):.2f}")
+        others = {m: make_agent(TrainConfig(algo="pcgrad", pcgrad=PCGradConfig(gradient_method=m)), 49, 4, 10)
+                  for m in ("loop", "batched")}
+        print(f"  pcgrad, fp32, {threads} thread(s), updates/s: one backward pass summed by task in each layer (the "
+              f"default) {rates['fp32', threads, 'pcgrad']:.2f}, one backward pass per task "
+              f"{rate(others['loop'].update, n, batch):.2f}, one vmapped pass "
+              f"{rate(others['batched'].update, n, batch):.2f}")
 
 
 def whole_loop_and_sharing(args: argparse.Namespace, cores: int) -> None:

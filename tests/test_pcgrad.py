@@ -2,7 +2,15 @@ import numpy as np
 import pytest
 import torch
 
-from tsac_lite.algos.pcgrad import PCGradMTSAC, per_task_gradients, per_task_mean, project_conflicting
+from tsac_lite.algos.pcgrad import (
+    LayerCalls,
+    PCGradMTSAC,
+    one_pass_task_gradients,
+    per_task_gradients,
+    per_task_mean,
+    project_conflicting,
+    projection_weights,
+)
 from tsac_lite.algos.sac import MTSAC
 from tsac_lite.run.config import SACConfig
 
@@ -155,7 +163,7 @@ def test_both_gradient_methods_are_config_options_and_give_the_same_update():
                   action=torch.rand(6, 2) * 2 - 1, reward=torch.rand(6), sparse_reward=torch.zeros(6),
                   next_obs=torch.randn(6, 5), terminal=torch.zeros(6), task=torch.arange(2).repeat_interleave(3))
     states = []
-    for method in ("loop", "batched"):
+    for method in ("one-pass", "loop", "batched"):
         torch.manual_seed(0)
         cfg = TrainConfig(algo="pcgrad", benchmark="MT10", sac=SACConfig(hidden_sizes=(8,)),
                           pcgrad=PCGradConfig(gradient_method=method))
@@ -163,8 +171,10 @@ def test_both_gradient_methods_are_config_options_and_give_the_same_update():
         assert agent.pcgrad.gradient_method == method
         agent.update(batch)
         states.append(agent.state_dict())
-    for k in states[0]:
-        torch.testing.assert_close(states[0][k], states[1][k], rtol=1e-5, atol=1e-6)
+    for other in states[1:]:
+        for k in states[0]:
+            torch.testing.assert_close(states[0][k], other[k], rtol=1e-5, atol=1e-6)
+    assert PCGradConfig().gradient_method == "one-pass"
     with pytest.raises(ConfigError, match="pcgrad.gradient_method: 'vmap'"):
         PCGradConfig(gradient_method="vmap").validate()
 
@@ -233,3 +243,73 @@ def test_every_loss_of_a_three_task_update_steps_with_pcgrad_of_its_own_task_gra
     for name in applied:
         np.testing.assert_allclose(applied[name], by_hand[name], rtol=1e-4, atol=1e-6, err_msg=name)
         assert not np.allclose(applied[name], plain_mean[name], rtol=1e-3, atol=1e-6), name
+
+
+def _mtsac_losses(agent, batch):
+    """MT-SAC's per-sample critic and actor losses on ``batch``, with the forward passes recorded by a LayerCalls."""
+    from tsac_lite.algos.sac import actor_loss, critic_loss
+
+    calls = LayerCalls(agent.actor, agent.critic)
+    calls.recording = True
+    f = agent.encoder(batch.obs)
+    critic = critic_loss(agent.critic(f, batch.action), batch.reward, per_sample=True)
+    action, log_prob = agent.actor.sample(f)
+    actor = actor_loss(agent.critic(f, action).min(0).values, log_prob, torch.full_like(log_prob, 0.1),
+                       per_sample=True)
+    return calls, critic, actor
+
+
+@pytest.mark.parametrize("task", [
+    torch.arange(3).repeat_interleave(4),  # sorted, equal counts: one product per layer
+    torch.tensor([2, 0, 1, 0, 2, 2, 1, 0, 0, 2, 1, 0]),  # shuffled, equal counts
+    torch.tensor([2, 0, 0, 0, 2, 2, 0, 0, 0, 2, 2, 0]),  # unequal, and task 1 absent: its gradient is zero
+])
+def test_one_pass_task_gradients_are_each_tasks_own_gradients(task):
+    """Per-task gradients from one backward pass to the linear layers' outputs, against one autograd pass per task
+    through the whole graph, for both losses of both networks; the critic's actor-loss pass is recorded too and
+    must not leak into the actor's gradients."""
+    torch.manual_seed(0)
+    agent = MTSAC(5, 2, 3, SACConfig(hidden_sizes=(8, 8)))
+    g = torch.Generator().manual_seed(5)
+    from tsac_lite.algos.contract import Batch
+
+    n = len(task)
+    batch = Batch(obs=torch.randn(n, 5, generator=g), action=torch.rand(n, 2, generator=g) * 2 - 1,
+                  reward=torch.randn(n, generator=g), sparse_reward=torch.zeros(n), next_obs=torch.randn(n, 5),
+                  terminal=torch.zeros(n), task=task)
+    for which, params in (("critic", list(agent.critic.parameters())), ("actor", list(agent.actor.parameters()))):
+        torch.manual_seed(1)
+        calls, critic, actor = _mtsac_losses(agent, batch)
+        per_sample = critic if which == "critic" else actor
+        expected = []
+        for k in range(3):
+            rows = per_sample[task == k]
+            loss = rows.mean() if len(rows) else per_sample.sum() * 0.0
+            grads = torch.autograd.grad(loss, params, retain_graph=True, allow_unused=True)
+            expected.append(torch.cat([(gr if gr is not None else torch.zeros_like(p)).reshape(-1)
+                                       for gr, p in zip(grads, params)]))
+        got = torch.cat(one_pass_task_gradients(per_sample, task, 3, params, calls), dim=1)
+        torch.testing.assert_close(got, torch.stack(expected), rtol=1e-5, atol=1e-6)
+        assert (got.abs().sum(1) > 0).tolist() == [bool((task == k).any()) for k in range(3)]
+
+
+def test_one_pass_refuses_a_partial_ensemble_call_and_rows_that_are_not_transitions():
+    torch.manual_seed(0)
+    agent = MTSAC(5, 2, 2, SACConfig(hidden_sizes=(8,)))
+    calls = LayerCalls(agent.critic, agent.actor)
+    calls.recording = True
+    with pytest.raises(ValueError, match="every member of an EnsembleLinear"):
+        agent.critic(torch.randn(4, 5), torch.rand(4, 2), members=slice(0, 1))
+    calls.calls.clear()
+    per_sample = agent.actor.net(torch.randn(2, 3, 5)).sum((1, 2))  # a 3-D input: its rows are not transitions
+    with pytest.raises(ValueError, match="one row per transition"):
+        one_pass_task_gradients(per_sample, torch.tensor([0, 1]), 2, list(agent.actor.parameters()), calls)
+
+
+def test_projection_weights_recombine_the_task_gradients_into_pcgrads_update(monkeypatch):
+    _fixed_randperm(monkeypatch, [(0, 1, 2)] * 3)
+    g = torch.tensor(CONFLICTING, dtype=torch.float64)
+    w = projection_weights(g @ g.T)
+    # By hand from the fractions of the order (0, 1, 2) above: the mean (-16/45, -13/90, 19/18) solved for w.
+    np.testing.assert_allclose((w @ g).numpy(), [-16 / 45, -13 / 90, 19 / 18], rtol=0, atol=1e-12)
+    assert w.shape == (3,) and not torch.allclose(w, torch.full((3,), 1 / 3, dtype=torch.float64))

@@ -238,18 +238,19 @@ def check_bool(name: str, value: Any) -> None:
 
 
 
-GRADIENT_METHODS = ("loop", "batched")
-"""How PCGrad computes per-task gradients (``tsac_lite.algos.pcgrad.per_task_gradients``): the same numbers
-either way."""
+GRADIENT_METHODS = ("one-pass", "loop", "batched")
+"""How PCGrad computes per-task gradients (``tsac_lite.algos.pcgrad``'s docstring): the same numbers each way, up to
+rounding."""
 
 
 @dataclass
 class PCGradConfig:
     """PCGrad's options (Yu et al., 2020); its networks are MT-SAC's (``sac.*``)."""
 
-    gradient_method: str = "loop"
-    """Per-task gradients by one backward pass per task ('loop') or one vmapped pass ('batched'); the same update
-    (tests/test_pcgrad.py), at speeds benchmarks/throughput.py prints."""
+    gradient_method: str = "one-pass"
+    """Per-task gradients from one backward pass, summed by task in each linear layer ('one-pass'), one backward pass
+    per task ('loop') or one vmapped pass ('batched'); the same update up to rounding (tests/test_pcgrad.py), at
+    speeds benchmarks/throughput.py prints."""
 
     def validate(self) -> PCGradConfig:
         """Raise :class:`ConfigError` on the first invalid field; return self."""
