@@ -46,22 +46,26 @@ GAP, V2, TABLE1, FIG6 = "mtsac-gap-mt10", "table1-v2-mt10-cpu", "table1-mt10-cpu
 
 
 def test_the_phases_in_order_and_the_last_lane_early_on_the_worker_left_idle(tmp_path):
-    log = _queue(tmp_path, {GAP: 3, V2: 4, TABLE1: 1, FIG6: 1}, "0 1")
+    log = _queue(tmp_path, {GAP: 3, V2: 1, TABLE1: 1, FIG6: 1}, "0 1")
     begins = [line for line in log if line.startswith("begin")]
-    assert begins == [f"begin {GAP} threads=default", f"begin {V2} threads=default", f"begin {FIG6} threads=1",
-                      f"begin {TABLE1} threads=1", f"begin {TABLE1} threads=1"]  # Soft-Mod and PCGrad, then one-hot
-    # The V2 study, one lane of its own, waits for the gap study however idle a worker is.
-    assert log.index(f"begin {V2} threads=default") > len(log) - 1 - log[::-1].index(f"end {GAP}")  # the last
-    # Fig. 6 begins while the V2 study's last run trains; Table I's new methods once the V2 study has ended.
-    assert log.index(f"begin {FIG6} threads=1") < log.index(f"end {V2}")
-    assert log.index(f"begin {TABLE1} threads=1") > log.index(f"end {V2}")
+    assert sorted(begins) == sorted([f"begin {GAP} threads=default", f"begin {TABLE1} threads=1",
+                                     f"begin {TABLE1} threads=1", f"begin {FIG6} threads=1",
+                                     f"begin {V2} threads=1", f"begin {V2} threads=default"])
+    assert begins[0] == f"begin {GAP} threads=default"
+    # Fig. 6's lane begins on the worker the gap study's last run leaves idle; Table I's new methods once it ended.
+    assert log.index(f"begin {FIG6} threads=1") < log.index(f"end {GAP}") < log.index(f"begin {TABLE1} threads=1")
+    # In Fig. 6's lane, the V2 study's first seed follows Fig. 6; its other seeds, on both workers, follow both lanes.
+    assert log.index(f"end {FIG6}") < log.index(f"begin {V2} threads=1")
+    last_of_phase_2 = max(len(log) - 1 - log[::-1].index(f"end {s}") for s in (TABLE1, FIG6))
+    assert log.index(f"begin {V2} threads=default") > last_of_phase_2
+    assert log.index(f"begin {V2} threads=default") > log.index(f"end {V2}")
     assert log[-1] == "queue ended"
 
 
 def test_no_early_start_while_a_phase_has_runs_to_start_or_both_workers_busy(tmp_path):
     for counts in ("1 1", "0 2"):
-        log = _queue(tmp_path, {GAP: 0, V2: 3, TABLE1: 0, FIG6: 0}, counts)
-        assert log.index(f"begin {FIG6} threads=1") > log.index(f"end {V2}"), counts
+        log = _queue(tmp_path, {GAP: 3, V2: 0, TABLE1: 0, FIG6: 0}, counts)
+        assert log.index(f"begin {FIG6} threads=1") > log.index(f"end {GAP}"), counts
 
 
 def test_a_stop_ends_the_queue_once_the_running_step_ends(tmp_path):
