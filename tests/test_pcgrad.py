@@ -256,6 +256,7 @@ def _mtsac_losses(agent, batch):
     action, log_prob = agent.actor.sample(f)
     actor = actor_loss(agent.critic(f, action).min(0).values, log_prob, torch.full_like(log_prob, 0.1),
                        per_sample=True)
+    calls.recording = False
     return calls, critic, actor
 
 
@@ -293,17 +294,81 @@ def test_one_pass_task_gradients_are_each_tasks_own_gradients(task):
         assert (got.abs().sum(1) > 0).tolist() == [bool((task == k).any()) for k in range(3)]
 
 
-def test_one_pass_refuses_a_partial_ensemble_call_and_rows_that_are_not_transitions():
+def test_one_pass_refuses_what_it_cannot_split_by_task():
     torch.manual_seed(0)
     agent = MTSAC(5, 2, 2, SACConfig(hidden_sizes=(8,)))
     calls = LayerCalls(agent.critic, agent.actor)
     calls.recording = True
-    with pytest.raises(ValueError, match="every member of an EnsembleLinear"):
+    with pytest.raises(ValueError, match="every member of an EnsembleLinear"):  # the members slice by position
         agent.critic(torch.randn(4, 5), torch.rand(4, 2), members=slice(0, 1))
+    with pytest.raises(ValueError, match="every member of an EnsembleLinear"):  # and by keyword
+        agent.critic.layers[0](torch.randn(4, 7), members=slice(0, 1))
+    actor = list(agent.actor.parameters())
+    task = torch.tensor([0, 1])
     calls.calls.clear()
     per_sample = agent.actor.net(torch.randn(2, 3, 5)).sum((1, 2))  # a 3-D input: its rows are not transitions
     with pytest.raises(ValueError, match="one row per transition"):
-        one_pass_task_gradients(per_sample, torch.tensor([0, 1]), 2, list(agent.actor.parameters()), calls)
+        one_pass_task_gradients(per_sample, task, 2, actor, calls)
+    calls.calls.clear()
+    obs, next_obs = torch.randn(2, 5), torch.randn(2, 5)
+    both = agent.actor.net(torch.cat([obs, next_obs]))  # two rows per transition in one call
+    with pytest.raises(ValueError, match=r"one row per transition \(2\)"):
+        one_pass_task_gradients(both[:2].sum(1) + both[2:].sum(1), task, 2, actor, calls)
+    calls.calls.clear()
+    calls.recording = False  # a forward pass the recorder did not see: no gradient may come out as zeros
+    with pytest.raises(ValueError, match="no recorded forward pass"):
+        one_pass_task_gradients(agent.actor.net(obs).sum(1), task, 2, actor, calls)
+
+
+def _applied_gradients(monkeypatch, method, batch, copy_first=False):
+    """The gradients each optimiser of a fresh PCGrad agent (EnsembleLinear critic, MLP actor) steps with in one
+    update by ``method``, and the agent's recorder afterwards."""
+    import copy
+
+    import tsac_lite.algos.pcgrad as pcgrad_module
+    from tsac_lite.run.config import PCGradConfig
+
+    torch.manual_seed(0)
+    agent = PCGradMTSAC(5, 2, 3, SACConfig(hidden_sizes=(8, 8)), pcgrad=PCGradConfig(gradient_method=method))
+    if copy_first:
+        agent = copy.deepcopy(agent)
+    names = {id(opt): name for name, opt in agent.optimizers.items()}
+    applied = {}
+    from tsac_lite.algos.sac import step_optimizer as original  # not a wrapper an earlier call left in place
+
+    def step_optimizer(optimizer, params, grads, grad_clip=None):
+        grads = list(grads)
+        applied[names[id(optimizer)]] = torch.cat([g.reshape(-1) for g in grads])
+        original(optimizer, params, grads, grad_clip)
+
+    monkeypatch.setattr(pcgrad_module, "step_optimizer", step_optimizer)
+    torch.manual_seed(2)
+    agent.update(batch)
+    return applied, agent
+
+
+def test_one_pass_steps_with_the_loops_gradients_and_leaves_nothing_recorded(monkeypatch):
+    """The gradients each loss steps with (not only the parameters after Adam's first, sign-like step), by one-pass
+    against the loop; also on a deep copy of the agent, whose recorder watches the copy's layers."""
+    from tsac_lite.algos.contract import Batch
+
+    g = torch.Generator().manual_seed(6)
+    task = torch.tensor([1, 0, 2, 2, 0, 1, 1, 0, 2, 0, 1, 2])
+    batch = Batch(obs=torch.randn(12, 5, generator=g), action=torch.rand(12, 2, generator=g) * 2 - 1,
+                  reward=torch.tensor([5.0, -5.0, 1.0])[task], sparse_reward=torch.zeros(12),
+                  next_obs=torch.randn(12, 5, generator=g), terminal=torch.zeros(12), task=task)
+    loop, _ = _applied_gradients(monkeypatch, "loop", batch)
+    for copy_first in (False, True):
+        one_pass, agent = _applied_gradients(monkeypatch, "one-pass", batch, copy_first)
+        assert set(one_pass) == set(loop) == {"critic", "actor", "alpha"}
+        for name in loop:
+            torch.testing.assert_close(one_pass[name], loop[name], rtol=1e-5, atol=1e-7, msg=name)
+        assert agent.layer_calls.calls == [] and not agent.layer_calls.recording
+        assert set(agent.layer_calls.owners()) == {id(p) for p in [*agent.actor.parameters(),
+                                                                  *agent.critic.parameters()]}
+    with pytest.raises(AttributeError):
+        agent.update(None)  # an update that fails still stops recording and forgets its calls
+    assert agent.layer_calls.calls == [] and not agent.layer_calls.recording
 
 
 def test_projection_weights_recombine_the_task_gradients_into_pcgrads_update(monkeypatch):

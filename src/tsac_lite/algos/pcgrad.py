@@ -62,19 +62,22 @@ class LayerCalls:
     def __init__(self, *networks: nn.Module):
         self.recording = False
         self.calls: list[tuple[nn.Module, torch.Tensor, torch.Tensor]] = []
-        self.owner: dict[int, nn.Module] = {}
-        """id of each parameter of a watched layer -> that layer."""
-        for net in networks:
-            for layer in net.modules():
-                if isinstance(layer, (nn.Linear, EnsembleLinear)):
-                    layer.register_forward_hook(self._record)
-                    self.owner.update({id(p): layer for p in layer.parameters(recurse=False)})
+        self.layers = [layer for net in networks for layer in net.modules()
+                       if isinstance(layer, (nn.Linear, EnsembleLinear))]
+        """The watched layers (a copy of the agent copies them with this object, so the map below stays right)."""
+        for layer in self.layers:
+            layer.register_forward_hook(self._record, with_kwargs=True)
 
-    def _record(self, layer: nn.Module, args: tuple, output: torch.Tensor) -> None:
+    def owners(self) -> dict[int, nn.Module]:
+        """id of each parameter of a watched layer -> that layer."""
+        return {id(p): layer for layer in self.layers for p in layer.parameters(recurse=False)}
+
+    def _record(self, layer: nn.Module, args: tuple, kwargs: dict, output: torch.Tensor) -> None:
         if self.recording and output.requires_grad:
-            if isinstance(layer, EnsembleLinear) and len(args) > 1 and args[1] != slice(None):
+            members = args[1] if len(args) > 1 else kwargs.get("members", slice(None))
+            if isinstance(layer, EnsembleLinear) and members != slice(None):
                 raise ValueError("one-pass per-task gradients need every member of an EnsembleLinear in one call, "
-                                 f"got members={args[1]}")
+                                 f"got members={members}")
             self.calls.append((layer, args[0], output))
 
 
@@ -94,9 +97,10 @@ def _layer_task_gradients(layer: nn.Module, x: torch.Tensor, grad_out: torch.Ten
     """Each task's gradient of one call of ``layer``, by parameter id, shape (T, *parameter shape)."""
     if isinstance(layer, EnsembleLinear) and x.dim() == 2:
         x = x.expand(layer.weight.shape[0], -1, -1)
-    if x.shape[-2] != grad_out.shape[-2] or (isinstance(layer, nn.Linear) and x.dim() != 2):
-        raise ValueError(f"one-pass per-task gradients need one row per transition, got input {tuple(x.shape)} "
-                         f"into {type(layer).__name__}")
+    rows = sum(counts)
+    if x.shape[-2] != rows or grad_out.shape[-2] != rows or (isinstance(layer, nn.Linear) and x.dim() != 2):
+        raise ValueError(f"one-pass per-task gradients need one row per transition ({rows}), got input "
+                         f"{tuple(x.shape)} into {type(layer).__name__}")
     xs, gs = _by_task(x, order, counts), _by_task(grad_out, order, counts)
     ensemble = isinstance(layer, EnsembleLinear)
 
@@ -122,10 +126,14 @@ def one_pass_task_gradients(per_sample: torch.Tensor, task: torch.Tensor, num_ta
     the loop."""
     counts_t = torch.bincount(task, minlength=num_tasks)
     weights = (1.0 / counts_t.clamp(min=1).to(per_sample.dtype))[task]
-    layered = [p for p in params if id(p) in calls.owner]
-    others = [p for p in params if id(p) not in calls.owner]
-    mine = {id(calls.owner[id(p)]) for p in layered}
+    owner = calls.owners()
+    layered = [p for p in params if id(p) in owner]
+    others = [p for p in params if id(p) not in owner]
+    mine = {id(owner[id(p)]) for p in layered}
     used = [(layer, x, out) for layer, x, out in calls.calls if id(layer) in mine]
+    if layered and not used:
+        raise ValueError("one-pass per-task gradients found no recorded forward pass of these parameters' layers: "
+                         "record the loss's forward pass with LayerCalls.recording on (PCGradMTSAC.update does)")
     by_param: dict[int, torch.Tensor] = {}
     if used:
         grad_outs = torch.autograd.grad((per_sample * weights).sum(), [out for _, _, out in used],
