@@ -7,11 +7,13 @@ loop's steps/s (evaluation excluded) and projects the study's training time: eve
 
     python benchmarks/study_time.py paper-long --device cuda
     python benchmarks/study_time.py paper-short --methods tsac mtsac --benchmarks MT10 --device cpu
+    python benchmarks/study_time.py table1-mt10-cpu --methods pcgrad --set pcgrad.gradient_method=loop
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import tempfile
 from pathlib import Path
@@ -53,7 +55,19 @@ def main() -> None:
     p.add_argument("--warmup", type=int, default=200, help="warm-up steps of each short run (not timed)")
     p.add_argument("--updates", type=int, default=100, help="timed steps (one update each at utd 1)")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="a config field set in every measured run, its value JSON or a plain string (repeatable; "
+                        "e.g. pcgrad.gradient_method=loop)")
     args = p.parse_args()
+    overrides = {}
+    for item in args.set:
+        field, sep, raw = item.partition("=")
+        if not sep or not field:
+            p.error(f"--set {item!r} is not FIELD=VALUE")
+        try:
+            overrides[field] = json.loads(raw)
+        except ValueError:
+            overrides[field] = raw
     if args.threads:
         torch.set_num_threads(args.threads)
 
@@ -62,7 +76,8 @@ def main() -> None:
     cuda = args.device.startswith("cuda")
     device_name = torch.cuda.get_device_name() if cuda else f"cpu, {torch.get_num_threads()} threads"
     print(f"study {study.name}: {study.description}")
-    print(f"device {args.device} ({device_name}); short runs of {args.warmup} warm-up + {args.updates} timed steps\n")
+    print(f"device {args.device} ({device_name}); short runs of {args.warmup} warm-up + {args.updates} timed steps"
+          + "".join(f", {k} = {v!r}" for k, v in overrides.items()) + "\n")
     print(f"{'method':>14} {'benchmark':>9} {'steps/s':>9} {'runs':>5} {'hours per run':>14} {'hours, all runs':>16}")
     total, covered = 0.0, 0
     groups = {}
@@ -71,7 +86,10 @@ def main() -> None:
     for (method, benchmark), group in groups.items():
         if (args.methods and method not in args.methods) or (args.benchmarks and benchmark not in args.benchmarks):
             continue
-        cfg = config_lib.with_overrides(group[0].config, {"device": args.device})
+        try:
+            cfg = config_lib.with_overrides(group[0].config, {"device": args.device, **overrides}).validate()
+        except config_lib.ConfigError as err:
+            p.error(str(err))
         rate = measure(cfg, args.warmup, args.updates)
         hours = study.steps / rate / 3600
         total += hours * len(group)

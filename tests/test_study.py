@@ -568,3 +568,16 @@ def test_committed_final_policies_give_their_runs_last_evaluation_again(folder, 
     else:
         assert (evaluation["success"] != recorded).sum() <= 1, (folder, evaluation["success"], recorded)
         assert evaluation["return"].mean() == pytest.approx(metrics["eval_return"][-1], rel=0.1), folder
+
+
+@pytest.mark.parametrize("setting, message", [
+    ("nope", "--set 'nope' is not FIELD=VALUE"),
+    ("pcgrad.gradient_method=vmap", "pcgrad.gradient_method: 'vmap' is not one of \\['one-pass', 'loop', 'batched'\\]"),
+    ("pcgrad.nope=1", "pcgrad.nope: 'nope' is not a field of PCGradConfig"),
+])
+def test_study_time_refuses_a_bad_setting_before_it_trains(setting, message):
+    script = Path(__file__).parents[1] / "benchmarks" / "study_time.py"
+    done = subprocess.run([sys.executable, str(script), "table1-mt10-cpu", "--methods", "pcgrad", "--set", setting],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and re.search(message, done.stderr), done.stderr
+    assert "runs measured" not in done.stdout and " pcgrad " not in done.stdout  # nothing was measured
