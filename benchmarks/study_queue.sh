@@ -18,6 +18,7 @@ ROOT=${TSAC_STUDIES:-$HOME/tsac-studies}
 REPO=$(cd "$(dirname "$0")/.." && pwd)
 CHECK_EVERY=${TSAC_QUEUE_CHECK_EVERY:-300}  # seconds between two looks at whether a phase leaves a worker idle
 POLL=${TSAC_QUEUE_POLL:-5}                  # seconds between two looks at a stop or a phase's end
+SETUP_RETRY_AFTER=${TSAC_QUEUE_SETUP_RETRY_AFTER:-60}  # seconds before a failed set-up of a pinned clone is tried again
 
 # The queue, in order. Phases run one after another. A phase's lanes (separated by ' | ') run side by side, and a
 # lane's steps (separated by ' ; ') one after another. A step is a study name and its `study` flags.
@@ -49,7 +50,16 @@ checkout() {  # a clean clone at commit $1 with its own .venv (the Makefile's se
     log "preparing $dir" >&2
     [ -d "$dir/.git" ] || git clone -q --no-checkout "$REPO" "$dir"
     git -C "$dir" checkout -q --detach "$1"
-    make -C "$dir" setup >> "$ROOT/code/$1.setup.log" 2>&1
+    local attempt
+    for attempt in 1 2 3; do  # the set-up fetches from the package index: a dropped connection is tried again
+      make -C "$dir" setup >> "$ROOT/code/$1.setup.log" 2>&1 && break
+      log "setting up $dir failed (attempt $attempt of 3, $ROOT/code/$1.setup.log)" >&2
+      [ "$attempt" -lt 3 ] && sleep "$SETUP_RETRY_AFTER"
+    done
+    if [ ! -f "$dir/.venv/.installed-stamp" ]; then
+      echo "error: $dir could not be set up; its study waits for the next start" >&2
+      return 1
+    fi
   fi
   if [ -n "$(git -C "$dir" status --porcelain --untracked-files=no)" ]; then
     echo "error: $dir has changes to tracked files; a study runs only from a clean checkout" >&2

@@ -85,3 +85,33 @@ def test_a_phase_asks_for_its_lanes_largest_steps_summed():
         done = subprocess.run(["bash", "-c", body + f'\nworkers_of "{text}"'], capture_output=True, text=True,
                               timeout=30)
         assert done.stdout.strip() == workers, (text, done.stdout, done.stderr)
+
+
+@pytest.mark.parametrize("failures, ready", [(2, True), (3, False)])
+def test_a_pinned_clone_whose_set_up_fails_is_set_up_again(tmp_path, failures, ready):
+    """A dropped connection while a pinned clone installs its packages is tried again, up to three times in all; a
+    clone never set up is refused, so its study does not train from a half-made environment."""
+    if shutil.which("bash") is None:
+        pytest.skip("no bash here")
+    body = SCRIPT.read_text().replace('main "$@"; exit $?', "")
+    stand_ins = r'''
+git() { return 0; }  # the clone exists and is clean
+make() {  # fails the first $FAILURES times, then installs
+  local dir=$2 n
+  n=$(( $(cat "$ROOT/attempts" 2>/dev/null || echo 0) + 1 )); echo "$n" > "$ROOT/attempts"
+  [ "$n" -le "$FAILURES" ] && return 1
+  mkdir -p "$dir/.venv" && touch "$dir/.venv/.installed-stamp"
+}
+mkdir -p "$ROOT/code/abc123/.git"
+checkout abc123
+'''
+    script = tmp_path / "queue.sh"
+    script.write_text(body + stand_ins)
+    env = dict(os.environ, TSAC_STUDIES=str(tmp_path), TSAC_QUEUE_SETUP_RETRY_AFTER="0", FAILURES=str(failures))
+    done = subprocess.run(["bash", str(script)], env=env, capture_output=True, text=True, timeout=60)
+    assert (tmp_path / "attempts").read_text().strip() == str(min(failures + 1, 3))
+    assert done.stderr.count("failed (attempt") == min(failures, 3)
+    if ready:
+        assert done.returncode == 0 and done.stdout.strip() == str(tmp_path / "code" / "abc123")
+    else:
+        assert done.returncode != 0 and "could not be set up" in done.stderr
