@@ -64,7 +64,8 @@ class LayerCalls:
         self.calls: list[tuple[nn.Module, torch.Tensor, torch.Tensor]] = []
         self.layers = [layer for net in networks for layer in net.modules()
                        if isinstance(layer, (nn.Linear, EnsembleLinear))]
-        """The watched layers (a copy of the agent copies them with this object, so the map below stays right)."""
+        """The watched layers. A deep copy of the agent copies them together with this object, so the copy's
+        :meth:`owners` names the copy's own parameters."""
         for layer in self.layers:
             layer.register_forward_hook(self._record, with_kwargs=True)
 
