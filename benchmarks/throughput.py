@@ -15,6 +15,7 @@
    would start it, against the lone figure.
 
     python benchmarks/throughput.py [--env-steps 1500] [--updates 15] [--loop-steps 150] [--skip-env] [--skip-loop]
+    python benchmarks/throughput.py --only-env --repeats 2   # section 1's raw env on one thread and on two
     python benchmarks/throughput.py --only-threads   # section 6 alone (about 13 minutes here, 21 with --repeats 4)
     python benchmarks/throughput.py --only-threads --repeats 3 --lone mt10   # MT10's figures, medians of 3 (19 min)
 """
@@ -32,7 +33,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -59,6 +60,23 @@ def raw_env_rate(steps: int) -> float:
             result = env.step(rng.uniform(-1, 1, size=(10, 4)))
             if result.done.any():
                 env.reset(result.done)
+        return steps / (time.perf_counter() - start)
+
+
+def threaded_env_rate(steps: int, threads: int) -> float:
+    """``raw_env_rate`` with the ten tasks' envs stepped on ``threads`` threads of this process (MuJoCo's step
+    releases Python's lock; Meta-World's step around it holds it)."""
+    with MultiTaskEnv("MT10", seed=0) as env, ThreadPoolExecutor(threads) as pool:
+        rng = np.random.default_rng(0)
+        envs = env.vec.envs  # type: ignore[attr-defined]
+        env.reset()
+        start = time.perf_counter()
+        for _ in range(steps):
+            actions = rng.uniform(-1, 1, size=(10, 4)).astype(np.float32)
+            results = list(pool.map(lambda sub_env, action: sub_env.step(action), envs, actions))
+            done = np.array([terminated or truncated for _, _, terminated, truncated, _ in results])
+            if done.any():
+                env.reset(done)
         return steps / (time.perf_counter() - start)
 
 
@@ -197,6 +215,7 @@ def main() -> None:
     p.add_argument("--loop-steps", type=int, default=150, help="loop steps timed after warm-up, per run")
     p.add_argument("--skip-env", action="store_true", help="skip the env and collection rates")
     p.add_argument("--skip-loop", action="store_true", help="skip the whole-loop and sharing figures")
+    p.add_argument("--only-env", action="store_true", help="only the env figures: one thread, then two")
     p.add_argument("--only-sharing", action="store_true", help="only the whole-loop and sharing figures")
     p.add_argument("--only-threads", action="store_true", help="only the thread-policy figures (section 6)")
     p.add_argument("--skip-threads", action="store_true", help="skip the thread-policy figures")
@@ -213,6 +232,12 @@ def main() -> None:
 
     if args.only_threads:
         thread_policy(args.repeats, args.lone)
+        return
+    if args.only_env:
+        for _ in range(args.repeats):
+            one, two = raw_env_rate(args.env_steps), threaded_env_rate(args.env_steps, 2)
+            print(f"MT10 raw vector env, random actions: {one:6.1f} steps/s in one thread, {two:6.1f} on two"
+                  f" ({two / one:.2f}x)")
         return
     if args.only_sharing:
         args.skip_env = True
