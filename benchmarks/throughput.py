@@ -64,8 +64,8 @@ def raw_env_rate(steps: int) -> float:
 
 
 def threaded_env_rate(steps: int, threads: int) -> float:
-    """``raw_env_rate`` with the ten tasks' envs stepped on ``threads`` threads of this process (MuJoCo's step
-    releases Python's lock; Meta-World's step around it holds it)."""
+    """``raw_env_rate`` with the ten tasks' envs stepped on ``threads`` threads of this process: MuJoCo's
+    ``mj_step`` releases Python's lock, Meta-World's Python around it does not."""
     with MultiTaskEnv("MT10", seed=0) as env, ThreadPoolExecutor(threads) as pool:
         rng = np.random.default_rng(0)
         envs = env.vec.envs  # type: ignore[attr-defined]
