@@ -51,30 +51,21 @@ from tsac_lite.run.metrics import load_metrics
 PAPER_LOOP_ALGOS = ("mtsac", "care", "tsac-care")
 
 
-def raw_env_rate(steps: int) -> float:
-    with MultiTaskEnv("MT10", seed=0) as env:
-        rng = np.random.default_rng(0)
-        env.reset()
-        start = time.perf_counter()
-        for _ in range(steps):
-            result = env.step(rng.uniform(-1, 1, size=(10, 4)))
-            if result.done.any():
-                env.reset(result.done)
-        return steps / (time.perf_counter() - start)
-
-
-def threaded_env_rate(steps: int, threads: int) -> float:
-    """``raw_env_rate`` with the ten tasks' envs stepped on ``threads`` threads of this process: MuJoCo's
-    ``mj_step`` releases Python's lock, Meta-World's Python around it does not."""
+def raw_env_rate(steps: int, threads: int = 1) -> float:
+    """MT10 vector-env steps/s with random actions; ``threads`` > 1 steps the ten tasks' envs on that many threads of
+    this process (MuJoCo's ``mj_step`` releases Python's lock, Meta-World's Python around it does not)."""
     with MultiTaskEnv("MT10", seed=0) as env, ThreadPoolExecutor(threads) as pool:
         rng = np.random.default_rng(0)
         envs = env.vec.envs  # type: ignore[attr-defined]
         env.reset()
         start = time.perf_counter()
         for _ in range(steps):
-            actions = rng.uniform(-1, 1, size=(10, 4)).astype(np.float32)
-            results = list(pool.map(lambda sub_env, action: sub_env.step(action), envs, actions))
-            done = np.array([terminated or truncated for _, _, terminated, truncated, _ in results])
+            actions = rng.uniform(-1, 1, size=(10, 4))
+            if threads == 1:
+                done = env.step(actions).done
+            else:
+                results = pool.map(lambda sub_env, action: sub_env.step(action), envs, actions.astype(np.float32))
+                done = np.array([terminated or truncated for _, _, terminated, truncated, _ in results])
             if done.any():
                 env.reset(done)
         return steps / (time.perf_counter() - start)
@@ -235,7 +226,7 @@ def main() -> None:
         return
     if args.only_env:
         for _ in range(args.repeats):
-            one, two = raw_env_rate(args.env_steps), threaded_env_rate(args.env_steps, 2)
+            one, two = raw_env_rate(args.env_steps), raw_env_rate(args.env_steps, threads=2)
             print(f"MT10 raw vector env, random actions: {one:6.1f} steps/s in one thread, {two:6.1f} on two"
                   f" ({two / one:.2f}x)")
         return
