@@ -55,9 +55,9 @@ EXPECTED = {
         r"SAC +60 steps per task in",
     ],
     "02_baselines_mt10.ipynb": [
-        # CARE's untrained attention: near uniform (its largest weight lies at the edge of 0.3: printed 0.301 in a run
-        # under OMP_NUM_THREADS=1 here, below 0.300 in others)
-        r"row sums: 1\.0000 to 1\.0000 \(expected 1\); weights 0\.2\d\d to 0\.(2\d\d|300|301) \(uniform: 0\.25\)",
+        # CARE's untrained attention, seeded: near uniform (0.227 to 0.289 under seeds 0 to 3, on reach-v3 and
+        # MT10; the range admits any initialisation within 0.05 of 0.25)
+        r"row sums: 1\.0000 to 1\.0000 \(expected 1\); weights 0\.(2\d\d) to 0\.(2\d\d|300) \(uniform: 0\.25\)",
         r"row sums: 1\.0000 to 1\.0000 \(expected 1\)\n",  # Soft Modularization's routing
         r"plain mean: \[0\.0, 0\.5\]   PCGrad: \[0\.25, 0\.75\]",
         r"(?m)^MT-SAC with one-hot task id +0\.00", r"(?m)^CARE +0\.00", r"(?m)^Soft-Mod +0\.00",
