@@ -5,7 +5,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import ast  # noqa: E402
 import functools  # noqa: E402
 import inspect  # noqa: E402
+import tempfile  # noqa: E402
+from pathlib import Path  # noqa: E402
 
+import goal_draws  # noqa: E402
 import metaworld  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
@@ -14,11 +17,13 @@ from tsac_lite.run.config import SACConfig, TrainConfig  # noqa: E402
 
 torch.set_num_threads(1)
 
-# Meta-World builds every task's env once just to draw each task's 50 goals from the seed (MT10(seed=s)), before
-# building the envs themselves. The draw is deterministic in the seed, so the tests reuse the one already made in this
-# process for the same seed: half the cost of every MT10 and MT50 built here. Runs outside the tests draw anew.
-for _name in ("MT10", "MT50"):
-    setattr(metaworld, _name, functools.lru_cache(maxsize=None)(getattr(metaworld, _name)))
+# Meta-World draws every task's goals anew each time it builds a benchmark; the draw is deterministic in the seed, so
+# the test session keeps each one on disk and reuses it, here and in every Python process the tests start
+# (goal_draws.py, sitecustomize.py). Runs outside the tests draw anew.
+os.environ.setdefault(goal_draws.FOLDER_VARIABLE, str(Path(tempfile.gettempdir()) / "tsac-lite-test-goal-draws"))
+_inherited = os.environ.get("PYTHONPATH")
+os.environ["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).parent)] + ([_inherited] if _inherited else []))
+goal_draws.keep_draws(metaworld, os.environ[goal_draws.FOLDER_VARIABLE])
 
 
 TIMING_COLUMNS = ("wall_time", "steps_per_second")
