@@ -441,12 +441,21 @@ def test_the_fused_path_gives_the_reference_gradients(distance, reference, editi
 
 def test_training_runs_the_fused_path_and_the_reference_steps_alike():
     """TSAC.fused selects the path update takes; one update by each from one state ends with parameters equal to
-    float rounding."""
+    float rounding, and the gradients the SP's and the ACP's optimisers stepped with (left in ``.grad``) agree to 1e-6
+    of each tensor's largest magnitude. The gradients are compared as well as the parameters because Adam's first
+    step is about lr sign(g): parameters alone would miss a gradient of the right sign and the wrong size."""
     assert TSAC.fused
-    ends = []
+    ends, stepped = [], []
     for fused in (True, False):
         agent = tsac_agent(lambda_data="batch")
         agent.fused = fused
         ends.append(_updated(agent, batch()))
+        stepped.append({f"{prefix}.{name}": p.grad.clone() for prefix, policy in (("sp", agent.sp), ("acp", agent.acp))
+                        for name, p in policy.named_parameters()})
     for name in ends[0]:
         torch.testing.assert_close(ends[0][name], ends[1][name], rtol=1e-5, atol=1e-7)
+    assert stepped[0].keys() == stepped[1].keys() and stepped[0]
+    for name, g in stepped[0].items():
+        scale = stepped[1][name].abs().max().item()
+        assert scale > 0, name
+        assert (g - stepped[1][name]).abs().max().item() <= 1e-6 * scale, name
