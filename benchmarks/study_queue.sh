@@ -23,8 +23,9 @@ SETUP_RETRY_AFTER=${TSAC_QUEUE_SETUP_RETRY_AFTER:-60}  # seconds before a failed
 # The queue, in order. Phases run one after another. A phase's lanes (separated by ' | ') run side by side, and a
 # lane's steps (separated by ' ; ') one after another. A step is a study name and its `study` flags.
 # Why this order: docs/studies.md, "The background queue".
-TABLE1_LANE="table1-mt10-cpu --workers 1 --methods softmod pcgrad ; table1-mt10-cpu --workers 1"
-FIG6_LANE="fig6-mt10-cpu --workers 1 ; table1-v2-mt10-cpu --workers 1 --seeds 1"
+TABLE1_LANE="table1-mt10-cpu --workers 1 --methods softmod pcgrad ; table1-v2-mt10-cpu --workers 1 --seeds 1 ;\
+ table1-mt10-cpu --workers 1"
+FIG6_LANE="fig6-mt10-cpu --workers 1"
 PHASES=(
   "mtsac-gap-mt10 --workers 2"
   "$TABLE1_LANE | $FIG6_LANE"

@@ -54,8 +54,11 @@ def test_the_phases_in_order_and_the_last_lane_early_on_the_worker_left_idle(tmp
     assert begins[0] == f"begin {GAP} threads=default"
     # Fig. 6's lane begins on the worker the gap study's last run leaves idle; Table I's new methods once it ended.
     assert log.index(f"begin {FIG6} threads=1") < log.index(f"end {GAP}") < log.index(f"begin {TABLE1} threads=1")
-    # In Fig. 6's lane, the V2 study's first seed follows Fig. 6; its other seeds, on both workers, follow both lanes.
-    assert log.index(f"end {FIG6}") < log.index(f"begin {V2} threads=1")
+    # In Table I's lane, the V2 study's first seed comes between Table I's new methods and its one-hot MT-SAC runs;
+    # its other seeds, on both workers, follow both lanes.
+    table1_begins = [i for i, line in enumerate(log) if line == f"begin {TABLE1} threads=1"]
+    table1_ends = [i for i, line in enumerate(log) if line == f"end {TABLE1}"]
+    assert table1_ends[0] < log.index(f"begin {V2} threads=1") < log.index(f"end {V2}") < table1_begins[1]
     last_of_phase_2 = max(len(log) - 1 - log[::-1].index(f"end {s}") for s in (TABLE1, FIG6))
     assert log.index(f"begin {V2} threads=default") > last_of_phase_2
     assert log.index(f"begin {V2} threads=default") > log.index(f"end {V2}")
