@@ -1,7 +1,7 @@
 """Golden runs: a short fixed-seed training of every algorithm must write the metrics.csv committed in
 ``tests/golden/`` (timing columns aside), so that a change meant to leave training untouched provably does.
 
-Four more pin the ``table1-mt10-cpu`` study's methods at its own settings (shrunk in length and width only), so a
+Six more pin the ``table1-mt10-cpu`` study's methods at its own settings (shrunk in length and width only), so a
 change to a code path that only the benchmark setting takes is caught too.
 
 ``tests/golden/written-by.json`` records what wrote each file (CPU, its flags' digest, ATen's instruction set, torch,
@@ -61,7 +61,10 @@ def table1_config(method: str):
     return with_overrides(spec.config, SHRUNK)
 
 
-@pytest.mark.parametrize("algo", ALGOS + [f"{TABLE1_STUDY}-{m}" for m in ("tsac", "care", "mtsac", "mtsac-one-hot")])
+TABLE1_GOLDEN = ("tsac", "care", "mtsac", "mtsac-one-hot", "softmod", "pcgrad")
+
+
+@pytest.mark.parametrize("algo", ALGOS + [f"{TABLE1_STUDY}-{m}" for m in TABLE1_GOLDEN])
 def test_golden_run_writes_the_committed_metrics(tmp_path, algo):
     cfg = (table1_config(algo.removeprefix(f"{TABLE1_STUDY}-")) if algo.startswith(TABLE1_STUDY)
            else golden_config(algo))
