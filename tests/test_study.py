@@ -271,7 +271,7 @@ def test_cli_study_lists_runs_and_runs_a_json_study(tmp_path, capsys):
     assert "trained" in capsys.readouterr().out
     assert cli.main(["study", str(spec), "--out", str(out), "--list"]) == 0
     listed = capsys.readouterr().out
-    assert re.search(r"reach-v3/mtsac/seed1 +complete +40 +\d\.\d{3} +\d\.\d{3} +1 ", listed), listed
+    assert re.search(r"reach-v3/mtsac/seed1 +complete +40 +\d\.\d{3} +\d\.\d{3} +— +— +1 ", listed), listed
     # A grown study lists the order its runs go in: the one begun (mtsac, now short of 60 steps) before tsac.
     grown = tiny_study(methods=["tsac", "mtsac"], steps=60)
     spec.write_text(json.dumps(grown.to_dict()))
@@ -279,6 +279,8 @@ def test_cli_study_lists_runs_and_runs_a_json_study(tmp_path, capsys):
     listed = capsys.readouterr().out
     queue = {m.group(1): int(m.group(2)) for m in re.finditer(r"^(reach-v3/\S+) .* (\d)\s*$", listed, re.M)}
     assert queue == {"reach-v3/mtsac/seed1": 1, "reach-v3/tsac/seed1": 2}, listed
+    # the run short of the grown horizon is partial, with its pace and the hours left to 60 steps at that pace
+    assert re.search(r"reach-v3/mtsac/seed1 +partial +40 +\d\.\d{3} +\d\.\d{3} +\d+\.\d +\d+\.\d +1 ", listed), listed
     spec.write_text(json.dumps(tiny_study(methods=["mtsac"]).to_dict()))
     assert cli.main(["study", "--list"]) == 0
     assert "paper-long" in capsys.readouterr().out

@@ -54,3 +54,31 @@ def test_loss_spikes_are_the_stretches_far_above_a_runs_median_critic_loss(tmp_p
     assert study_record.loss_spikes(tmp_path, factor=1e4) == [
         {"method": "care", "benchmark": "MT10", "seed": 1, "from": 12_000, "to": 12_000, "peak": 2.0e6,
          "peak_at": 12_000}]
+
+
+def test_a_partial_runs_pace_and_hours_left_come_from_its_last_rows_wall_time(tmp_path):
+    """steps/s over the last ``last`` rows of wall_time (the earlier, slower rows left out), and the hours to the
+    horizon at that pace; NaN for a complete run, for one not started and for rows without wall_time."""
+    study = study_lib.Study("p", {"mtsac": {"algo": "mtsac"}}, ["reach-v3"], [1, 2, 3, 4], 30_000)
+    (tmp_path / study_lib.STUDY_FILE).write_text(json.dumps(study.to_dict()))
+    specs = {spec.seed: spec for spec in study_lib.plan(study)}
+    # seed 1: 2,000 steps in 900 s, then 2,000 steps per 400 s (5 steps/s) in each of its last three rows
+    rows = {1: [(1_000, 100.0), (3_000, 1_000.0), (5_000, 1_400.0), (7_000, 1_800.0), (9_000, 2_200.0)],
+            2: [(1_000, None), (3_000, None)],
+            3: [(k, 10.0 * k) for k in range(3_000, 33_000, 3_000)]}
+    for seed, points in rows.items():
+        log = MetricsLog(tmp_path / specs[seed].path / "metrics.csv")
+        log.path.parent.mkdir(parents=True)
+        for steps, wall in points:
+            log.append({"env_steps": steps, "eval_success": 0.5, **({} if wall is None else {"wall_time": wall})})
+        (tmp_path / specs[seed].path / "config.json").write_text(json.dumps(to_dict(specs[seed].config)))
+    sessions.write_sessions(tmp_path / specs[3].path, [{"commit": "c", "started": "t", "finished": "t2",
+                                                        "to_step": 30_000}])
+    table = {row["run"]: row for row in study_record.progress_table(tmp_path, last=3)}
+    one = table[str(specs[1].path)]
+    assert one["state"] == "partial" and one["rate"] == 5.0
+    assert abs(one["hours_left"] - (30_000 - 9_000) / 5.0 / 3600) < 1e-12
+    assert study_record.progress_table(tmp_path, last=5)[0]["rate"] == 8_000 / 2_100  # fewer rows: from the first
+    for seed, state in ((2, "partial"), (3, "complete"), (4, "not started")):
+        row = table[str(specs[seed].path)]
+        assert row["state"] == state and row["rate"] != row["rate"] and row["hours_left"] != row["hours_left"], seed

@@ -9,6 +9,7 @@ field is a flag (``--steps``, ``--batch-size-per-task``), every section's field 
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 import sys
 import typing
@@ -355,11 +356,16 @@ def _study(args: Study) -> int:
         print(f"{study.name}: {study.description}\nfolder: {out}\n")
         todo = [spec for spec, state in study_lib.run_order(study_lib.plan(study), out) if state != "complete"]
         queue = {str(spec.path): str(k) for k, spec in enumerate(todo, 1)}
-        rows = [{**row, "queue": queue.get(row["run"], "")} for row in progress_table(out, study=study)]
+        rows = [{**row, "queue": queue.get(row["run"], ""),
+                 **{k: "—" if math.isnan(row[k]) else f"{row[k]:.1f}" for k in ("rate", "hours_left")}}
+                for row in progress_table(out, study=study)]
         print(format_table(rows, {
             "run": "run", "state": "state", "steps": f"steps of {study.steps:,}", "last_eval": "last evaluation",
-            "last": "last 5", "sessions": "sessions", "commit": "last commit", "queue": "queue"}))
-        print("\nqueue: the order in which the study, started now, takes the runs not complete (those begun first)")
+            "last": "last 5", "rate": "steps/s", "hours_left": "hours left", "sessions": "sessions",
+            "commit": "last commit", "queue": "queue"}))
+        print("\nsteps/s: a partial run's pace over its last 5 evaluations (evaluation included); hours left: to "
+              f"{study.steps:,} steps at that pace\n"
+              "queue: the order in which the study, started now, takes the runs not complete (those begun first)")
         return 0
     if args.ray and (args.methods is not None or args.seeds is not None):
         raise ValueError("--methods and --seeds restrict a study on this machine; on Ray give a study file of those "

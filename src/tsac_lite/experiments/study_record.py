@@ -83,7 +83,10 @@ def progress_table(folder: str | Path, last: int = 5, study: Study | None = None
     :func:`tsac_lite.experiments.sessions.finished` has it, so a run whose last session never finished is partial and
     is resumed; partial otherwise), the steps evaluated so far, the success of its last evaluation
     and the mean over its ``last`` evaluations so far (each run on its own: no seed waits for another), the sessions
-    that trained it and the commit of the last (:func:`provenance_table` lists them all)."""
+    that trained it and the commit of the last (:func:`provenance_table` lists them all). A partial run also has its
+    recent pace, ``rate``: steps per task per second of ``wall_time`` over its last ``last`` evaluation rows
+    (evaluation included, as a run pays it; the time between sessions is not in ``wall_time``), and ``hours_left`` to
+    the study's horizon at that pace; NaN elsewhere, and where the rows hold no ``wall_time`` or no time passed."""
     folder = Path(folder)
     study = study or read_study(folder)
     rows = []
@@ -94,11 +97,23 @@ def progress_table(folder: str | Path, last: int = 5, study: Study | None = None
         steps = int(metrics["env_steps"][-1]) if len(metrics["env_steps"]) else 0
         success = metrics.get("eval_success", np.array([]))
         state = "not started" if not steps else "complete" if finished(run_dir, spec.config.steps) else "partial"
+        rate = _recent_rate(metrics, last) if state == "partial" else np.nan
         rows.append({"run": str(spec.path), "state": state, "steps": steps,
                      "last_eval": float(success[-1]) if len(success) else np.nan,
                      "last": float(success[-last:].mean()) if len(success) else np.nan,
-                     "sessions": len(sessions), "commit": _commit(sessions[-1]) if sessions else ""})
+                     "sessions": len(sessions), "commit": _commit(sessions[-1]) if sessions else "",
+                     "rate": rate, "hours_left": (spec.config.steps - steps) / rate / 3600 if rate > 0 else np.nan})
     return rows
+
+
+def _recent_rate(metrics: dict[str, np.ndarray], last: int) -> float:
+    """Steps per second of ``wall_time`` from the row ``last`` rows before the end (or the first row) to the end."""
+    steps, wall = metrics["env_steps"], metrics.get("wall_time")
+    if wall is None or len(steps) < 2:
+        return np.nan
+    start = max(0, len(steps) - 1 - last)
+    seconds = float(wall[-1] - wall[start])
+    return float(steps[-1] - steps[start]) / seconds if np.isfinite(seconds) and seconds > 0 else np.nan
 
 
 LOSS_SPIKE_FACTOR = 100.0
