@@ -10,9 +10,12 @@ run; too slow for the test suite (an MT10 policy takes about 25 s per test on on
 With ``--robust`` it scores each policy instead by ``tsac_lite.run.evaluation.perturbed_success`` (10 episodes per
 task, observation noise 1e-4) beside the protocol's episode, names the tasks whose protocol episode differs from the
 run's record, and with ``--save`` writes the scores beside the policy (``robust_score.json``). Run under
-``ATEN_CPU_CAPABILITY=default`` (another CPU's vector kernels on this one) it shows which protocol episodes flip:
+``ATEN_CPU_CAPABILITY=default`` (another CPU's vector kernels on this one) it shows which protocol episodes flip.
+TSAC's policies are scored as the SP alone too (delta = 0, ``protocol_sp`` and ``perturbed_sp``). ``--methods``
+keeps the runs of the methods named:
 
     python benchmarks/policy_success.py data/results/table1-mt10-cpu --robust --save
+    python benchmarks/policy_success.py data/results/table1-mt10-cpu --robust --save --methods tsac
     ATEN_CPU_CAPABILITY=default python benchmarks/policy_success.py data/results/table1-mt10-cpu --robust
 """
 
@@ -37,11 +40,15 @@ def main() -> None:
     p.add_argument("--torch-threads", type=int, default=1)
     p.add_argument("--robust", action="store_true", help="the perturbed score instead of the other success test")
     p.add_argument("--save", action="store_true", help="with --robust: write robust_score.json beside each policy")
+    p.add_argument("--methods", nargs="*", default=None, help="only the runs of these methods (default: every run)")
     args = p.parse_args()
     torch.set_num_threads(args.torch_threads)
-    found = sorted(args.study.glob(f"*/*/seed*/{POLICY_WEIGHTS_FILE}"))
+    found = sorted(w for w in args.study.glob(f"*/*/seed*/{POLICY_WEIGHTS_FILE}")
+                   if args.methods is None or w.parent.parent.name in args.methods)
     if not found:
-        raise SystemExit(f"no {POLICY_WEIGHTS_FILE} under {args.study}: export the study with --weights")
+        raise SystemExit(f"no {POLICY_WEIGHTS_FILE} under {args.study}"
+                         + (f" for methods {args.methods}" if args.methods is not None else "")
+                         + ": export the study with --weights")
     if args.robust:
         robust(found, args)
         return
@@ -72,7 +79,7 @@ def robust(found: list[Path], args: argparse.Namespace) -> None:
 
     print(f"ATen CPU capability {torch.backends.cpu.get_cpu_capability()}")
     print("run | last evaluation | protocol again | tasks that differ | perturbed (10 episodes, noise 1e-4) | "
-          "per task")
+          "per task | the SP alone (TSAC): protocol, perturbed")
     for weights in found:
         folder = weights.parent
         policy = load_policy(folder)
@@ -83,8 +90,10 @@ def robust(found: list[Path], args: argparse.Namespace) -> None:
         flipped = [f"{t.removesuffix('-v3')} {a:.0f}->{b:.0f}"
                    for t, a, b in zip(policy.task_names, recorded, scores["protocol"]) if a != b]
         per_task = " ".join(f"{t.removesuffix('-v3')} {s:.1f}" for t, s in zip(policy.task_names, scores["perturbed"]))
+        alone = (f"{scores['protocol_sp'].mean():.2f}, {scores['perturbed_sp'].mean():.2f}"
+                 if "perturbed_sp" in scores else "—")
         print(f"{folder.relative_to(args.study)} | {recorded.mean():.2f} | {scores['protocol'].mean():.2f} | "
-              f"{', '.join(flipped) or 'none'} | {scores['perturbed'].mean():.2f} | {per_task}", flush=True)
+              f"{', '.join(flipped) or 'none'} | {scores['perturbed'].mean():.2f} | {per_task} | {alone}", flush=True)
 
 
 if __name__ == "__main__":

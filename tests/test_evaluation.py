@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -128,3 +129,35 @@ def test_a_study_export_with_robust_scores_each_final_policy_once_per_step(tmp_p
     assert "perturbed" not in capsys.readouterr().out
     assert cli.main(["study", str(spec), "--out", str(out), "--export", str(dest), "--robust"]) == 2
     assert "give it with --export DEST --weights" in capsys.readouterr().err
+
+
+def test_tsacs_sp_alone_is_scored_beside_the_composed_policy_as_its_run_evaluated_it(tmp_path, tiny, capsys):
+    """robust_scores scores each of the agent's evaluation policies too: TSAC's SP alone gets the protocol's success
+    the run itself logged (eval_success_sp/<task> at its last evaluation), and, with noise 0, the same perturbed
+    score; evaluate --robust --save writes both beside the composed policy's."""
+    from tsac_lite.run.metrics import load_metrics
+    from tsac_lite.run.policy import load_trained
+
+    run = tmp_path / "r"
+    train(tiny(algo="tsac", steps=40, warmup_steps=20, checkpoint_every=20, eval_every=40, goals="fixed"), run,
+          progress=False)
+    trained = load_trained(run)
+    logged = load_metrics(run)
+    scores = evaluation.robust_scores(trained.config, trained.agent, episodes=2, noise=0.0)
+    assert set(scores) == {"protocol", "perturbed", "protocol_sp", "perturbed_sp"}
+    assert scores["protocol_sp"].tolist() == [logged[f"eval_success_sp/{t}"][-1] for t in trained.task_names]
+    assert scores["protocol"].tolist() == [logged[f"eval_success/{t}"][-1] for t in trained.task_names]
+    assert np.array_equal(scores["perturbed_sp"], scores["protocol_sp"])
+    capsys.readouterr()
+    assert cli.main(["evaluate", str(run), "--robust", "--robust-episodes", "2", "--save"]) == 0
+    assert "perturbed_sp" in capsys.readouterr().out
+    record = json.loads((run / ROBUST_SCORE_FILE).read_text())
+    assert set(record["scores"]) == {"protocol", "perturbed", "protocol_sp", "perturbed_sp"}
+    # The extra policy is what gets scored: Meta-World's expert as an evaluation policy solves reach in every episode
+    # where the composed policy, barely trained, does not.
+    long_episodes = dataclasses.replace(trained.config, max_episode_steps=150)
+    expert = ScriptedPolicy("reach-v3")
+    trained.agent.evaluation_policies = lambda: {"expert": lambda obs: expert.act(obs, deterministic=True)}
+    scored = evaluation.robust_scores(long_episodes, trained.agent, episodes=2)
+    assert scored["protocol_expert"].tolist() == scored["perturbed_expert"].tolist() == [1.0]
+    assert scored["protocol"].tolist() == [0.0]

@@ -1,6 +1,7 @@
 """The tables: the paper's published numbers, our cells beside them, Table I's MT10 cells at CPU scale and its
 outcome over five methods, a study's variants, the MT-SAC gap reading and the text of a table."""
 
+import json
 import re
 from pathlib import Path
 
@@ -426,3 +427,47 @@ def test_table1_outcome_over_the_methods_a_study_trains(tmp_path):
     for methods in (("CARE", "TSAC"), ("TSAC", "SAC"), (), ("TSAC", "MT-SAC", "CARE"), ("TSAC", "CARE", "CARE")):
         with pytest.raises(ValueError, match="TSAC first"):
             tables.table1_outcome(curves, methods=methods)
+
+
+def test_the_correction_reading_sets_the_composed_policy_against_the_sp_alone_by_hand(tmp_path):
+    """Two seeds reach 12k, a third stops at 9k and is left out. Each seed is scored over its last 2 evaluations up
+    to 12k (the 15k row is past it): seed 1 composed (0.5 + 1.0) / 2 = 0.75, SP alone (0.0 + 0.5) / 2 = 0.25, seed 2
+    0.5 and 0.5; the differences 0.5 and 0.0 have mean 0.25 and standard error 0.25. Only seed 1 has a robust score
+    at 12k with the SP alone's: perturbed 0.6 against 0.2 (task means)."""
+    rows = {1: [(3_000, 0.0, 0.0), (6_000, 0.0, 0.0), (9_000, 0.5, 0.0), (12_000, 1.0, 0.5), (15_000, 0.0, 0.0)],
+            2: [(3_000, 0.0, 0.0), (9_000, 0.5, 0.5), (12_000, 0.5, 0.5)],
+            3: [(3_000, 1.0, 1.0), (9_000, 1.0, 1.0)]}
+    for seed, points in rows.items():
+        log = MetricsLog(tmp_path / "MT10" / "tsac" / f"seed{seed}" / "metrics.csv")
+        log.path.parent.mkdir(parents=True)
+        for steps, composed, alone in points:  # two tasks: reach always as the mean, push 0 for the SP alone
+            log.append({"env_steps": steps, "eval_success": composed, "eval_success_sp": alone,
+                        "eval_success/reach-v3": composed, "eval_success/push-v3": composed,
+                        "eval_success_sp/reach-v3": 2 * alone, "eval_success_sp/push-v3": 0.0,
+                        "delta_det_abs": 0.5, "clip_saturation": 0.25})
+    (tmp_path / "MT10" / "tsac" / "seed1" / "robust_score.json").write_text(json.dumps(
+        {"step": 12_000, "scores": {"perturbed": {"reach-v3": 1.0, "push-v3": 0.2},
+                                    "perturbed_sp": {"reach-v3": 0.4, "push-v3": 0.0}}}))
+    (tmp_path / "MT10" / "tsac" / "seed2" / "robust_score.json").write_text(json.dumps(
+        {"step": 9_000, "scores": {"perturbed": {"reach-v3": 1.0}, "perturbed_sp": {"reach-v3": 1.0}}}))
+    reading = tables.correction_reading(tmp_path, step=12_000, last=2)
+    assert [r["seed"] for r in reading["seeds"]] == [1, 2]
+    one, two = reading["seeds"]
+    assert (one["composed"], one["sp_alone"], two["composed"], two["sp_alone"]) == (0.75, 0.25, 0.5, 0.5)
+    assert np.isnan(two["perturbed"]) and np.isnan(two["perturbed_difference"])  # its score is for another step
+    s = reading["summary"]
+    assert s["difference"]["mean"] == 0.25 and abs(s["difference"]["stderr"] - 0.25) < 1e-12
+    assert s["composed"]["mean"] == 0.625 and s["sp_alone"]["mean"] == 0.375
+    assert abs(s["perturbed_difference"]["mean"] - 0.4) < 1e-12 and s["perturbed_difference"]["seeds"] == 1
+    assert np.isnan(s["perturbed_difference"]["stderr"])
+    tasks = {t["task"]: t for t in reading["tasks"]}
+    assert tasks["reach-v3"] == {"task": "reach-v3", "composed": 0.625, "sp_alone": 0.75}
+    assert tasks["push-v3"]["sp_alone"] == 0.0
+    assert "above the SP alone on 1 of 2 seeds and below it on 0" in reading["text"]
+    assert "perturbed episodes 0.60 against 0.20 (1 seed)" in reading["text"]
+    assert tables.correction_reading(tmp_path, step=30_000)["text"] == "no run has reached 30,000 steps yet"
+    MetricsLog(tmp_path / "MT10" / "tsac" / "seed4" / "metrics.csv").path.parent.mkdir(parents=True)
+    no_sp = MetricsLog(tmp_path / "MT10" / "tsac" / "seed4" / "metrics.csv")
+    no_sp.append({"env_steps": 12_000, "eval_success": 0.5})
+    with pytest.raises(ValueError, match="seed4: its metrics.csv has no eval_success_sp"):
+        tables.correction_reading(tmp_path, step=12_000)

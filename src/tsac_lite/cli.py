@@ -272,7 +272,7 @@ def _evaluate(args: Evaluate) -> int:
     print(f"mean success {result['success'].mean():.3f} over {len(rows)} tasks "
           f"({int((result['success'] > 0).sum())} solved at least once), mean return {result['return'].mean():.1f}")
     if args.robust:
-        _robust(args, trained, cfg, result["success"])
+        _robust(args, trained, cfg)
     elif (args.save, args.sweep_goals, args.noise, args.robust_episodes) != (False, 0, Evaluate.noise,
                                                                               Evaluate.robust_episodes):
         raise ValueError("--robust-episodes, --noise, --sweep-goals and --save apply to the robust score: add --robust")
@@ -293,18 +293,18 @@ def _score_exported(dest: Path) -> None:
         if record.exists() and load_json(record).get("step") == policy.step:
             continue
         scores = evaluation.score_and_save(weights.parent, policy)
-        print(f"{record}: perturbed {scores['perturbed'].mean():.3f}, protocol {scores['protocol'].mean():.3f}")
+        alone = (f"; the SP alone: perturbed {scores['perturbed_sp'].mean():.3f}, protocol "
+                 f"{scores['protocol_sp'].mean():.3f}" if "perturbed_sp" in scores else "")
+        print(f"{record}: perturbed {scores['perturbed'].mean():.3f}, protocol {scores['protocol'].mean():.3f}{alone}")
 
 
-def _robust(args: Evaluate, trained, cfg, protocol) -> None:
+def _robust(args: Evaluate, trained, cfg) -> None:
     """The robust scores of ``evaluate --robust``: printed per task, and saved with --save."""
     from tsac_lite.experiments.tables import format_table
     from tsac_lite.run import evaluation
 
-    perturbed = evaluation.perturbed_success(cfg, trained.agent, episodes=args.robust_episodes, noise=args.noise)
-    scores = {"protocol": protocol, "perturbed": perturbed}
-    if args.sweep_goals:
-        scores["goals"] = evaluation.goal_sweep_success(cfg, trained.agent, goals=args.sweep_goals)
+    scores = evaluation.robust_scores(cfg, trained.agent, goals=args.sweep_goals, episodes=args.robust_episodes,
+                                      noise=args.noise)
     rows = [{"task": name, **{k: float(v[i]) for k, v in scores.items()}} for i, name in enumerate(trained.task_names)]
     print(f"\nrobust scores: perturbed = {args.robust_episodes} episodes per task, observation noise "
           f"{args.noise:g}" + (f"; goals = {args.sweep_goals} train goals per task" if args.sweep_goals else ""))

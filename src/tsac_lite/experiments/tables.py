@@ -1,8 +1,8 @@
 """Tables of results as rows of dicts, and their text: the paper's published numbers (Tables I-III) with our cells
 beside them, Table I's MT10 cells at CPU scale and what they say about its ordering, Fig. 6's ordering of the editing
 functions by the same rule, a study's variants side by side, the MT-SAC gap study against its baseline, Table I's cells
-as mtrl's evaluation cadence would read them (:func:`cadence_cells`), and :func:`format_table`, which prints any of
-them.
+as mtrl's evaluation cadence would read them (:func:`cadence_cells`), what TSAC's correction adds to its shared policy
+(:func:`correction_reading`), and :func:`format_table`, which prints any of them.
 
 A cell is read from curves over seeds (:mod:`tsac_lite.experiments.study_curves`) with the statistics of
 :mod:`tsac_lite.experiments.statistics`: smoothed curves at the paper's checkpoints, or, for Table I at CPU scale, the
@@ -31,7 +31,9 @@ from tsac_lite.experiments.statistics import (
 )
 from tsac_lite.experiments.study import Study, plan
 from tsac_lite.experiments.study_curves import FIG6_EDITINGS, Curves, paper_method_of, rows_at, shared_steps
+from tsac_lite.run.files import load_json
 from tsac_lite.run.metrics import METRICS_FILE, load_metrics
+from tsac_lite.run.rundir import ROBUST_SCORE_FILE
 
 PAPER_RESULTS = Path(str(resources.files("tsac_lite") / "data" / "paper_results.csv"))
 """The paper's published numbers, shipped with the package."""
@@ -223,6 +225,82 @@ def gap_tasks(rows: list[dict]) -> list[dict]:
     seed there."""
     names = list(dict.fromkeys(t for r in rows for t in r["tasks"]))
     return [{"task": task, **{r["method"]: r["tasks"].get(task, np.nan) for r in rows}} for task in names]
+
+
+CORRECTION_SCORES = ("composed", "sp_alone", "difference", "perturbed", "perturbed_sp", "perturbed_difference")
+"""The per-seed numbers :func:`correction_reading` summarises over seeds."""
+
+
+def correction_reading(folder: str | Path, method: str = "tsac", benchmark: str = "MT10",
+                       step: int = CHECKPOINT_STEPS["150k"], last: int = 5) -> dict:
+    """What TSAC's correction adds to its shared policy at ``step``, from a study's committed runs of ``method``.
+
+    The paper evaluates the composed policy only. A TSAC run also evaluates the SP alone (delta = 0, the action
+    h(a_hat, 0)) on the same episodes (``eval_success_sp``); the SP was trained with the correction applied, so this
+    asks what the trained ACP adds to the trained SP, not what the SP would have learnt alone. Each seed that
+    reached ``step`` is scored by its mean over its last ``last`` evaluations up to ``step`` (as Table I's cells
+    are), composed and SP alone, and, where its ``robust_score.json`` is for ``step`` and holds the SP alone's, by
+    the perturbed scores of both (NaN where it does not). ``summary`` has each score's mean and standard error over
+    seeds (``difference``: composed minus SP alone, per seed); ``tasks`` the per-task means over seeds of both;
+    ``text`` says it in a sentence."""
+    seeds, tasks = [], {}
+    for run in study_runs(folder, METRICS_FILE):
+        if (run.method, run.benchmark) != (method, benchmark):
+            continue
+        m = load_metrics(run.path)
+        if "eval_success_sp" not in m:
+            raise ValueError(f"{run.path}: its metrics.csv has no eval_success_sp (not a TSAC run, or run with "
+                             "tsac.eval_sp_alone off)")
+        if not len(m["env_steps"]) or m["env_steps"][-1] < step:
+            continue
+        window = np.flatnonzero(m["env_steps"] <= step)[-last:]
+        row = {"seed": run.seed, "composed": float(m["eval_success"][window].mean()),
+               "sp_alone": float(m["eval_success_sp"][window].mean()),
+               "delta_det_abs": float(m["delta_det_abs"][window].mean()),
+               "clip_saturation": float(m["clip_saturation"][window].mean())}
+        row["difference"] = row["composed"] - row["sp_alone"]
+        row.update(perturbed=np.nan, perturbed_sp=np.nan, perturbed_difference=np.nan)
+        record = run.path / ROBUST_SCORE_FILE
+        robust = load_json(record) if record.exists() else {}
+        scores = robust.get("scores", {}) if robust.get("step") == step else {}
+        if {"perturbed", "perturbed_sp"} <= set(scores):
+            row["perturbed"] = float(np.mean(list(scores["perturbed"].values())))
+            row["perturbed_sp"] = float(np.mean(list(scores["perturbed_sp"].values())))
+            row["perturbed_difference"] = row["perturbed"] - row["perturbed_sp"]
+        seeds.append(row)
+        for key, value in m.items():
+            if key.startswith("eval_success/"):
+                name = key.removeprefix("eval_success/")
+                tasks.setdefault(name, []).append((float(value[window].mean()),
+                                                   float(m[f"eval_success_sp/{name}"][window].mean())))
+    summary = {}
+    for key in CORRECTION_SCORES:
+        values = np.array([r[key] for r in seeds if np.isfinite(r[key])])
+        mean, stderr = mean_and_stderr(values[:, None]) if len(values) else (np.array([np.nan]),) * 2
+        summary[key] = {"mean": float(mean[0]), "stderr": float(stderr[0]), "seeds": len(values)}
+    per_task = [{"task": name, "composed": float(np.mean([c for c, _ in v])),
+                 "sp_alone": float(np.mean([a for _, a in v]))} for name, v in tasks.items()]
+    return {"seeds": seeds, "summary": summary, "tasks": per_task, "text": _correction_text(seeds, summary, step, last)}
+
+
+def _correction_text(seeds: list[dict], summary: dict, step: int, last: int) -> str:
+    if not seeds:
+        return f"no run has reached {step:,} steps yet"
+
+    def pm(key: str) -> str:
+        cell = summary[key]
+        return f"{cell['mean']:.2f}" + ("" if np.isnan(cell["stderr"]) else f" ± {cell['stderr']:.2f}")
+
+    above = sum(r["difference"] > 0 for r in seeds)
+    below = sum(r["difference"] < 0 for r in seeds)
+    text = (f"at {step:,} steps (last {last} evaluations, {len(seeds)} seed{'s' * (len(seeds) != 1)}) the composed "
+            f"policy scores {pm('composed')} and the SP alone {pm('sp_alone')}: the correction adds "
+            f"{pm('difference')}, above the SP alone on {above} of {len(seeds)} seeds and below it on {below}")
+    robust = summary["perturbed_difference"]["seeds"]
+    if robust:
+        text += (f"; over perturbed episodes {pm('perturbed')} against {pm('perturbed_sp')} "
+                 f"({robust} seed{'s' * (robust != 1)})")
+    return text
 
 
 MTRL_EVAL_FREQ = 10_000

@@ -172,11 +172,16 @@ def goal_sweep_success(cfg: TrainConfig, agent, *, goals: int = SWEEP_GOALS) -> 
 def robust_scores(cfg: TrainConfig, agent, *, goals: int = 0, episodes: int = PERTURBED_EPISODES,
                   noise: float = OBSERVATION_NOISE) -> dict[str, np.ndarray]:
     """Per-task success by the run's own evaluation (``protocol``), :func:`perturbed_success` (``perturbed``) and,
-    with ``goals`` > 0, :func:`goal_sweep_success` over that many goals (``goals``)."""
+    with ``goals`` > 0, :func:`goal_sweep_success` over that many goals (``goals``). Each further policy the agent
+    evaluates (``evaluation_policies``: TSAC's SP alone, ``sp``) is scored the same two ways, as ``protocol_<name>``
+    and ``perturbed_<name>``, its perturbed episodes drawing the same noise as the agent's."""
     scores = {"protocol": evaluate_policy(cfg, agent)["success"],
               "perturbed": perturbed_success(cfg, agent, episodes=episodes, noise=noise)}
     if goals:
         scores["goals"] = goal_sweep_success(cfg, agent, goals=goals)
+    for name, policy in getattr(agent, "evaluation_policies", dict)().items():
+        scores[f"protocol_{name}"] = evaluate_policy(cfg, _Deterministic(policy))["success"]
+        scores[f"perturbed_{name}"] = perturbed_success(cfg, _Deterministic(policy), episodes=episodes, noise=noise)
     return scores
 
 
