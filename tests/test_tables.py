@@ -464,7 +464,7 @@ def test_the_correction_reading_sets_the_composed_policy_against_the_sp_alone_by
     assert tasks["reach-v3"] == {"task": "reach-v3", "composed": 0.625, "sp_alone": 0.75}
     assert tasks["push-v3"]["sp_alone"] == 0.0
     assert "above the SP alone on 1 of 2 seeds and below it on 0" in reading["text"]
-    assert "perturbed episodes 0.60 against 0.20 (1 seed)" in reading["text"]
+    assert "perturbed episodes 0.60 against 0.20 (1 seed; difference 0.40)" in reading["text"]
     assert tables.correction_reading(tmp_path, step=30_000)["text"] == "no run has reached 30,000 steps yet"
     MetricsLog(tmp_path / "MT10" / "tsac" / "seed4" / "metrics.csv").path.parent.mkdir(parents=True)
     no_sp = MetricsLog(tmp_path / "MT10" / "tsac" / "seed4" / "metrics.csv")

@@ -299,7 +299,7 @@ def _correction_text(seeds: list[dict], summary: dict, step: int, last: int) -> 
     robust = summary["perturbed_difference"]["seeds"]
     if robust:
         text += (f"; over perturbed episodes {pm('perturbed')} against {pm('perturbed_sp')} "
-                 f"({robust} seed{'s' * (robust != 1)})")
+                 f"({robust} seed{'s' * (robust != 1)}; difference {pm('perturbed_difference')})")
     return text
 
 
