@@ -197,9 +197,11 @@ def _table1_study(folder, name="table1-mt10-cpu", success=TABLE1_SUCCESS):
         run = folder / spec.path
         log = MetricsLog(run / "metrics.csv")
         log.path.parent.mkdir(parents=True)
+        alone = {"eval_success_sp": 0.5, "eval_success_sp/reach-v3": 1.0, "eval_success_sp/push-v3": 0.0,
+                 "delta_det_abs": 0.6, "clip_saturation": 0.5} if method == "tsac" else {}  # the SP alone: reach
         for step in (147_000, 150_000):
             log.append({"env_steps": step, "eval_success": sum(per_task) / 2,
-                        **{f"eval_success/{t}": v for t, v in zip(tasks, per_task)}})
+                        **{f"eval_success/{t}": v for t, v in zip(tasks, per_task)}, **alone})
         (run / "config.json").write_text(json.dumps(to_dict(spec.config)))
     spec = specs["tsac", 1]
     agent = make_agent(spec.config, 49, 4, 10)
@@ -268,6 +270,10 @@ def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
                      text, re.M)
     assert "outcome under the paper's protocol (one episode per task): confirms" in text
     assert "outcome under the robust score (10 perturbed episodes per task): confirms" in text
+    # What the correction adds: the composed policy (both tasks) against the SP alone (reach only), every seed.
+    assert ("TSAC on CARE: at 150,000 steps (last 5 evaluations, 3 seeds) the composed policy scores 1.00 ± 0.00 and "
+            "the SP alone 0.50 ± 0.00: the correction adds 0.50 ± 0.00, above the SP alone on 3 of 3 seeds") in text
+    assert re.search(r"^push-v3 +1\.00 +0\.00 *$", text, re.M)
     # The reading of the committed runs is printed from them.
     assert re.search(r"MT-SAC, no task id, as in mtrl +0\.000 against 0\.198: 0\.0 x the paper's", text)
     # 6.2 onwards: one reference table of the paper's cells, ours beside them where they exist.

@@ -256,8 +256,8 @@ def correction_reading(folder: str | Path, method: str = "tsac", benchmark: str 
         window = np.flatnonzero(m["env_steps"] <= step)[-last:]
         row = {"seed": run.seed, "composed": float(m["eval_success"][window].mean()),
                "sp_alone": float(m["eval_success_sp"][window].mean()),
-               "delta_det_abs": float(m["delta_det_abs"][window].mean()),
-               "clip_saturation": float(m["clip_saturation"][window].mean())}
+               **{key: float(m[key][window].mean()) if key in m else np.nan
+                  for key in ("delta_det_abs", "clip_saturation")}}
         row["difference"] = row["composed"] - row["sp_alone"]
         row.update(perturbed=np.nan, perturbed_sp=np.nan, perturbed_difference=np.nan)
         record = run.path / ROBUST_SCORE_FILE
