@@ -239,3 +239,23 @@ def test_plot_variants_draws_a_bar_per_method_a_dot_per_seed_and_the_references(
     assert dots == [0.0, 0.5, 1.0]  # one dot per seed
     assert sorted(line.get_label() for line in ax.get_lines() if line.get_linestyle() == "--") == [
         "MT-SAC: 0.75", "tsac: 0.00"]
+
+
+def test_plot_correction_draws_both_policies_and_their_difference_seed_by_seed():
+    """The composed policy and the SP alone as two bands over seeds on top; below, each seed's difference (smoothed
+    over 1 here, so the values as given) and their mean, which is composed minus SP alone averaged over seeds."""
+    steps = np.array([3_000.0, 6_000.0, 9_000.0])
+    composed = np.array([[0.2, 0.4, 0.6], [0.0, 0.2, 0.4]])
+    alone = np.array([[0.2, 0.2, 0.2], [0.0, 0.0, 0.4]])
+    reading = {"curve": {"steps": steps, "composed": composed, "sp_alone": alone},
+               "seeds": [{"seed": 1}, {"seed": 2}]}
+    fig = plotting.plot_correction(reading, window=1)
+    top, bottom = fig.axes[:2]
+    assert [t.get_text() for t in top.get_legend().get_texts()] == ["composed policy (n=2)",
+                                                                    "SP alone (delta = 0) (n=2)"]
+    assert np.allclose(top.lines[0].get_ydata(), [0.1, 0.3, 0.5]) and np.allclose(top.lines[1].get_ydata(),
+                                                                                  [0.1, 0.1, 0.3])
+    labelled = {line.get_label(): line.get_ydata() for line in bottom.lines}
+    assert np.allclose(labelled["seed 1"], [0.0, 0.2, 0.4]) and np.allclose(labelled["seed 2"], [0.0, 0.2, 0.0])
+    assert np.allclose(labelled["mean over seeds"], [0.0, 0.2, 0.2])
+    matplotlib.pyplot.close(fig)

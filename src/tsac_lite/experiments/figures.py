@@ -18,7 +18,7 @@ import matplotlib.pyplot as plt
 import matplotlib.ticker
 import numpy as np
 
-from tsac_lite.experiments import statistics, study_curves, styles, tables
+from tsac_lite.experiments import plotting, statistics, study_curves, styles, tables
 from tsac_lite.experiments.catalogue import STUDIES
 
 RESULTS = Path("data/results")
@@ -29,7 +29,7 @@ GAP_STUDY = "mtsac-gap-mt10"
 HORIZON = 150_000
 WINDOW = 5
 """Evaluations in the trailing mean that smooths each curve (as the Table I cells' 'last five')."""
-PLOTS = ("table1_curves.png", "fig6_curves.png", "task_success.png", "mtsac_gap.png")
+PLOTS = ("table1_curves.png", "fig6_curves.png", "task_success.png", "mtsac_gap.png", "correction.png")
 FRAME = "tsac_policy.png"
 _SAVE = {"dpi": 110, "metadata": {"Software": None}}
 PAPER_RUNS = {"TSAC": ("tsac-care", True), "CARE": ("care", True), "MT-SAC": ("mtsac", False),
@@ -146,6 +146,14 @@ def task_success(root: Path = RESULTS) -> plt.Figure:
     return fig
 
 
+def correction(root: Path = RESULTS) -> plt.Figure:
+    """What TSAC's correction adds: the Table I study's TSAC on CARE, its composed policy against its SP alone on the
+    same evaluation episodes, to 150k (:func:`tables.correction_reading`, :func:`plotting.plot_correction`)."""
+    reading = tables.correction_reading(root / TABLE1_STUDY, "tsac", step=HORIZON, last=WINDOW)
+    return plotting.plot_correction(reading, window=WINDOW, title="TSAC on CARE, MT10 at CPU scale: the composed "
+                                    "policy against its SP alone, same episodes")
+
+
 def tsac_frame(root: Path = RESULTS, seed: int = 1, size: int = 200) -> np.ndarray:
     """The last frame of one episode of the Table I study's trained TSAC policy (seed ``seed``) on each task, as
     its run was evaluated, tiled and labelled with the task and whether the episode succeeded."""
@@ -162,7 +170,7 @@ def draw(out: Path = OUT, root: Path = RESULTS, frame: bool = True) -> list[Path
     """Draw every figure into ``out``; returns their paths."""
     out.mkdir(parents=True, exist_ok=True)
     written = []
-    for name, make in zip(PLOTS, (table1_curves, fig6_curves, task_success, mtsac_gap)):
+    for name, make in zip(PLOTS, (table1_curves, fig6_curves, task_success, mtsac_gap, correction), strict=True):
         fig = make(root)
         fig.savefig(out / name, **_SAVE)
         plt.close(fig)

@@ -232,6 +232,34 @@ def plot_curves(curves: Mapping[tuple[str, str], study_curves.Curves], window: i
     return fig
 
 
+def plot_correction(reading: dict, window: int = 5, title: str | None = None) -> plt.Figure:
+    """The composed policy against the SP alone over training (:func:`tables.correction_reading`'s ``curve``): each
+    smoothed (trailing mean over ``window`` evaluations), the mean over seeds with its standard error, and below it
+    the difference, composed minus SP alone, seed by seed and as their mean."""
+    curve = reading["curve"]
+    steps, composed, alone = curve["steps"], curve["composed"], curve["sp_alone"]
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8.5, 5.5), sharex=True, height_ratios=(2, 1),
+                                      constrained_layout=True)
+    colour = styles.method_style("tsac-care").colour
+    if len(steps):
+        _mean_band(top, steps, statistics.smooth(composed, window), "composed policy", color=colour)
+        _mean_band(top, steps, statistics.smooth(alone, window), "SP alone (delta = 0)", color="0.45", ls="--")
+        difference = statistics.smooth(composed - alone, window)
+        for seed, row in zip([r["seed"] for r in reading["seeds"]], difference):
+            bottom.plot(steps, row, lw=0.8, color=colour, alpha=0.5, marker=styles.seed_marker(seed), ms=2.5,
+                        markevery=max(1, len(steps) // 12), label=f"seed {seed}")
+        bottom.plot(steps, difference.mean(0), lw=2, color=colour, label="mean over seeds")
+    bottom.axhline(0.0, color="black", lw=0.8)
+    _steps_in_thousands(bottom, steps)
+    top.set(ylabel=f"success (smoothed over {window})", ylim=(-0.03, 1.03))
+    bottom.set(xlabel="steps per task", ylabel="composed - SP alone")
+    for ax in (top, bottom):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper left")
+    top.set_title(title or "What the correction adds: the composed policy against the SP alone, same episodes")
+    return fig
+
+
 def plot_variants(rows: list[dict], references: tuple[str, ...] = ("mtsac", "tsac"), title: str | None = None,
                   labels: Mapping[str, str] | None = None) -> plt.Figure:
     """The rows of :func:`tables.variant_table` side by side: for each method, its mean success over the last third

@@ -242,8 +242,9 @@ def correction_reading(folder: str | Path, method: str = "tsac", benchmark: str 
     are), composed and SP alone, and, where its ``robust_score.json`` is for ``step`` and holds the SP alone's, by
     the perturbed scores of both (NaN where it does not). ``summary`` has each score's mean and standard error over
     seeds (``difference``: composed minus SP alone, per seed); ``tasks`` the per-task means over seeds of both;
-    ``text`` says it in a sentence."""
-    seeds, tasks = [], {}
+    ``curve`` both over the evaluation steps to ``step`` that every seed has (``steps``; ``composed`` and ``sp_alone``,
+    seeds x steps, unsmoothed); ``text`` says it in a sentence."""
+    seeds, tasks, curves = [], {}, []
     for run in study_runs(folder, METRICS_FILE):
         if (run.method, run.benchmark) != (method, benchmark):
             continue
@@ -254,6 +255,8 @@ def correction_reading(folder: str | Path, method: str = "tsac", benchmark: str 
         if not len(m["env_steps"]) or m["env_steps"][-1] < step:
             continue
         window = np.flatnonzero(m["env_steps"] <= step)[-last:]
+        upto = m["env_steps"] <= step
+        curves.append((m["env_steps"][upto], m["eval_success"][upto], m["eval_success_sp"][upto]))
         row = {"seed": run.seed, "composed": float(m["eval_success"][window].mean()),
                "sp_alone": float(m["eval_success_sp"][window].mean()),
                **{key: float(m[key][window].mean()) if key in m else np.nan
@@ -280,7 +283,11 @@ def correction_reading(folder: str | Path, method: str = "tsac", benchmark: str 
         summary[key] = {"mean": float(mean[0]), "stderr": float(stderr[0]), "seeds": len(values)}
     per_task = [{"task": name, "composed": float(np.mean([c for c, _ in v])),
                  "sp_alone": float(np.mean([a for _, a in v]))} for name, v in tasks.items()]
-    return {"seeds": seeds, "summary": summary, "tasks": per_task, "text": _correction_text(seeds, summary, step, last)}
+    shared = np.array(sorted(set.intersection(*(set(c[0].tolist()) for c in curves)))) if curves else np.array([])
+    curve = {"steps": shared, "composed": np.array([c[np.isin(at, shared)] for at, c, _ in curves]),
+             "sp_alone": np.array([a[np.isin(at, shared)] for at, _, a in curves])}
+    return {"seeds": seeds, "summary": summary, "tasks": per_task, "curve": curve,
+            "text": _correction_text(seeds, summary, step, last)}
 
 
 def _correction_text(seeds: list[dict], summary: dict, step: int, last: int) -> str:
