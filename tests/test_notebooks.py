@@ -93,6 +93,7 @@ EXPECTED = {
         r"sp_dominated +0\.25 +0\.50\n", r"acp_dominated +0\.67 +0\.50\n", r"equal +0\.42 +0\.25\n",
         r"softclip +0\.24 +0\.00\n",  # 4.2: authority and share at the bound
         r"(not yet: seeds at 150k steps per task: sp_dominated 3 of 3|Fig\. 6's ordering \(sp_dominated above)",
+        r"  sp_dominated: at 150,000 steps \(last 5 evaluations, 3 seeds\) the composed policy scores \d\.\d\d",
         r"tsac-diagnosis: softclip, 3 seeds, 30,000 steps \(softclip\)\n +differs from the softclip run",
         r"at the last evaluation:\nediting +delta_det_abs +delta_abs +hinge_active +clip_saturation +acp_entropy\n"
         r"sp_dominated .*\nacp_dominated .*\nequal .*\nsoftclip .*\n",

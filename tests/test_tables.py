@@ -471,3 +471,22 @@ def test_the_correction_reading_sets_the_composed_policy_against_the_sp_alone_by
     no_sp.append({"env_steps": 12_000, "eval_success": 0.5})
     with pytest.raises(ValueError, match="seed4: its metrics.csv has no eval_success_sp"):
         tables.correction_reading(tmp_path, step=12_000)
+
+
+def test_fig6_corrections_read_sp_dominated_from_table_i_and_the_others_from_the_fig6_study(tmp_path):
+    """sp_dominated is the Table I study's TSAC, acp_dominated the Fig. 6 study's run of that name; a function with
+    no run says so, and a Fig. 6 folder that does not exist gives no entry of its functions."""
+    def run(folder, method, composed, alone):
+        log = MetricsLog(folder / "MT10" / method / "seed1" / "metrics.csv")
+        log.path.parent.mkdir(parents=True)
+        log.append({"env_steps": 150_000, "eval_success": composed, "eval_success_sp": alone})
+
+    run(tmp_path / "table1", "tsac", 0.5, 0.25)
+    run(tmp_path / "table1", "care", 0.9, 0.0)  # not a Fig. 6 source
+    run(tmp_path / "fig6", "acp_dominated", 0.75, 0.25)
+    readings = tables.fig6_corrections(tmp_path / "table1", tmp_path / "fig6")
+    assert list(readings) == ["sp_dominated", "acp_dominated", "equal", "softclip"]
+    assert readings["sp_dominated"]["summary"]["difference"]["mean"] == 0.25
+    assert readings["acp_dominated"]["summary"]["difference"]["mean"] == 0.5
+    assert readings["equal"]["text"] == "no run has reached 150,000 steps yet"
+    assert list(tables.fig6_corrections(tmp_path / "table1", tmp_path / "absent")) == ["sp_dominated"]

@@ -116,21 +116,28 @@ FIG6_EDITINGS = ("sp_dominated", "acp_dominated", "equal", "softclip")
 """The editing functions of the paper's Fig. 6 (Eq. 10), its own choice first."""
 
 
+def fig6_sources(table1: str | Path, fig6: str | Path) -> dict[str, tuple[Path, str]]:
+    """Where each editing function of Fig. 6 at CPU scale is read, as (study folder, method), in
+    :data:`FIG6_EDITINGS`' order: ``sp_dominated`` is the Table I study's TSAC (TSAC on CARE with the paper's editing
+    function, in the folder ``table1``), the others the runs of the Fig. 6 study (folder ``fig6``: the same settings,
+    another editing function each, its method named by the function)."""
+    return {name: (Path(table1), "tsac") if name == "sp_dominated" else (Path(fig6), name) for name in FIG6_EDITINGS}
+
+
 def fig6_groups(table1: str | Path, fig6: str | Path, benchmark: str = "MT10", reached: int | None = None,
                 furthest: bool = False) -> dict[str, Curves]:
-    """Fig. 6 at CPU scale on ``benchmark``, by editing function in :data:`FIG6_EDITINGS`' order: ``sp_dominated`` is
-    the Table I study's TSAC (TSAC on CARE with the paper's editing function, in the folder ``table1``), the others the
-    runs of the Fig. 6 study (folder ``fig6``: the same settings, another editing function each). A function without
-    runs, or a folder that does not exist, is left out; ``reached`` and ``furthest`` are :func:`load_curves`'."""
-    groups = {}
-    if Path(table1).exists():
-        tsac = load_curves(table1, reached=reached, furthest=furthest).get(("tsac", benchmark))
-        if tsac is not None:
-            groups["sp_dominated"] = replace(tsac, method="sp_dominated")
-    if Path(fig6).exists():
-        groups.update({m: c for (m, b), c in load_curves(fig6, reached=reached, furthest=furthest).items()
-                       if b == benchmark and m in FIG6_EDITINGS})
-    return {name: groups[name] for name in FIG6_EDITINGS if name in groups}
+    """Fig. 6 at CPU scale on ``benchmark``, by editing function, each read where :func:`fig6_sources` says. A
+    function without runs, or a folder that does not exist, is left out; ``reached`` and ``furthest`` are
+    :func:`load_curves`'."""
+    groups, loaded = {}, {}
+    for name, (folder, method) in fig6_sources(table1, fig6).items():
+        if folder.exists():
+            if folder not in loaded:
+                loaded[folder] = load_curves(folder, reached=reached, furthest=furthest)
+            curves = loaded[folder].get((method, benchmark))
+            if curves is not None:
+                groups[name] = replace(curves, method=name)
+    return groups
 
 
 def load_robust_curves(folder: str | Path, score: str = "perturbed") -> dict[tuple[str, str], Curves]:

@@ -30,7 +30,14 @@ from tsac_lite.experiments.statistics import (
     task_success,
 )
 from tsac_lite.experiments.study import Study, plan
-from tsac_lite.experiments.study_curves import FIG6_EDITINGS, Curves, paper_method_of, rows_at, shared_steps
+from tsac_lite.experiments.study_curves import (
+    FIG6_EDITINGS,
+    Curves,
+    fig6_sources,
+    paper_method_of,
+    rows_at,
+    shared_steps,
+)
 from tsac_lite.run.files import load_json
 from tsac_lite.run.metrics import METRICS_FILE, load_metrics
 from tsac_lite.run.rundir import ROBUST_SCORE_FILE
@@ -288,6 +295,15 @@ def correction_reading(folder: str | Path, method: str = "tsac", benchmark: str 
              "sp_alone": np.array([a[np.isin(at, shared)] for at, _, a in curves])}
     return {"seeds": seeds, "summary": summary, "tasks": per_task, "curve": curve,
             "text": _correction_text(seeds, summary, step, last)}
+
+
+def fig6_corrections(table1: str | Path, fig6: str | Path, benchmark: str = "MT10",
+                     step: int = CHECKPOINT_STEPS["150k"], last: int = 5) -> dict[str, dict]:
+    """:func:`correction_reading` of each editing function of Fig. 6 at CPU scale, read where
+    :func:`study_curves.fig6_sources` says, for every function whose folder exists: what each function's correction
+    adds to its SP."""
+    return {name: correction_reading(folder, method, benchmark, step, last)
+            for name, (folder, method) in fig6_sources(table1, fig6).items() if folder.exists()}
 
 
 def _correction_text(seeds: list[dict], summary: dict, step: int, last: int) -> str:
