@@ -1,8 +1,9 @@
 """Golden runs: a short fixed-seed training of every algorithm must write the metrics.csv committed in
 ``tests/golden/`` (timing columns aside), so that a change meant to leave training untouched provably does.
 
-Six more pin the ``table1-mt10-cpu`` study's methods at its own settings (shrunk in length and width only), so a
-change to a code path that only the benchmark setting takes is caught too.
+Six more pin the ``table1-mt10-cpu`` study's methods at its own settings (shrunk in length and width only; Soft
+Modularization's modules keep the study's 256, ``softmod.width``), so a change to a code path that only the benchmark
+setting takes is caught too.
 
 ``tests/golden/written-by.json`` records what wrote each file (CPU, its flags' digest, ATen's instruction set, torch,
 the package's commit). Where this machine computes as that one did, the run must repeat the file exactly; on any
@@ -46,7 +47,8 @@ TABLE1_STUDY = "table1-mt10-cpu"
 SHRUNK = {"steps": 60, "warmup_steps": 20, "warmup_updates": 30, "max_episode_steps": 20, "eval_every": 30,
           "checkpoint_every": 20, "batch_size_per_task": 4, "buffer_capacity": 1_000, "sac.hidden_sizes": [16, 16],
           "seed": 3}
-"""What the Table I golden runs shrink of the study's configs (length, widths, batch); every other field, among them
+"""What the Table I golden runs shrink of the study's configs (length, widths, batch; Soft Modularization's modules,
+``softmod.width``, stay 256); every other field, among them
 the benchmark setting (fixed goals, V1 rewards, standard success, running-std rewards, the warm-up burst, Xavier
 initialisation, MT-SAC without the task id), is the study's own."""
 

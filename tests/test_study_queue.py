@@ -14,6 +14,7 @@ SCRIPT = Path(__file__).parents[1] / "benchmarks" / "study_queue.sh"
 STAND_INS = r'''
 step() {  # a training step that only logs and waits: $1 threads, $2 the study, then its flags
   log "begin $2 threads=${1:-default}"
+  log "flags $2 ${*:3}"
   [ -e "$ROOT/stop-during-$2" ] && touch "$ROOT/queue.stopping"  # as 'study_queue.sh stop' does
   sleep "$(cat "$ROOT/duration-$2")"
   log "end $2"
@@ -63,6 +64,11 @@ def test_the_phases_in_order_and_the_last_lane_early_on_the_worker_left_idle(tmp
     assert log.index(f"begin {V2} threads=default") > last_of_phase_2
     assert log.index(f"begin {V2} threads=default") > log.index(f"end {V2}")
     assert log[-1] == "queue ended"
+    # Each step gets its own flags, the lane's line continuation and separators notwithstanding.
+    assert sorted(line for line in log if line.startswith("flags")) == sorted([
+        f"flags {GAP} --workers 2", f"flags {TABLE1} --workers 1 --methods softmod pcgrad",
+        f"flags {V2} --workers 1 --seeds 1", f"flags {TABLE1} --workers 1", f"flags {FIG6} --workers 1",
+        f"flags {V2} --workers 2"])
 
 
 def test_no_early_start_while_a_phase_has_runs_to_start_or_both_workers_busy(tmp_path):
@@ -75,7 +81,8 @@ def test_a_stop_ends_the_queue_once_the_running_step_ends(tmp_path):
     (tmp_path / f"stop-during-{GAP}").touch()
     started = time.monotonic()
     log = _queue(tmp_path, {GAP: 2, V2: 0, TABLE1: 0, FIG6: 0}, "1 2", check_every=30)
-    assert log == [f"begin {GAP} threads=default", f"end {GAP}", "queue ended"]  # no later phase
+    assert [line for line in log if not line.startswith("flags")] == [f"begin {GAP} threads=default", f"end {GAP}",
+                                                                  "queue ended"]  # no later phase
     assert time.monotonic() - started < 2 + 5  # within a poll or two of the step's end, not a whole check interval
 
 

@@ -466,6 +466,10 @@ def test_the_correction_reading_sets_the_composed_policy_against_the_sp_alone_by
     assert "above the SP alone on 1 of 2 seeds and below it on 0" in reading["text"]
     assert "perturbed episodes 0.60 against 0.20 (1 seed; difference 0.40)" in reading["text"]
     assert tables.correction_reading(tmp_path, step=30_000)["text"] == "no run has reached 30,000 steps yet"
+    short = MetricsLog(tmp_path / "MT10" / "tsac" / "seed5" / "metrics.csv")  # without the SP alone, short of 12k
+    short.path.parent.mkdir(parents=True)
+    short.append({"env_steps": 6_000, "eval_success": 0.5})
+    assert [r["seed"] for r in tables.correction_reading(tmp_path, step=12_000, last=2)["seeds"]] == [1, 2]
     MetricsLog(tmp_path / "MT10" / "tsac" / "seed4" / "metrics.csv").path.parent.mkdir(parents=True)
     no_sp = MetricsLog(tmp_path / "MT10" / "tsac" / "seed4" / "metrics.csv")
     no_sp.append({"env_steps": 12_000, "eval_success": 0.5})

@@ -272,7 +272,7 @@ def _evaluate(args: Evaluate) -> int:
     print(f"mean success {result['success'].mean():.3f} over {len(rows)} tasks "
           f"({int((result['success'] > 0).sum())} solved at least once), mean return {result['return'].mean():.1f}")
     if args.robust:
-        _robust(args, trained, cfg)
+        _robust(args, trained, cfg, result["success"])
     elif (args.save, args.sweep_goals, args.noise, args.robust_episodes) != (False, 0, Evaluate.noise,
                                                                               Evaluate.robust_episodes):
         raise ValueError("--robust-episodes, --noise, --sweep-goals and --save apply to the robust score: add --robust")
@@ -298,13 +298,13 @@ def _score_exported(dest: Path) -> None:
         print(f"{record}: perturbed {scores['perturbed'].mean():.3f}, protocol {scores['protocol'].mean():.3f}{alone}")
 
 
-def _robust(args: Evaluate, trained, cfg) -> None:
+def _robust(args: Evaluate, trained, cfg, protocol) -> None:
     """The robust scores of ``evaluate --robust``: printed per task, and saved with --save."""
     from tsac_lite.experiments.tables import format_table
     from tsac_lite.run import evaluation
 
     scores = evaluation.robust_scores(cfg, trained.agent, goals=args.sweep_goals, episodes=args.robust_episodes,
-                                      noise=args.noise)
+                                      noise=args.noise, protocol=protocol)
     rows = [{"task": name, **{k: float(v[i]) for k, v in scores.items()}} for i, name in enumerate(trained.task_names)]
     print(f"\nrobust scores: perturbed = {args.robust_episodes} episodes per task, observation noise "
           f"{args.noise:g}" + (f"; goals = {args.sweep_goals} train goals per task" if args.sweep_goals else ""))

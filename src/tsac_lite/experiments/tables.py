@@ -256,11 +256,11 @@ def correction_reading(folder: str | Path, method: str = "tsac", benchmark: str 
         if (run.method, run.benchmark) != (method, benchmark):
             continue
         m = load_metrics(run.path)
+        if not len(m["env_steps"]) or m["env_steps"][-1] < step:
+            continue
         if "eval_success_sp" not in m:
             raise ValueError(f"{run.path}: its metrics.csv has no eval_success_sp (not a TSAC run, or run with "
                              "tsac.eval_sp_alone off)")
-        if not len(m["env_steps"]) or m["env_steps"][-1] < step:
-            continue
         window = np.flatnonzero(m["env_steps"] <= step)[-last:]
         upto = m["env_steps"] <= step
         curves.append((m["env_steps"][upto], m["eval_success"][upto], m["eval_success_sp"][upto]))

@@ -170,12 +170,14 @@ def goal_sweep_success(cfg: TrainConfig, agent, *, goals: int = SWEEP_GOALS) -> 
 
 
 def robust_scores(cfg: TrainConfig, agent, *, goals: int = 0, episodes: int = PERTURBED_EPISODES,
-                  noise: float = OBSERVATION_NOISE) -> dict[str, np.ndarray]:
+                  noise: float = OBSERVATION_NOISE, protocol: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Per-task success by the run's own evaluation (``protocol``), :func:`perturbed_success` (``perturbed``) and,
     with ``goals`` > 0, :func:`goal_sweep_success` over that many goals (``goals``). Each further policy the agent
     evaluates (``evaluation_policies``: TSAC's SP alone, ``sp``) is scored the same two ways, as ``protocol_<name>``
-    and ``perturbed_<name>``, its perturbed episodes drawing the same noise as the agent's."""
-    scores = {"protocol": evaluate_policy(cfg, agent)["success"],
+    and ``perturbed_<name>``, its perturbed episodes drawing from the same seeded noise stream as the agent's (step by
+    step: where the two end episodes at different steps, their later episodes see different draws). ``protocol``, the
+    agent's per-task success by :func:`evaluate_policy` where the caller has it already, is not evaluated again."""
+    scores = {"protocol": evaluate_policy(cfg, agent)["success"] if protocol is None else np.asarray(protocol),
               "perturbed": perturbed_success(cfg, agent, episodes=episodes, noise=noise)}
     if goals:
         scores["goals"] = goal_sweep_success(cfg, agent, goals=goals)
