@@ -13,7 +13,7 @@ second. Each set of runs trains the golden configs in a fresh process and compar
 
 One line per run and set: the largest relative difference of any value, its column and the largest absolute one;
 then per set the largest (drift) or smallest (changes) of those. ``--sets`` and ``--runs`` choose fewer than all six
-sets and all ten runs:
+sets and all twelve runs:
 
     python benchmarks/golden_margins.py --jobs 2 | tee benchmarks/results/golden_margins.txt
 """
@@ -45,14 +45,14 @@ SETS = {
     "TSAC: SP action not detached in the ACP loss": (None, "detach", TSAC_RUNS),
     "first task's temperature update skipped": (None, "temp_skip", None),
 }
-"""Name -> (ATEN_CPU_CAPABILITY or None, change, runs or None for all ten)."""
+"""Name -> (ATEN_CPU_CAPABILITY or None, change, runs or None for all twelve)."""
 
 
 def golden_names() -> list[str]:
     sys.path.insert(0, str(TESTS))
     import test_golden as tg
 
-    return tg.ALGOS + [f"{tg.TABLE1_STUDY}-{m}" for m in ("tsac", "care", "mtsac", "mtsac-one-hot")]
+    return tg.ALGOS + [f"{tg.TABLE1_STUDY}-{m}" for m in tg.TABLE1_GOLDEN]
 
 
 def apply_change(change: str) -> None:
@@ -157,7 +157,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--jobs", type=int, default=1, help="sets trained at once (one thread each)")
     p.add_argument("--sets", nargs="*", default=list(SETS), help="a subset of the sets, by name")
-    p.add_argument("--runs", nargs="*", help="a subset of the golden runs (all ten by default)")
+    p.add_argument("--runs", nargs="*", help="a subset of the golden runs (all twelve by default)")
     p.add_argument("--train", nargs=3, metavar=("CHANGE", "RUNS", "OUT"), help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.train:
