@@ -261,8 +261,8 @@ def correction_reading(folder: str | Path, method: str = "tsac", benchmark: str 
         if "eval_success_sp" not in m:
             raise ValueError(f"{run.path}: its metrics.csv has no eval_success_sp (not a TSAC run, or run with "
                              "tsac.eval_sp_alone off)")
-        window = np.flatnonzero(m["env_steps"] <= step)[-last:]
         upto = m["env_steps"] <= step
+        window = np.flatnonzero(upto)[-last:]
         curves.append((m["env_steps"][upto], m["eval_success"][upto], m["eval_success_sp"][upto]))
         row = {"seed": run.seed, "composed": float(m["eval_success"][window].mean()),
                "sp_alone": float(m["eval_success_sp"][window].mean()),
