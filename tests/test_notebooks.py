@@ -275,6 +275,9 @@ def test_results_notebook_puts_our_runs_beside_the_papers_tables(tmp_path):
     assert ("TSAC on CARE: at 150,000 steps (last 5 evaluations, 3 seeds) the composed policy scores 1.00 ± 0.00 and "
             "the SP alone 0.50 ± 0.00: the correction adds 0.50 ± 0.00, above the SP alone on 3 of 3 seeds") in text
     assert re.search(r"^push-v3 +1\.00 +0\.00 *$", text, re.M)
+    # How soon each method reaches a level: TSAC (1.0 from 147k) at once, MT-SAC (0 throughout) never.
+    assert re.search(r"^TSAC +3 +147,000 +147,000 +147,000 *$", text, re.M)
+    assert re.search(r"^MT-SAC, no task id, as in mtrl +3 +— +— +— *$", text, re.M)
     # The reading of the committed runs is printed from them.
     assert re.search(r"MT-SAC, no task id, as in mtrl +0\.000 against 0\.198: 0\.0 x the paper's", text)
     # 6.2 onwards: one reference table of the paper's cells, ours beside them where they exist.

@@ -494,3 +494,16 @@ def test_fig6_corrections_read_sp_dominated_from_table_i_and_the_others_from_the
     assert readings["acp_dominated"]["summary"]["difference"]["mean"] == 0.5
     assert readings["equal"]["text"] == "no run has reached 150,000 steps yet"
     assert list(tables.fig6_corrections(tmp_path / "table1", tmp_path / "absent")) == ["sp_dominated"]
+
+
+def test_steps_to_levels_reads_the_first_step_the_smoothed_seed_mean_reaches(tmp_path):
+    """Two seeds, each smoothed over 2 evaluations, then their mean (worked by hand below): 0.2 is first reached at 3k
+    and 0.4 at 4k, 0.5 never; up to 3k, 0.4 is never reached."""
+    success = np.array([[0.0, 0.2, 0.6, 0.6, 0.4], [0.0, 0.1, 0.1, 0.3, 0.4]])
+    # smoothed over 2: seed 1 [0, 0.1, 0.4, 0.6, 0.5], seed 2 [0, 0.05, 0.1, 0.2, 0.35]; mean [0, .075, .25, .4, .425]
+    c = study_curves.Curves("tsac", "MT10", [1, 2], np.array([1e3, 2e3, 3e3, 4e3, 5e3]), success, ["reach-v3"],
+                            success[:, :, None], algo="tsac-care")
+    (row,) = tables.steps_to_levels({("tsac", "MT10"): c}, levels=(0.2, 0.4, 0.5), window=2)
+    assert (row["to_0.2"], row["to_0.4"], row["seeds"]) == (3_000, 4_000, 2) and np.isnan(row["to_0.5"])
+    (early,) = tables.steps_to_levels({("tsac", "MT10"): c}, levels=(0.4,), window=2, horizon=3_000)
+    assert np.isnan(early["to_0.4"])

@@ -234,6 +234,26 @@ def gap_tasks(rows: list[dict]) -> list[dict]:
     return [{"task": task, **{r["method"]: r["tasks"].get(task, np.nan) for r in rows}} for task in names]
 
 
+def steps_to_levels(curves: dict[tuple[str, str], Curves], levels: tuple[float, ...] = (0.2, 0.3, 0.4),
+                    window: int = 5, horizon: int | None = None) -> list[dict]:
+    """How soon each group's success reaches each of ``levels``: the first evaluated step (up to ``horizon``, or the
+    whole curve) at which its seed mean of the smoothed success (trailing mean over ``window`` evaluations, per seed,
+    as the figures draw it) is at or above the level; NaN where it never is. The paper's "it takes around 1 million
+    steps for the Multi-task SAC agent to reach the accuracy that our TSAC agent achieves around 300 thousand steps"
+    is this reading at its horizon."""
+    rows = []
+    for c in curves.values():
+        keep = c.steps <= horizon if horizon is not None else np.ones(len(c.steps), dtype=bool)
+        mean = smooth(c.success[:, keep], window).mean(0)
+        steps = c.steps[keep]
+        row = {"method": c.label, "benchmark": c.benchmark, "seeds": len(c.seeds)}
+        for level in levels:
+            reached = np.flatnonzero(mean >= level - 1e-9)  # success rates are multiples of 1/(tasks x episodes)
+            row[f"to_{level:g}"] = int(steps[reached[0]]) if reached.size else np.nan
+        rows.append(row)
+    return rows
+
+
 CORRECTION_SCORES = ("composed", "sp_alone", "difference", "perturbed", "perturbed_sp", "perturbed_difference")
 """The per-seed numbers :func:`correction_reading` summarises over seeds."""
 
