@@ -2,7 +2,8 @@
 beside them, Table I's MT10 cells at CPU scale and what they say about its ordering, Fig. 6's ordering of the editing
 functions by the same rule, a study's variants side by side, the MT-SAC gap study against its baseline, Table I's cells
 as mtrl's evaluation cadence would read them (:func:`cadence_cells`), what TSAC's correction adds to its shared policy
-(:func:`correction_reading`), and :func:`format_table`, which prints any of them.
+(:func:`correction_reading`), how soon each method reaches a level of success (:func:`steps_to_levels`), and
+:func:`format_table`, which prints any of them.
 
 A cell is read from curves over seeds (:mod:`tsac_lite.experiments.study_curves`) with the statistics of
 :mod:`tsac_lite.experiments.statistics`: smoothed curves at the paper's checkpoints, or, for Table I at CPU scale, the
