@@ -166,8 +166,7 @@ def variant_table(folder: str | Path, steps: int, diagnostics: tuple[str, ...] =
         if runs:  # the seed mean on the evaluations up to ``steps`` that every seed has
             common = shared_steps(m["env_steps"][c] for m, c in zip(runs, cut))
             curve = np.mean([m["eval_success"][rows_at(m["env_steps"], common)] for m in runs], axis=0)
-            reached = np.flatnonzero(curve >= 0.8 - 1e-9)  # success rates are multiples of 1/episodes
-            first = int(common[reached[0]]) if reached.size else np.nan
+            first = _first_reaching(common, curve, 0.8)
         row["first_0.8"] = first
         for name in diagnostics:
             values = [m[name][c][-1] for m, c in zip(runs, cut) if name in m]
@@ -249,10 +248,16 @@ def steps_to_levels(curves: dict[tuple[str, str], Curves], levels: tuple[float, 
         steps = c.steps[keep]
         row = {"method": c.label, "benchmark": c.benchmark, "seeds": len(c.seeds)}
         for level in levels:
-            reached = np.flatnonzero(mean >= level - 1e-9)  # success rates are multiples of 1/(tasks x episodes)
-            row[f"to_{level:g}"] = int(steps[reached[0]]) if reached.size else np.nan
+            row[f"to_{level:g}"] = _first_reaching(steps, mean, level)
         rows.append(row)
     return rows
+
+
+def _first_reaching(steps: np.ndarray, curve: np.ndarray, level: float) -> float:
+    """The first of ``steps`` at which ``curve`` is at or above ``level`` (NaN if never); success rates are multiples
+    of 1/(tasks x episodes), so a float a hair below the level counts."""
+    reached = np.flatnonzero(curve >= level - 1e-9)
+    return int(steps[reached[0]]) if reached.size else np.nan
 
 
 CORRECTION_SCORES = ("composed", "sp_alone", "difference", "perturbed", "perturbed_sp", "perturbed_difference")
